@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import get_args
 
 import pytest
 import yaml
@@ -135,7 +136,8 @@ def test_every_field_is_documented() -> None:
         for name, info in model.model_fields.items():
             assert f"`{name}`" in doc, f"{model.__name__}.{name} is not in docs/scenarios.md"
             ann = info.annotation
-            if isinstance(ann, type) and issubclass(ann, BaseModel):
-                walk(ann)
+            for inner in (ann, *get_args(ann)):
+                if isinstance(inner, type) and issubclass(inner, BaseModel):
+                    walk(inner)
 
     walk(Scenario)

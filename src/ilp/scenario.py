@@ -333,6 +333,17 @@ class ThrusterSpec(_Spec):
     gain_i: NonNegative = 0.2
 
 
+class FaultSpec(_Spec):
+    """A fault injected into one frame, to test how the on-board loop recovers."""
+
+    #: Index of the frame, from 0.
+    frame: Annotated[int, Field(ge=0)]
+    #: ``blank``: a featureless frame (readout failure: every pixel at the frame's mean
+    #: level, with read noise); ``blur``: dust on the window (Gaussian blur of ``blur_px``).
+    kind: Literal["blank", "blur"]
+    blur_px: Annotated[float, Field(gt=0, le=200)] = 15.0
+
+
 class Scenario(_Spec):
     """A flight: where, when, what flies, the world it flies in, and for how long."""
 
@@ -356,6 +367,7 @@ class Scenario(_Spec):
     light: LightSpec = LightSpec()
     processor: ProcessorSpec = ProcessorSpec()
     thrusters: ThrusterSpec = ThrusterSpec()
+    faults: list[FaultSpec] = []
 
     @field_validator("start_time")
     @classmethod

@@ -143,3 +143,61 @@ def test_attitude_quaternions_are_nadir_rotations(mars_run: Path) -> None:
         axis = np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
         off_nadir = math.degrees(math.acos(-axis[2]))
         assert off_nadir < 1.5  # 0.2° RMS jitter about two axes
+
+
+def test_dem_mosaic_products_against_the_truth(mars_run: Path) -> None:
+    import rasterio
+
+    summary = json.loads((mars_run / "summary.json").read_text())
+    dem = summary["dem"]
+    assert dem["available"] and dem["pairs"] == 5 and dem["pairs_skipped"] == 0
+    # Each pair's DEM, once its navigation shift is removed, is within 2 × GSD of the truth.
+    assert dem["pair_rmse_coregistered_m"]["max"] <= 2.0 * dem["gsd_m"]
+    assert dem["footprint_measured_fraction"]["median"] >= 0.9
+    for key in ("dem", "dem_sigma", "dem_valid", "ortho", "dem_error", "dem_pairs"):
+        assert (mars_run / summary["products"][key]).is_file(), key
+    with rasterio.open(mars_run / "dem.tif") as src:
+        heights = src.read(1)
+        assert src.crs is not None and src.res == pytest.approx((dem["cell_m"],) * 2)
+    with rasterio.open(mars_run / "dem_valid.tif") as src:
+        valid = src.read(1)
+    with rasterio.open(mars_run / "truth" / "dem_error.tif") as src:
+        error = src.read(1)
+    assert set(np.unique(valid)) <= {0, 1, 2}
+    assert np.array_equal(np.isfinite(heights), valid > 0)
+    assert np.array_equal(np.isfinite(error), valid > 0)
+    assert float(np.sqrt(np.nanmean(error**2))) == pytest.approx(dem["mosaic"]["rmse_m"], 1e-4)
+    stages = summary["timings_s"]
+    assert all(stages[k] > 0 for k in ("pyramid_s", "stereo_s", "grid_s", "mosaic_s"))
+
+
+def test_image_pyramid_of_every_frame(mars_run: Path) -> None:
+    import cv2
+
+    for level, side in ((1, 128), (2, 64), (3, 32)):
+        images = sorted((mars_run / "frames" / f"l{level}").glob("frame_*.png"))
+        assert len(images) == 6
+        image = cv2.imread(str(images[0]), cv2.IMREAD_UNCHANGED)
+        assert image.shape == (side, side) and image.dtype == np.uint16
+
+
+def test_blanked_frame_is_recorded_and_the_flight_recovers(tmp_path: Path) -> None:
+    sc = _scenario("mars-default", "faults=[{frame: 3, kind: blank}]").with_frames(8)
+    result = fly(sc, tmp_path)
+    rows = _rows(tmp_path)
+    assert [r["fault"] for r in rows] == ["", "", "", "blank", "", "", "", ""]
+    assert rows[3]["nav_method"] == "lost" and rows[3]["est_x_m"] == ""
+    # The run goes on: every later frame is localised again (motion model, then the chain).
+    assert all(r["est_x_m"] != "" for r in rows[4:])
+    assert rows[-1]["nav_method"] == "resection"
+    est = result.summary["estimate"]
+    assert est["frames_lost"] == 1 and est["frames_localised"] == 7
+    travelled = result.summary["truth"]["distance_m"]
+    last = rows[-1]
+    err = math.hypot(
+        float(last["est_x_m"]) - float(last["true_x_m"]),
+        float(last["est_y_m"]) - float(last["true_y_m"]),
+    )
+    assert err <= 0.05 * travelled, (err, travelled)
+    # The lost frame is out of the DEM; the chain's pairs either side of it are in.
+    assert result.summary["dem"]["pairs"] >= 4

@@ -21,9 +21,11 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+import rasterio
 from matplotlib.figure import Figure
 from matplotlib.patches import Polygon
 from numpy.typing import NDArray
+from rasterio.enums import Resampling
 
 from ilp.dem import Dem, read_dem
 from ilp.errors import InputError
@@ -50,7 +52,7 @@ def format_area(m2: float) -> str:
 
 
 #: Columns of trajectory.csv that hold text, not numbers.
-_TEXT_COLUMNS = ("utc", "nav_method")
+_TEXT_COLUMNS = ("utc", "nav_method", "fault")
 
 
 def read_trajectory(path: Path) -> dict[str, NDArray[np.float64]]:
@@ -260,6 +262,104 @@ def _error_figure(traj: dict[str, NDArray[np.float64]]) -> str:
     return _png(fig)
 
 
+def _read_decimated(path: Path, max_px: int = 1400) -> Dem:
+    """A raster read at most ``max_px`` cells on its long side (nearest, for plotting)."""
+    with rasterio.open(path) as src:
+        step = max(1, math.ceil(max(src.width, src.height) / max_px))
+        shape = (max(1, src.height // step), max(1, src.width // step))
+        data = src.read(1, out_shape=shape, resampling=Resampling.nearest)
+        transform = src.transform @ src.transform.scale(src.width / shape[1], src.height / shape[0])
+        nodata = src.nodata
+        crs = src.crs
+    return Dem(data, transform, crs, nodata)
+
+
+def _dem_text(d: dict[str, Any]) -> str:
+    if not d.get("available"):
+        return f"not available: {d.get('reason', '')}"
+    mosaic = d.get("mosaic") or {}
+    pair = d.get("pair_rmse_coregistered_m") or {}
+    fp = d.get("footprint_measured_fraction") or {}
+    gsd = d["gsd_m"]
+    return (
+        f"{d['pairs']} stereo pairs fused ({d['pairs_skipped']} skipped) on "
+        f"{_num(d['cell_m'], '{:.2f}')} m cells over {_num(d['area_km2'])} km²; per pair, "
+        "after co-registration, RMSE "
+        f"{_num(pair.get('mean'), '{:.2f}')} m mean, {_num(pair.get('max'), '{:.2f}')} m worst "
+        f"({_num((pair.get('max') or math.nan) / gsd, '{:.2f}')} GSD); mosaic against the truth "
+        f"at the same coordinates (navigation drift included) RMSE "
+        f"{_num(mosaic.get('rmse_m'), '{:.2f}')} m; footprints measured: median "
+        f"{_num((fp.get('median') or math.nan) * 100)} %, least (inner frames) "
+        f"{_num((fp.get('min_inner') or math.nan) * 100)} %"
+    )
+
+
+def _mosaic_figure(run: Path, products: dict[str, str]) -> str | None:
+    """The DEM mosaic (shaded), its error against the truth and the ortho-mosaic."""
+    panels = [
+        (key, title)
+        for key, title in (
+            ("dem", "on-board DEM mosaic (m)"),
+            ("dem_error", "DEM minus truth (m)"),
+            ("ortho", "ortho-mosaic"),
+        )
+        if products.get(key) and (run / products[key]).is_file()
+    ]
+    if not panels:
+        return None
+    rasters = [_read_decimated(run / products[key]) for key, _ in panels]
+    x0, y0, x1, y1 = rasters[0].bounds
+    k, unit = _plot_unit(max(x1 - x0, y1 - y0))
+    wide = (x1 - x0) >= (y1 - y0)
+    fig, axes = plt.subplots(
+        len(panels) if wide else 1,
+        1 if wide else len(panels),
+        figsize=(10, 2.6 * len(panels)) if wide else (4.2 * len(panels), 6),
+        squeeze=False,
+    )
+    for ax, (key, title), dem in zip(axes.ravel(), panels, rasters, strict=True):
+        z = dem.as_float()
+        ext = _extent(dem, k)
+        if key == "dem":
+            ax.imshow(hillshade(dem), cmap="gray", extent=ext, origin="upper")
+            im = ax.imshow(z, cmap="terrain", alpha=0.45, extent=ext, origin="upper")
+        elif key == "dem_error":
+            finite = z[np.isfinite(z)]
+            lim = float(np.percentile(np.abs(finite), 98)) if finite.size else 1.0
+            im = ax.imshow(z, cmap="RdBu_r", vmin=-lim, vmax=lim, extent=ext, origin="upper")
+        else:
+            finite = z[np.isfinite(z)]
+            lo, hi = np.percentile(finite, [0.5, 99.5]) if finite.size else (0.0, 1.0)
+            im = ax.imshow(z, cmap="gray", vmin=lo, vmax=hi, extent=ext, origin="upper")
+        fig.colorbar(im, ax=ax, shrink=0.8)
+        ax.set_title(title)
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"east ({unit})")
+        ax.set_ylabel(f"north ({unit})")
+    fig.tight_layout()
+    return _png(fig)
+
+
+def _pairs_figure(run: Path, gsd_m: float) -> str | None:
+    path = run / "dem_pairs.csv"
+    if not path.is_file():
+        return None
+    with path.open(encoding="utf-8") as fh:
+        rows = [r for r in csv.DictReader(fh) if r.get("rmse_coregistered_m")]
+    if not rows:
+        return None
+    frame = np.array([float(r["frame"]) for r in rows])
+    fig, ax = plt.subplots(figsize=(9, 3.2))
+    ax.plot(frame, [float(r["rmse_m"]) for r in rows], ".-", label="absolute")
+    ax.plot(frame, [float(r["rmse_coregistered_m"]) for r in rows], ".-", label="co-registered")
+    ax.axhline(2.0 * gsd_m, color="k", ls=":", label="2 × GSD")
+    ax.set_xlabel("frame (second of the pair)")
+    ax.set_ylabel("RMSE against truth (m)")
+    ax.set_title("DEM of each stereo pair")
+    ax.legend(loc="best")
+    return _png(fig)
+
+
 def _table(rows: list[tuple[str, str]]) -> str:
     cells = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
     return f"<table>{cells}</table>"
@@ -304,6 +404,7 @@ def _summary_rows(s: dict[str, Any]) -> list[tuple[str, str]]:
             f"error std {_num(err.get('std'), '{:.3f}')} m",
         ),
         ("localisation estimate", _estimate_text(s["estimate"])),
+        ("DEM", _dem_text(s.get("dem") or {"reason": "not built in this run"})),
         (
             "run time",
             f"{_num(s['timings_s']['total_s'])} s "
@@ -381,6 +482,14 @@ def write_report(run_dir: str | Path) -> Path:
     parts += ["<h2>Localisation</h2>", f"<p>{html.escape(_estimate_text(summary['estimate']))}</p>"]
     if summary["estimate"]["available"]:
         parts.append(_img(_error_figure(traj), "estimate error against distance travelled"))
+    dem_summary = summary.get("dem") or {"reason": "not built in this run"}
+    parts += ["<h2>DEM and ortho-mosaic</h2>", f"<p>{html.escape(_dem_text(dem_summary))}</p>"]
+    mosaic_png = _mosaic_figure(run, summary.get("products", {}))
+    if mosaic_png:
+        parts.append(_img(mosaic_png, "DEM mosaic, its error and the ortho-mosaic"))
+    pairs_png = _pairs_figure(run, dem_summary.get("gsd_m", math.nan))
+    if pairs_png:
+        parts.append(_img(pairs_png, "DEM error of each stereo pair"))
     parts += [
         f'<p class="note">ILP {html.escape(summary["ilp_version"])}, summary schema '
         f"{html.escape(summary['schema'])} v{summary['schema_version']}.</p>",

@@ -1,22 +1,28 @@
 """The per-frame on-board loop and the camera trigger rule.
 
-The loop checks each frame, localises it relative to the frames before
-(:class:`ilp.onboard.nav.relative.RelativeNavigator`, when the mission gives a start pose),
-keeps the last valid altimeter height and schedules the next trigger from the overlap rule
-(brief §3): ``T = (1 − overlap) · 2h · tan(FOV_along / 2) / v``, with ``v`` the nominal speed
-the mission uplinks (the wind forecast). The DEM, absolute localisation, richness and the
-downlink plug in here as they are built.
+The loop checks each frame, builds its image pyramid (full, 1/2, 1/4, 1/8) for storage,
+localises it relative to the frames before (:class:`ilp.onboard.nav.relative.RelativeNavigator`,
+when the mission gives a start pose), fuses the stereo DEM of it and the last localised frame
+into the mosaic (:class:`ilp.onboard.mapping.builder.DemBuilder`, when a DEM cell is set), keeps
+the last valid altimeter height and schedules the next trigger from the overlap rule (brief §3):
+``T = (1 − overlap) · 2h · tan(FOV_along / 2) / v``, with ``v`` the nominal speed the mission
+uplinks (the wind forecast). Absolute localisation, richness and the downlink plug in here as
+they are built.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ilp.camera import CameraModel
 from ilp.errors import InputError
+from ilp.onboard.mapping.builder import DemBuilder, PairDem
+from ilp.onboard.mapping.pyramid import image_pyramid
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.nav.relative import NavStep, RelativeNavigator
 from ilp.onboard.sensors import Frame, check_frame
@@ -43,6 +49,14 @@ class PipelineConfig:
         ``None`` runs the loop without localisation.
     seed : int
         Seed of the on-board random stream (RANSAC).
+    dem_cell_m : float or None
+        Cell of the DEM and ortho mosaics, metres; ``None`` builds no DEM. Needs a start pose.
+    map_crs : CRS, optional
+        CRS of the flight plane the poses are in, recorded in the mosaics.
+    map_spill_dir : Path, optional
+        Where the mosaic keeps the chunks it cannot hold in memory.
+    pyramid_levels : int
+        Levels of each frame's image pyramid (4: full, 1/2, 1/4, 1/8).
     """
 
     overlap: float
@@ -52,6 +66,10 @@ class PipelineConfig:
     max_cycle_s: float = 600.0
     initial_pose: Pose | None = None
     seed: int = 0
+    dem_cell_m: float | None = None
+    map_crs: object = None
+    map_spill_dir: Path | None = None
+    pyramid_levels: int = 4
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.overlap < 1.0:
@@ -64,6 +82,13 @@ class PipelineConfig:
             raise InputError(
                 f"need 0 < min_cycle_s <= max_cycle_s, got {self.min_cycle_s}, {self.max_cycle_s}"
             )
+        if self.dem_cell_m is not None:
+            if not self.dem_cell_m > 0:
+                raise InputError(f"dem_cell_m must be positive, got {self.dem_cell_m}")
+            if self.initial_pose is None:
+                raise InputError("a DEM (dem_cell_m) needs localisation: give initial_pose")
+        if not 1 <= self.pyramid_levels <= 8:
+            raise InputError(f"pyramid_levels must be in 1..8, got {self.pyramid_levels}")
 
 
 @dataclass(frozen=True)
@@ -72,7 +97,10 @@ class FrameResult:
 
     ``height_m`` is the altimeter height the trigger used (the last valid one when this
     frame's reading dropped out); ``nav`` is the navigator's answer (``None`` when the loop
-    runs without localisation) and ``nav_s`` the time it took.
+    runs without localisation); ``dem`` what the frame's stereo pair gave the mosaic (``None``
+    without a pair); ``pyramid`` the frame's image pyramid, full resolution first, handed on
+    for storage; ``timings_s`` the time of each stage (``pyramid_s``, ``navigation_s``,
+    ``stereo_s``, ``grid_s``, ``mosaic_s``).
     """
 
     index: int
@@ -82,7 +110,9 @@ class FrameResult:
     cycle_s: float
     next_trigger_s: float
     nav: NavStep | None = None
-    nav_s: float = 0.0
+    dem: PairDem | None = None
+    pyramid: tuple[NDArray[np.uint16], ...] = ()
+    timings_s: dict[str, float] = field(default_factory=dict)
 
     @property
     def estimate(self) -> Pose | None:
@@ -91,7 +121,7 @@ class FrameResult:
 
 
 class Pipeline:
-    """The on-board frame loop (acquisition and trigger scheduling for now)."""
+    """The on-board frame loop: pyramid, localisation, DEM, trigger."""
 
     def __init__(self, camera: CameraModel, config: PipelineConfig) -> None:
         self.camera = camera
@@ -101,6 +131,11 @@ class Pipeline:
             None
             if config.initial_pose is None
             else RelativeNavigator(camera, config.initial_pose, np.random.default_rng(config.seed))
+        )
+        self.dem = (
+            None
+            if config.dem_cell_m is None
+            else DemBuilder(camera, config.dem_cell_m, config.map_crs, config.map_spill_dir)
         )
 
     def step(self, frame: Frame) -> FrameResult:
@@ -112,11 +147,19 @@ class Pipeline:
             If the frame is malformed (see :func:`ilp.onboard.sensors.check_frame`).
         """
         check_frame(frame)
-        nav: NavStep | None = None
         t0 = time.perf_counter()
+        pyramid = tuple(image_pyramid(frame.image, self.config.pyramid_levels))
+        timings = {"pyramid_s": time.perf_counter() - t0}
+        nav: NavStep | None = None
+        pair: PairDem | None = None
         if self.navigator is not None:
+            t0 = time.perf_counter()
             nav = self.navigator.step(frame)
-        nav_s = time.perf_counter() - t0
+            timings["navigation_s"] = time.perf_counter() - t0
+        if self.dem is not None and nav is not None:
+            pair = self.dem.step(frame, nav.pose, restart=nav.method == "predicted")
+            if pair is not None:
+                timings |= pair.timings_s
         if frame.altimeter_range_m is not None:
             self._height_m = frame.altimeter_range_m
         cycle = self.camera.cycle_time_s(
@@ -131,5 +174,7 @@ class Pipeline:
             cycle_s=cycle,
             next_trigger_s=frame.t_s + cycle,
             nav=nav,
-            nav_s=nav_s,
+            dem=pair,
+            pyramid=pyramid,
+            timings_s=timings,
         )

@@ -6,10 +6,14 @@ schema in docs/run-folder.md):
 - ``summary.json``: what the run was and what it measured;
 - ``trajectory.csv``: truth and estimate per frame (estimate columns empty until
   localisation exists);
-- ``frames/frame_NNNNN.png``: the raw 16-bit frames, and ``frames/camera.yaml`` (ROS
-  camera_info) with the calibration they were taken with;
+- ``frames/frame_NNNNN.png``: the raw 16-bit frames, ``frames/lK/frame_NNNNN.png`` their
+  pyramid levels (1/2, 1/4, 1/8), and ``frames/camera.yaml`` (ROS camera_info) with the
+  calibration they were taken with;
 - ``footprints.json``: each frame's ground footprint;
+- ``dem.tif``, ``dem_sigma.tif``, ``dem_valid.tif``, ``ortho.tif``: the on-board DEM and
+  ortho mosaics; ``dem_pairs.csv``: each stereo pair's contribution and its error;
 - ``truth/overview_dem.tif``: the true terrain under the track (for the report and evaluation);
+  ``truth/dem_error.tif``: the on-board DEM minus the truth;
 - ``reference/mola.tif``, ``reference/hrsc.tif``: the orbital reference DEMs.
 """
 
@@ -19,6 +23,7 @@ import csv
 import hashlib
 import json
 import math
+import shutil
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,7 +33,9 @@ from typing import Any
 
 import cv2
 import numpy as np
+import rasterio
 from numpy.typing import NDArray
+from rasterio.windows import Window
 
 from ilp import __version__
 from ilp.camera import write_ros_camera_info
@@ -37,6 +44,7 @@ from ilp.errors import InputError
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import FrameResult, Pipeline, PipelineConfig
 from ilp.scenario import Scenario
+from ilp.sim.evaluate import footprint_completeness, mosaic_error, tile_error
 from ilp.sim.raycast import cast_rays
 from ilp.sim.reference import make_reference
 from ilp.sim.sensors import Acquisition, SimSensors
@@ -50,6 +58,9 @@ __all__ = [
     "FlightResult",
     "fly",
 ]
+
+#: Per-stage timings of the on-board loop (FrameResult.timings_s), summed over the flight.
+_ONBOARD_STAGES = ("pyramid_s", "navigation_s", "stereo_s", "grid_s", "mosaic_s")
 
 SUMMARY_SCHEMA = "ilp.run-summary"
 SUMMARY_SCHEMA_VERSION = 1
@@ -80,6 +91,7 @@ TRAJECTORY_COLUMNS = [
     "exposure",
     "cycle_s",
     "nav_method",
+    "fault",
     "est_x_m",
     "est_y_m",
     "est_alt_m",
@@ -173,6 +185,70 @@ def _write_frame(path: Path, image: NDArray[np.uint16]) -> None:
         raise InputError(f"{path}: could not write the frame")
 
 
+def _write_pyramid(frames_dir: Path, index: int, pyramid: tuple[NDArray[np.uint16], ...]) -> None:
+    _write_frame(frames_dir / f"frame_{index:05d}.png", pyramid[0])
+    for level, image in enumerate(pyramid[1:], start=1):
+        folder = frames_dir / f"l{level}"
+        folder.mkdir(exist_ok=True)
+        _write_frame(folder / f"frame_{index:05d}.png", image)
+
+
+#: Columns of dem_pairs.csv.
+DEM_PAIR_COLUMNS = [
+    "reference_frame",
+    "frame",
+    "points",
+    "matched_fraction",
+    "cells",
+    "rmse_m",
+    "bias_m",
+    "rmse_coregistered_m",
+    "shift_x_m",
+    "shift_y_m",
+    "shift_z_m",
+    "skipped",
+]
+
+
+def _pair_row(result: FrameResult, rows: list[dict[str, Any]], world: World) -> dict[str, Any]:
+    """One stereo pair's record, with its error against the truth."""
+    pair = result.dem
+    assert pair is not None
+    row: dict[str, Any] = {
+        "reference_frame": pair.reference_index,
+        "frame": pair.index,
+        "points": pair.points,
+        "matched_fraction": pair.matched_fraction,
+        "skipped": pair.reason,
+    }
+    if pair.tile is None:
+        return row
+    ref = next(r for r in reversed(rows) if r["frame"] == pair.reference_index)
+    guess = (ref["true_x_m"] - ref["est_x_m"], ref["true_y_m"] - ref["est_y_m"])
+    err = tile_error(pair.tile.dem, pair.tile.valid & ~pair.tile.filled, world.terrain, guess)
+    if err is not None:
+        row |= {
+            "cells": err.cells,
+            "rmse_m": err.rmse_m,
+            "bias_m": err.bias_m,
+            "rmse_coregistered_m": err.rmse_coregistered_m,
+            "shift_x_m": err.shift_m[0],
+            "shift_y_m": err.shift_m[1],
+            "shift_z_m": err.shift_m[2],
+        }
+    return row
+
+
+def _estimated_polygon(row: dict[str, Any], polygon: NDArray[np.float64]) -> NDArray[np.float64]:
+    """A true footprint moved to where the navigator put the frame (position and heading)."""
+    d = math.radians(row["est_heading_deg"] - row["true_heading_deg"])
+    # Heading is clockwise from +y; a heading increase turns the footprint clockwise.
+    rot = np.array([[math.cos(d), math.sin(d)], [-math.sin(d), math.cos(d)]])
+    c_true = np.array([row["true_x_m"], row["true_y_m"]])
+    c_est = np.array([row["est_x_m"], row["est_y_m"]])
+    return (polygon - c_true) @ rot.T + c_est
+
+
 def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
     tr = acq.truth
     q = _quaternion_from_matrix(tr.R_world_from_cam)
@@ -206,6 +282,7 @@ def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
         # Kept for the summary, not written to trajectory.csv (the quaternion carries it).
         "true_heading_deg": Pose(tr.R_world_from_cam, tr.p_cam_in_world).heading_deg,
         "nav_method": result.nav.method if result.nav is not None else "",
+        "fault": acq.fault,
     }
     est = result.estimate
     if est is not None:
@@ -235,12 +312,88 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _write_trajectory(path: Path, rows: list[dict[str, Any]]) -> None:
+def _write_csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> None:
     with path.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(TRAJECTORY_COLUMNS)
+        writer.writerow(columns)
         for row in rows:
-            writer.writerow([_fmt(row.get(c)) for c in TRAJECTORY_COLUMNS])
+            writer.writerow([_fmt(row.get(c)) for c in columns])
+
+
+def _write_dem_products(
+    pipeline: Pipeline,
+    world: World,
+    out: Path,
+    rows: list[dict[str, Any]],
+    polygons: list[NDArray[np.float64]],
+    pairs: list[dict[str, Any]],
+) -> dict[str, Any]:
+    """Write the on-board mosaics, the error raster, and the DEM part of the summary."""
+    builder = pipeline.dem
+    gsd = world.camera.gsd_m(world.scenario.balloon.float_height_m)
+    record: dict[str, Any] = {"available": False, "products": {}, "gsd_m": gsd}
+    if builder is None or builder.pairs == 0:
+        record["reason"] = "no stereo pair was localised"
+        return record
+    paths = builder.mosaic.write(out)
+    record["products"] = {
+        "dem": "dem.tif",
+        "dem_sigma": "dem_sigma.tif",
+        "dem_valid": "dem_valid.tif",
+        "ortho": "ortho.tif",
+        "dem_pairs": "dem_pairs.csv",
+    }
+    with rasterio.open(paths["dem"]) as src:
+        profile = src.profile
+        valid = rasterio.open(paths["valid"]).read(1)
+    error_path = out / "truth" / "dem_error.tif"
+    error_path.parent.mkdir(parents=True, exist_ok=True)
+    with rasterio.open(error_path, "w", **profile) as dst:
+
+        def write(chunk: Dem, err: NDArray[np.float32]) -> None:
+            col = round((chunk.transform.c - profile["transform"].c) / builder.cell_m)
+            row = round((profile["transform"].f - chunk.transform.f) / builder.cell_m)
+            dst.write(err, 1, window=Window(col, row, err.shape[1], err.shape[0]))
+
+        mosaic = mosaic_error(builder.mosaic.chunks(), world.terrain, write)
+    record["products"]["dem_error"] = "truth/dem_error.tif"
+    # Each footprint where the navigator put the frame: the DEM is in the estimated frame.
+    measured, anyvalid = [], []
+    localised = {r["frame"] for r in pairs if r.get("cells")} | {
+        r["reference_frame"] for r in pairs if r.get("cells")
+    }
+    for r, poly in zip(rows, polygons, strict=True):
+        if r["frame"] in localised and r.get("est_x_m") is not None:
+            m, a = footprint_completeness(_estimated_polygon(r, poly), valid, profile["transform"])
+            measured.append(m)
+            anyvalid.append(a)
+    # The first and last frames of a run are covered by one pair only.
+    inner = measured[1:-1] if len(measured) > 2 else measured
+    pair_rmse = [p["rmse_coregistered_m"] for p in pairs if p.get("rmse_coregistered_m")]
+    pair_abs = [p["rmse_m"] for p in pairs if p.get("rmse_m")]
+    record |= {
+        "available": True,
+        "cell_m": builder.cell_m,
+        "pairs": builder.pairs,
+        "pairs_skipped": len(builder.skipped),
+        "area_km2": float(np.count_nonzero(valid)) * builder.cell_m**2 / 1e6,
+        "mosaic": mosaic,
+        "pair_rmse_coregistered_m": _stats(pair_rmse),
+        "pair_rmse_coregistered_gsd_max": (max(pair_rmse) / gsd) if pair_rmse else None,
+        "pair_rmse_absolute_m": _stats(pair_abs),
+        "footprint_measured_fraction": {
+            "min_inner": min(inner) if inner else None,
+            "median": float(np.median(measured)) if measured else None,
+            "frames": len(measured),
+        },
+        "footprint_valid_fraction_median": float(np.median(anyvalid)) if anyvalid else None,
+        "truth_comparison": (
+            "absolute: on-board DEM minus truth at the same coordinates (includes the "
+            "navigation drift); co-registered: after the best shift and tilt per pair "
+            "(Nuth & Kääb 2011)"
+        ),
+    }
+    return record
 
 
 def _overview_level(world: World, span_m: float) -> int:
@@ -298,11 +451,14 @@ def fly(
     frames_dir = out / "frames"
     frames_dir.mkdir(parents=True, exist_ok=True)
     # A rerun replaces the run: frames of an earlier, longer run must not linger.
-    for stale in frames_dir.glob("frame_*.png"):
+    for stale in frames_dir.glob("**/frame_*.png"):
         stale.unlink()
+    spill = out / "work" / "mosaic"
+    shutil.rmtree(spill, ignore_errors=True)
     timings = {"setup_s": 0.0, "dynamics_s": 0.0, "terrain_s": 0.0, "prepare_s": 0.0}
     timings["render_s"] = 0.0
-    timings |= {"onboard_s": 0.0, "navigation_s": 0.0, "io_s": 0.0, "products_s": 0.0}
+    timings |= {"onboard_s": 0.0, **dict.fromkeys(_ONBOARD_STAGES, 0.0)}
+    timings |= {"dem_truth_s": 0.0, "io_s": 0.0, "products_s": 0.0}
 
     world = World(scenario)
     write_ros_camera_info(frames_dir / "camera.yaml", world.camera)
@@ -319,12 +475,17 @@ def fly(
         initial_height_m=scenario.balloon.float_height_m,
         initial_pose=Pose(start.R_world_from_cam, start.p_cam_in_world),
         seed=int(stream(scenario.seed, "onboard").integers(2**62)),
+        # Twice the nominal GSD suits the matcher's 5-pixel window.
+        dem_cell_m=2.0 * world.camera.gsd_m(scenario.balloon.float_height_m),
+        map_crs=world.frame.crs,
+        map_spill_dir=spill,
     )
     pipeline = Pipeline(world.camera, config)
     timings["setup_s"] = time.perf_counter() - t_start
 
     planned = scenario.frames
     rows: list[dict[str, Any]] = []
+    pairs: list[dict[str, Any]] = []
     polygons: list[NDArray[np.float64]] = []
     t_next = 0.0
     while planned is None or len(rows) < planned:
@@ -342,13 +503,18 @@ def fly(
         t0 = time.perf_counter()
         result = pipeline.step(frame)
         timings["onboard_s"] += time.perf_counter() - t0
-        timings["navigation_s"] += result.nav_s
+        for key, value in result.timings_s.items():
+            timings[key] += value
         t0 = time.perf_counter()
-        _write_frame(frames_dir / f"frame_{frame.index:05d}.png", frame.image)
+        _write_pyramid(frames_dir, frame.index, result.pyramid)
         polygons.append(_footprint(acq, world))
         row = _row(acq, result, world)
         rows.append(row)
         timings["io_s"] += time.perf_counter() - t0
+        if result.dem is not None:
+            t0 = time.perf_counter()
+            pairs.append(_pair_row(result, rows, world))
+            timings["dem_truth_s"] += time.perf_counter() - t0
         if progress is not None:
             progress(len(rows), planned, row)
         t_next = result.next_trigger_s
@@ -356,7 +522,7 @@ def fly(
     if not rows:
         raise InputError("the flight produced no frame: check frames/duration_s")
     t0 = time.perf_counter()
-    _write_trajectory(out / "trajectory.csv", rows)
+    _write_csv(out / "trajectory.csv", TRAJECTORY_COLUMNS, rows)
     footprint_cell = max(world.camera.footprint_m(scenario.balloon.float_height_m)) / 200.0
     area_m2, overlaps = _coverage(polygons, footprint_cell)
     footprints = [
@@ -368,17 +534,25 @@ def fly(
         for i, (r, p) in enumerate(zip(rows, polygons, strict=True))
     ]
     (out / "footprints.json").write_text(json.dumps({"footprints": footprints}), encoding="utf-8")
+    _write_csv(out / "dem_pairs.csv", DEM_PAIR_COLUMNS, pairs)
     timings["io_s"] += time.perf_counter() - t0
 
     # The frames are done: free the tile cache before the products synthesise large areas.
     world.terrain.clear_cache()
     if status is not None:
-        status("writing the truth overview and the reference DEMs")
+        status("writing the DEM mosaic and comparing it with the truth")
     t0 = time.perf_counter()
+    dem = _write_dem_products(pipeline, world, out, rows, polygons, pairs)
+    shutil.rmtree(out / "work", ignore_errors=True)
+    world.terrain.clear_cache()
+    if status is not None:
+        status("writing the truth overview and the reference DEMs")
     products = _write_products(world, out, rows, polygons)
+    products |= dem.pop("products")
     timings["products_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
     summary = _summary(scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings)
+    summary["dem"] = dem
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return FlightResult(out, summary, rows)
 

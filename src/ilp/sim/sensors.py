@@ -11,11 +11,12 @@ import math
 import time
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from ilp.onboard.sensors import Frame
-from ilp.scenario import AltimeterSpec, CameraSpec
+from ilp.scenario import AltimeterSpec, CameraSpec, FaultSpec
 from ilp.sim.raycast import Heightfield, altimeter_range_m, prepare_heightfield
 from ilp.sim.render import ImagerModel, expose, render_radiance
 from ilp.sim.terrain import TerrainWindow
@@ -50,6 +51,20 @@ class Acquisition:
     window: TerrainWindow
     surface: Heightfield
     timings_s: dict[str, float]
+    #: The fault injected into this frame (``"blank"``, ``"blur"``), or ``""``.
+    fault: str = ""
+
+
+def _inject(
+    image: NDArray[np.uint16], fault: FaultSpec, read_noise_dn: float, rng: np.random.Generator
+) -> NDArray[np.uint16]:
+    """The frame as the fault leaves it."""
+    if fault.kind == "blur":
+        blurred = cv2.GaussianBlur(image.astype(np.float32), (0, 0), fault.blur_px)
+        return np.clip(np.rint(blurred), 0, np.iinfo(np.uint16).max).astype(np.uint16)
+    level = float(image.mean())
+    flat = level + max(read_noise_dn, 1.0) * rng.standard_normal(image.shape)
+    return np.clip(np.rint(flat), 0, np.iinfo(np.uint16).max).astype(np.uint16)
 
 
 def _boresight(spec: AltimeterSpec) -> NDArray[np.float64]:
@@ -79,6 +94,7 @@ class SimSensors:
         )
         self._alt_spec = spec.altimeter
         self._alt_axis_cam = _boresight(spec.altimeter)
+        self._faults = {f.frame: f for f in spec.faults}
         self._index = 0
         self.last: Acquisition | None = None
 
@@ -126,6 +142,11 @@ class SimSensors:
         image, exposure = expose(
             radiance, self.imager, self.patterns, stream(seed, "frame-noise", index)
         )
+        fault = self._faults.get(index)
+        if fault is not None:
+            im = self.imager
+            read_noise_dn = im.read_noise_e * (2**im.bits - 1) / im.full_well_e
+            image = _inject(image, fault, read_noise_dn, stream(seed, "fault", index))
         timings["render_s"] = time.perf_counter() - t0
         axis_world = truth.R_world_from_cam @ self._alt_axis_cam
         true_range = float(altimeter_range_m(surface, truth.p_cam_in_world, axis_world))
@@ -138,7 +159,17 @@ class SimSensors:
             camera=world.camera,
             altimeter_range_m=measured,
         )
-        return Acquisition(frame, truth, sun, true_range, float(exposure), window, surface, timings)
+        return Acquisition(
+            frame,
+            truth,
+            sun,
+            true_range,
+            float(exposure),
+            window,
+            surface,
+            timings,
+            fault.kind if fault is not None else "",
+        )
 
     def _altimeter(self, true_range_m: float, rng: np.random.Generator) -> float | None:
         spec = self._alt_spec

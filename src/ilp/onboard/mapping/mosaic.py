@@ -18,15 +18,19 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
+from collections.abc import Iterator
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import rasterio
 from rasterio.crs import CRS
 from rasterio.transform import Affine
+from rasterio.windows import Window
 
-from ilp.dem import Dem, write_dem
+from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.mapping.grid import DemTile, OrthoTile, as_rasterio_crs
 
@@ -265,14 +269,8 @@ class DemMosaic:
 
     # ------------------------------------------------------------------ export
 
-    def to_products(self) -> MosaicProducts:
-        """Assemble the whole mosaic (every chunk held) into rasters.
-
-        Raises
-        ------
-        InputError
-            If nothing was added.
-        """
+    def _grid(self) -> tuple[int, int, int, int, Affine]:
+        """(x chunk min, y chunk max, rows, cols, transform) of the grid over every chunk."""
         keys = self.chunk_keys
         if not keys:
             raise InputError("the mosaic is empty")
@@ -281,68 +279,158 @@ class DemMosaic:
         kx1 = max(k[0] for k in keys)
         ky0 = min(k[1] for k in keys)
         ky1 = max(k[1] for k in keys)
-        rows, cols = (ky1 - ky0 + 1) * c, (kx1 - kx0 + 1) * c
-        sw = np.zeros((rows, cols))
-        swh = np.zeros((rows, cols))
-        swh2 = np.zeros((rows, cols))
-        n = np.zeros((rows, cols), np.int32)
-        measured = np.zeros((rows, cols), np.int32)
-        so = np.zeros((rows, cols))
-        si = np.zeros((rows, cols))
-        for key in keys:
-            chunk = self._chunks.get(key) or self._load(key)
-            r0 = (ky1 - key[1]) * c
-            c0 = (key[0] - kx0) * c
-            win = (slice(r0, r0 + c), slice(c0, c0 + c))
-            sw[win], swh[win], swh2[win] = chunk.sw, chunk.swh, chunk.swh2
-            n[win], measured[win] = chunk.n, chunk.measured
-            so[win], si[win] = chunk.so, chunk.si
+        span = c * self.cell_m
+        transform = Affine(self.cell_m, 0.0, kx0 * span, 0.0, -self.cell_m, (ky1 + 1) * span)
+        return kx0, ky1, (ky1 - ky0 + 1) * c, (kx1 - kx0 + 1) * c, transform
+
+    def _fused(self, chunk: _Chunk) -> dict[str, np.ndarray]:
+        """The fused rasters of one chunk (the cell formulas are local to each cell)."""
+        sw, swh, n = chunk.sw, chunk.swh, chunk.n.astype(np.int32)
         valid = sw > 0.0
         with np.errstate(invalid="ignore", divide="ignore"):
             h = np.where(valid, swh / sw, np.nan)
             sigma = np.where(valid, 1.0 / np.sqrt(sw), np.nan)
-            chi2 = np.maximum(swh2 - swh * swh / sw, 0.0)
+            chi2 = np.maximum(chunk.swh2 - swh * swh / sw, 0.0)
             multi = valid & (n >= 2)
             birge = np.where(multi, chi2 / np.maximum(n - 1, 1), np.nan)
             scatter = np.where(multi, np.sqrt(chi2 / sw), np.nan)
-            ortho = np.where(so > 0.0, si / so, np.nan)
+            ortho = np.where(chunk.so > 0.0, chunk.si / chunk.so, np.nan)
         if self.inflate_on_disagreement:
             sigma = np.where(multi, sigma * np.sqrt(np.maximum(birge, 1.0)), sigma)
+        return {
+            "dem": h.astype(np.float32),
+            "sigma": sigma.astype(np.float32),
+            "valid": valid,
+            "filled": valid & (chunk.measured == 0),
+            "count": n,
+            "scatter": scatter.astype(np.float32),
+            "ortho": ortho.astype(np.float32),
+        }
+
+    def chunks(self) -> Iterator[tuple[Dem, dict[str, np.ndarray]]]:
+        """Each chunk held, fused, one at a time (spilled chunks are read back one by one).
+
+        Yields
+        ------
+        tuple of (Dem, dict of str to ndarray)
+            The chunk's fused heights as a georeferenced :class:`Dem`, and all its rasters:
+            ``dem``, ``sigma``, ``valid``, ``filled``, ``count``, ``scatter``, ``ortho``.
+        """
+        c = self.chunk_cells
         span = c * self.cell_m
-        transform = Affine(self.cell_m, 0.0, kx0 * span, 0.0, -self.cell_m, (ky1 + 1) * span)
+        for key in self.chunk_keys:
+            chunk = self._chunks.get(key) or self._load(key)
+            fused = self._fused(chunk)
+            transform = Affine(
+                self.cell_m, 0.0, key[0] * span, 0.0, -self.cell_m, (key[1] + 1) * span
+            )
+            yield Dem(fused["dem"], transform, self.crs, float("nan")), fused
+
+    def _offset(self, dem: Dem, kx0: int, ky1: int) -> tuple[int, int]:
+        """Row and column of a chunk's first cell in the grid over every chunk."""
+        c = self.chunk_cells
+        span = c * self.cell_m
+        kx = round(dem.transform.c / span)
+        ky = round(dem.transform.f / span) - 1
+        return (ky1 - ky) * c, (kx - kx0) * c
+
+    def to_products(self) -> MosaicProducts:
+        """Assemble the whole mosaic (every chunk held) into rasters in memory.
+
+        A long flight's mosaic can be large; :meth:`write` streams it chunk by chunk instead.
+
+        Raises
+        ------
+        InputError
+            If nothing was added.
+        """
+        kx0, ky1, rows, cols, transform = self._grid()
+        out = {
+            "dem": np.full((rows, cols), np.nan, np.float32),
+            "sigma": np.full((rows, cols), np.nan, np.float32),
+            "valid": np.zeros((rows, cols), bool),
+            "filled": np.zeros((rows, cols), bool),
+            "count": np.zeros((rows, cols), np.int32),
+            "scatter": np.full((rows, cols), np.nan, np.float32),
+            "ortho": np.full((rows, cols), np.nan, np.float32),
+        }
+        c = self.chunk_cells
+        for dem, fused in self.chunks():
+            r0, c0 = self._offset(dem, kx0, ky1)
+            for name, arr in out.items():
+                arr[r0 : r0 + c, c0 : c0 + c] = fused[name]
         tile = DemTile(
-            dem=Dem(h.astype(np.float32), transform, self.crs, float("nan")),
-            sigma=sigma.astype(np.float32),
-            valid=valid,
-            filled=valid & (measured == 0),
-            count=n,
-            scatter=scatter.astype(np.float32),
+            dem=Dem(out["dem"], transform, self.crs, float("nan")),
+            sigma=out["sigma"],
+            valid=out["valid"],
+            filled=out["filled"],
+            count=out["count"],
+            scatter=out["scatter"],
         )
-        return MosaicProducts(
-            dem=tile, ortho=Dem(ortho.astype(np.float32), transform, self.crs, float("nan"))
-        )
+        return MosaicProducts(dem=tile, ortho=Dem(out["ortho"], transform, self.crs, float("nan")))
 
     def to_dem(self) -> DemTile:
         """The fused DEM (heights, sigma, validity) over every chunk held."""
         return self.to_products().dem
 
-    def write(self, folder: str | Path, prefix: str = "mosaic") -> dict[str, Path]:
-        """Write the mosaic as GeoTIFFs in ``folder``.
+    def write(self, folder: str | Path, names: dict[str, str] | None = None) -> dict[str, Path]:
+        """Write the mosaic as tiled GeoTIFFs in ``folder``, one chunk at a time.
+
+        Parameters
+        ----------
+        folder : str or Path
+            Output folder; created if needed.
+        names : dict of str to str, optional
+            File names of the products (keys as returned); by default ``dem.tif``,
+            ``dem_sigma.tif``, ``dem_valid.tif`` and ``ortho.tif``.
 
         Returns
         -------
         dict of str to Path
-            ``dem`` (heights, float32), ``sigma`` (float32), ``valid`` (uint8: 0 empty,
-            1 measured, 2 filled only) and ``ortho`` (float32).
+            ``dem`` (heights, float32, NaN nodata), ``sigma`` (float32), ``valid`` (uint8:
+            0 empty, 1 measured, 2 filled only) and ``ortho`` (float32).
         """
-        products = self.to_products()
         folder = Path(folder)
         if folder.exists() and not folder.is_dir():
             raise InputError(f"{folder}: exists and is not a folder")
-        tile = products.dem
-        return {
-            "dem": write_dem(folder / f"{prefix}_dem.tif", tile.dem),
-            "sigma": write_dem(folder / f"{prefix}_sigma.tif", tile.sigma_dem()),
-            "valid": write_dem(folder / f"{prefix}_valid.tif", tile.valid_dem()),
-            "ortho": write_dem(folder / f"{prefix}_ortho.tif", products.ortho),
-        }
+        files = {
+            "dem": "dem.tif",
+            "sigma": "dem_sigma.tif",
+            "valid": "dem_valid.tif",
+            "ortho": "ortho.tif",
+        } | (names or {})
+        kx0, ky1, rows, cols, transform = self._grid()
+        folder.mkdir(parents=True, exist_ok=True)
+        c = self.chunk_cells
+        paths = {key: folder / files[key] for key in ("dem", "sigma", "valid", "ortho")}
+        with ExitStack() as stack:
+            out = {}
+            for key, path in paths.items():
+                dtype, nodata = ("uint8", 0) if key == "valid" else ("float32", float("nan"))
+                out[key] = stack.enter_context(
+                    rasterio.open(
+                        path,
+                        "w",
+                        driver="GTiff",
+                        height=rows,
+                        width=cols,
+                        count=1,
+                        dtype=dtype,
+                        crs=self.crs,
+                        transform=transform,
+                        nodata=nodata,
+                        compress="deflate",
+                        tiled=True,
+                        blockxsize=min(256, c) // 16 * 16,
+                        blockysize=min(256, c) // 16 * 16,
+                    )
+                )
+            for dem, fused in self.chunks():
+                r0, c0 = self._offset(dem, kx0, ky1)
+                window = Window(c0, r0, c, c)
+                valid = np.where(fused["valid"], np.where(fused["filled"], 2, 1), 0)
+                out["dem"].write(fused["dem"], 1, window=window)
+                out["sigma"].write(fused["sigma"], 1, window=window)
+                out["valid"].write(valid.astype(np.uint8), 1, window=window)
+                out["ortho"].write(fused["ortho"], 1, window=window)
+        return paths

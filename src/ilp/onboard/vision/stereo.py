@@ -483,12 +483,22 @@ def compute_disparity(
     d = d16.astype(np.float32) * np.float32(1.0 / 16.0) + np.float32(a + num)
     d[~good] = np.nan
     out[:, a:] = d
-    # Both pixels of a match must come from inside their frames.
-    out[~rect.left_valid] = np.nan
+    # Both pixels of a match must come from inside their frames, and so must the whole
+    # search segment: where part of it falls outside frame 2 the true match may lie there,
+    # and the matcher then finds a false one inside (the gross errors along the edge of the
+    # overlap). Masks are shrunk by half the matching window for the same reason.
+    half = max(int(config.block_size if config else StereoConfig().block_size) // 2, 1)
+    kernel = np.ones((2 * half + 1, 2 * half + 1), np.uint8)
+    left_ok = cv2.erode(rect.left_valid.astype(np.uint8), kernel).astype(bool)
+    right_ok = cv2.erode(rect.right_valid.astype(np.uint8), kernel).astype(bool)
+    out[~left_ok] = np.nan
     ys, xs = np.nonzero(np.isfinite(out))
-    x2 = np.rint(xs - out[ys, xs]).astype(np.int64)
-    ok = (x2 >= 0) & (x2 < cols)
-    ok[ok] = rect.right_valid[ys[ok], x2[ok]]
+    ok = np.ones(xs.size, bool)
+    for shift in (out[ys, xs], rect.min_disparity, rect.min_disparity + num - 1):
+        x2 = np.rint(xs - shift).astype(np.int64)
+        inside = (x2 >= 0) & (x2 < cols)
+        ok &= inside
+        ok[inside] &= right_ok[ys[inside], x2[inside]]
     out[ys[~ok], xs[~ok]] = np.nan
     return out
 
