@@ -102,3 +102,14 @@ def test_footprint_completeness_of_a_half_covered_square() -> None:
     assert anyvalid == pytest.approx(0.55, abs=0.02)
     outside = square + 5000.0
     assert footprint_completeness(outside, valid, transform) == (0.0, 0.0)
+
+
+def test_coregistration_takes_out_a_large_vertical_offset() -> None:
+    truth, _ = _surface()
+    rng = np.random.default_rng(5)
+    x = rng.uniform(1000.0, 3000.0, 20_000)
+    y = rng.uniform(1000.0, 3000.0, 20_000)
+    h = truth.sample(x - 30.0, y + 12.0) + 450.0 + rng.normal(0.0, 2.0, x.size)
+    err = coregister(x, y, h, truth)
+    assert err.shift_m == pytest.approx((-30.0, 12.0, 450.0), abs=0.5)
+    assert err.rmse_coregistered_m == pytest.approx(2.0, rel=0.05)

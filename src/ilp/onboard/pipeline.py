@@ -135,7 +135,13 @@ class Pipeline:
         self.dem = (
             None
             if config.dem_cell_m is None
-            else DemBuilder(camera, config.dem_cell_m, config.map_crs, config.map_spill_dir)
+            else DemBuilder(
+                camera,
+                config.dem_cell_m,
+                config.map_crs,
+                config.map_spill_dir,
+                rng=np.random.default_rng([config.seed, 1]),
+            )
         )
 
     def step(self, frame: Frame) -> FrameResult:
@@ -157,7 +163,13 @@ class Pipeline:
             nav = self.navigator.step(frame)
             timings["navigation_s"] = time.perf_counter() - t0
         if self.dem is not None and nav is not None:
-            pair = self.dem.step(frame, nav.pose, restart=nav.method == "predicted")
+            pair = self.dem.step(
+                frame,
+                nav.pose,
+                restart=nav.method == "predicted",
+                matches=nav.matches,
+                matches_from=nav.reference_index,
+            )
             if pair is not None:
                 timings |= pair.timings_s
         if frame.altimeter_range_m is not None:

@@ -124,8 +124,9 @@ def coregister(
         ok = np.isfinite(res)
         if ok.sum() < 10:
             break
-        mad = float(np.median(np.abs(res[ok] - np.median(res[ok])))) * 1.4826
-        fit = ok & (np.abs(res) <= _FIT_CLIP * max(mad, 1e-6))
+        med = float(np.median(res[ok]))
+        mad = float(np.median(np.abs(res[ok] - med))) * 1.4826
+        fit = ok & (np.abs(res - med) <= _FIT_CLIP * max(mad, 1e-6))
         gx = truth.sample(xs[fit], ys[fit], "gx")
         gy = truth.sample(xs[fit], ys[fit], "gy")
         jac = np.column_stack([gx, gy, np.ones(gx.size), fx[fit] - xm, fy[fit] - ym])

@@ -199,6 +199,7 @@ DEM_PAIR_COLUMNS = [
     "frame",
     "points",
     "matched_fraction",
+    "geometry",
     "cells",
     "rmse_m",
     "bias_m",
@@ -219,6 +220,7 @@ def _pair_row(result: FrameResult, rows: list[dict[str, Any]], world: World) -> 
         "frame": pair.index,
         "points": pair.points,
         "matched_fraction": pair.matched_fraction,
+        "geometry": pair.geometry,
         "skipped": pair.reason,
     }
     if pair.tile is None:

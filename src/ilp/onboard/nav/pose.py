@@ -37,10 +37,12 @@ __all__ = [
     "FLAG_BEHIND_CAMERA",
     "FLAG_LOW_PARALLAX",
     "FLAG_NOT_FINITE",
+    "MetricRelative",
     "Pose",
     "RelativeResult",
     "ResectionResult",
     "Triangulation",
+    "metric_relative_pose",
     "relative_orientation",
     "resect",
     "scale_from_altimeter",
@@ -1266,3 +1268,58 @@ def triangulate(
     f_i[~(np.all(np.isfinite(x_w), axis=1) & np.isfinite(err[idx]))] |= FLAG_NOT_FINITE
     flags[idx] |= f_i
     return Triangulation(pts, err, par, flags)
+
+
+class MetricRelative(NamedTuple):
+    """Outcome of :func:`metric_relative_pose`.
+
+    ``pose_2_in_1`` is camera 2's pose in camera 1's frame with the metric baseline (``None``
+    when it could not be found; ``reason`` says why); ``relative`` the relative orientation
+    it came from; ``baseline_m`` the scale the altimeter gave.
+    """
+
+    pose_2_in_1: Pose | None
+    relative: RelativeResult
+    baseline_m: float
+    reason: str
+
+
+def metric_relative_pose(
+    uv1: ArrayLike,
+    uv2: ArrayLike,
+    camera: CameraModel,
+    range1_m: float,
+    rng: np.random.Generator | None = None,
+) -> MetricRelative:
+    """Camera 2 relative to camera 1 from image matches, scaled by camera 1's altimeter.
+
+    The relative orientation of the matches (:func:`relative_orientation`) fixes the rotation
+    and the baseline direction; its inliers are triangulated at unit baseline and the range
+    camera 1's altimeter measured along the optical axis sets the metric baseline
+    (:func:`scale_from_altimeter`).
+
+    Parameters
+    ----------
+    uv1, uv2 : array_like of shape (N, 2)
+        Matched pixels in image 1 and image 2.
+    camera : CameraModel
+        The camera of both images.
+    range1_m : float
+        Camera 1's altimeter range, metres.
+    rng : numpy.random.Generator, optional
+        Stream for the RANSAC stage.
+    """
+    p1 = _array("uv1", uv1, (None, 2))
+    p2 = _array("uv2", uv2, (None, 2))
+    rel = relative_orientation(p1, p2, camera, rng=rng)
+    if not rel.ok:
+        return MetricRelative(None, rel, math.nan, rel.reason)
+    inl = np.asarray(rel.inliers, dtype=bool)
+    tri = triangulate(
+        Pose(np.eye(3), np.zeros(3)), rel.pose2_in_cam1(1.0), p1[inl], p2[inl], camera
+    )
+    good = (tri.flags & (FLAG_BEHIND_CAMERA | FLAG_NOT_FINITE)) == 0
+    scale = scale_from_altimeter(tri.points_world[good], p1[inl][good], range1_m, camera=camera)
+    if not (math.isfinite(scale) and scale > 0):
+        return MetricRelative(None, rel, math.nan, "no altimeter scale from the matches")
+    return MetricRelative(rel.pose2_in_cam1(float(scale)), rel, float(scale), "")

@@ -64,6 +64,10 @@ class NavStep:
     points_3d: int
     rms_px: float
     covariance: NDArray[np.float64] | None = field(default=None)
+    #: Frame the pose was tracked from, and the tracked pixels in it and in this frame
+    #: (for the DEM's pair geometry); ``None`` when the frame was not tracked to one.
+    reference_index: int | None = None
+    matches: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
 
 class RelativeNavigator:
@@ -165,6 +169,8 @@ class RelativeNavigator:
             len(self._points),
             nav.rms_px,
             nav.covariance,
+            ts.reference_index,
+            (uv_ref, uv_cur),
         )
 
     def _predicted_pose(self, frame: Frame) -> Pose | None:
