@@ -61,7 +61,8 @@ class StereoConfig:
     Parameters
     ----------
     block_size : int
-        SGBM matching window, odd, pixels.
+        SGBM matching window, odd, pixels. 7 rather than 5: on the default flight's pairs
+        (true poses) it matches 1–4 % more of the overlap and cuts the blunders.
     p1_factor, p2_factor : float
         Smoothness penalties ``P1 = p1_factor · block_size²`` and ``P2 = p2_factor ·
         block_size²`` (OpenCV's recommended 8 and 32 for one channel).
@@ -69,7 +70,9 @@ class StereoConfig:
         Percent by which the best cost must beat the second best.
     speckle_window_px : int
         Largest connected region of consistent disparity that is removed as a speckle, pixels;
-        0 disables the filter.
+        0 disables the filter. Mismatches on steep crater walls come as coherent patches of a
+        few hundred pixels: 400 removes them (pair RMSE 19.2 → 4.0 m on the worst pair of the
+        default flight, true poses) for a 0.5 % loss of matches.
     speckle_range_px : int
         Largest disparity step inside one connected region, pixels.
     disp12_max_diff_px : int
@@ -91,11 +94,11 @@ class StereoConfig:
         Pairs with a smaller B/H are refused (the heights would be meaningless).
     """
 
-    block_size: int = 5
+    block_size: int = 7
     p1_factor: float = 8.0
     p2_factor: float = 32.0
     uniqueness_ratio: int = 10
-    speckle_window_px: int = 100
+    speckle_window_px: int = 400
     speckle_range_px: int = 2
     disp12_max_diff_px: int = 1
     pre_filter_cap: int = 31
