@@ -160,19 +160,20 @@ def tile_error(
     valid: NDArray[np.bool_],
     terrain: Terrain,
     shift_guess_xy: tuple[float, float] = (0.0, 0.0),
-    margin_m: float = 300.0,
+    margin_frac: float = 0.1,
 ) -> TileError | None:
     """Absolute and co-registered error of one DEM tile (``None`` with no valid cell).
 
     ``shift_guess_xy`` is where the truth is expected relative to the tile (true minus
-    estimated camera position of the pair's reference frame).
+    estimated camera position of the pair's reference frame); the truth is taken over the
+    tile grown by that shift and ``margin_frac`` of its size (room for the fitted shift).
     """
     x, y, h = _valid_cells(dem, valid)
     if h.size == 0:
         return None
     x0, y0, x1, y1 = dem.bounds
     sx, sy = shift_guess_xy
-    pad = margin_m + math.hypot(sx, sy)
+    pad = margin_frac * max(x1 - x0, y1 - y0) + math.hypot(sx, sy)
     level = truth_level(terrain, dem.transform.a)
     window = terrain.window(x0 - pad, y0 - pad, x1 + pad, y1 + pad, level)
     return coregister(x, y, h, TruthSurface(window.heights), shift_guess_xy)
@@ -203,8 +204,7 @@ def mosaic_error(
     """
     sq = sq_meas = total = 0.0
     n = n_meas = 0
-    abs_hist = np.zeros(4097)
-    edges = np.linspace(0.0, 2048.0, 4097)
+    abs_err: list[NDArray[np.float32]] = []
     scatter: list[NDArray[np.float64]] = []
     for dem, fused in chunks:
         valid = fused["valid"]
@@ -230,14 +230,12 @@ def mosaic_error(
         em = err[meas].astype(np.float64)
         sq_meas += float(np.sum(em * em))
         n_meas += int(em.size)
-        abs_hist[: len(edges) - 1] += np.histogram(np.abs(e), edges)[0]
-        abs_hist[-1] += int(np.count_nonzero(np.abs(e) >= edges[-1]))
+        abs_err.append(np.abs(err[ok]))
         s = fused["scatter"]
         scatter.append(s[np.isfinite(s)].astype(np.float64))
     if n == 0:
         return {"cells": 0}
-    cum = np.cumsum(abs_hist)
-    p95 = float(edges[min(int(np.searchsorted(cum, 0.95 * n)), len(edges) - 1)])
+    p95 = float(np.percentile(np.concatenate(abs_err), 95.0))
     all_scatter = np.concatenate(scatter) if scatter else np.zeros(0)
     return {
         "cells": n,

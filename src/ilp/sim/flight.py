@@ -611,7 +611,8 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     if not located:
         out["reason"] = "no frame could be localised"
         return out
-    travelled = 0.0
+    travelled = travelled_at_last = 0.0
+    horizontal_m: list[float] = []
     drift_pct: list[float] = []
     alt_pct: list[float] = []
     heading_err: list[float] = []
@@ -621,14 +622,24 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         if prev is not None:
             travelled += float(np.hypot(*(xy - prev)))
         prev = xy
-        if r.get("est_x_m") is None or r["frame"] < 10 or travelled <= 0:
+        if r.get("est_x_m") is None:
             continue
         err = math.hypot(r["est_x_m"] - r["true_x_m"], r["est_y_m"] - r["true_y_m"])
+        horizontal_m.append(err)
+        travelled_at_last = travelled
+        if r["frame"] < 10 or travelled <= 0:
+            continue
         drift_pct.append(100.0 * err / travelled)
         alt_pct.append(100.0 * abs(r["est_alt_m"] - r["true_alt_m"]) / r["true_height_agl_m"])
         d = (r["est_heading_deg"] - r["true_heading_deg"] + 180.0) % 360.0 - 180.0
         heading_err.append(abs(d))
+    last = located[-1]
     out |= {
+        "horizontal_error_m": {"max": max(horizontal_m), "final": horizontal_m[-1]},
+        "drift_pct_of_distance_final": (
+            100.0 * horizontal_m[-1] / travelled_at_last if travelled_at_last > 0 else None
+        ),
+        "final_frame": last["frame"],
         "drift_pct_of_distance_after_frame_10": {
             "max": max(drift_pct) if drift_pct else None,
             "final": drift_pct[-1] if drift_pct else None,

@@ -15,7 +15,8 @@ per-cell sigma and validity on the mosaic's lattice (:func:`ilp.onboard.mapping.
 grid_points`), and tile and ortho tile are fused into the growing :class:`DemMosaic`.
 
 The disparity search is bounded by the ground under frame 1's altimeter reading ± the relief
-margin; when that reading dropped out, by the last ground height an altimeter gave. A pair the
+margin (a fraction of the range); when that reading dropped out, by the last ground height an
+altimeter gave. A pair the
 geometry refuses (a baseline too short for the height when the balloon stalls, no ground height
 known yet, ground not below both cameras) is skipped and the reason recorded; the mosaic
 already built is never touched by a refused pair.
@@ -43,6 +44,8 @@ __all__ = ["DemBuilder", "PairDem"]
 
 #: Fewest stereo points for a pair to be gridded (a handful of cells is no DEM).
 _MIN_POINTS = 1000
+#: Fewest triangulated interest points to bound the disparity search with.
+_MIN_SPARSE = 50
 
 
 @dataclass(frozen=True)
@@ -157,6 +160,7 @@ class DemBuilder:
         """
         t0 = time.perf_counter()
         geometry = "navigation"
+        sparse = np.zeros((0, 3))
         if matches is not None:
             uv1, uv2 = matches
             if frame1.altimeter_range_m is not None:
@@ -165,6 +169,7 @@ class DemBuilder:
                 )
                 if rel.pose_2_in_1 is not None:
                     pose2 = pose1.compose(rel.pose_2_in_1)
+                    sparse = pose1.to_world(rel.points_cam1)
                     geometry = "tracks"
             elif frame2.altimeter_range_m is not None:
                 # Frame 1's altimeter dropped out: scale by frame 2's instead.
@@ -173,11 +178,9 @@ class DemBuilder:
                 )
                 if rel.pose_2_in_1 is not None:
                     pose2 = pose1.compose(rel.pose_2_in_1.inverse())
+                    sparse = pose2.to_world(rel.points_cam1)
                     geometry = "tracks"
-        heights = None
-        if frame1.altimeter_range_m is None and self._ground_m is not None:
-            margin = self.stereo.relief_margin_m
-            heights = (self._ground_m - margin, self._ground_m + margin)
+        heights = self._height_range(pose1, frame1, sparse)
         try:
             pts = dense_points(
                 frame1,
@@ -195,13 +198,20 @@ class DemBuilder:
         if len(pts) < _MIN_POINTS:
             reason = f"{len(pts)} stereo points (fewer than {_MIN_POINTS})"
             return self._skip(frame1, frame2, reason, timings, geometry)
-        xy = pts.points[:, :2]
+        # The tile spans the ground frame 1 sees: a stray point (a grazing ray, a blunder
+        # far off) must not stretch it to kilometres of empty cells.
+        cam = self.camera
+        corners = np.array([[0.0, 0.0], [cam.width - 1.0, cam.height - 1.0]])
+        span = np.ptp(cam.rays(corners)[:, :2] / cam.rays(corners)[:, 2:], axis=0)
+        reach = 0.75 * float(np.max(span)) * pts.height_m
+        centre = np.median(pts.points[:, :2], axis=0)
+        keep = np.all(np.abs(pts.points[:, :2] - centre) <= reach, axis=1)
+        points, sigma = pts.points[keep], pts.sigma_z[keep]
+        xy = points[:, :2]
         bounds = snap_bounds((*xy.min(axis=0), *xy.max(axis=0)), self.cell_m)
         crs = self.mosaic.crs
-        tile = grid_points(
-            pts.points, pts.sigma_z, bounds, self.cell_m, crs, correlation_m=pts.correlation_m
-        )
-        ortho = grid_ortho(pts.points, pts.intensity, bounds, self.cell_m, crs)
+        tile = grid_points(points, sigma, bounds, self.cell_m, crs, correlation_m=pts.correlation_m)
+        ortho = grid_ortho(points, pts.intensity[keep], bounds, self.cell_m, crs)
         t2 = time.perf_counter()
         self.mosaic.add(tile, ortho)
         self.pairs += 1
@@ -216,6 +226,29 @@ class DemBuilder:
             timings_s=timings,
             geometry=geometry,
         )
+
+    def _height_range(
+        self, pose1: Pose, frame1: Frame, sparse: NDArray[np.float64]
+    ) -> tuple[float, float] | None:
+        """Ground heights the disparity search spans (``None``: the altimeter's default).
+
+        From the pair's own triangulated interest points when there are enough (they sample
+        the whole overlap on the tracker's grid): their 1–99 % heights widened by a quarter of
+        that spread and 2 % of the height, far tighter than a fixed relief margin, so fewer
+        false matches and a narrower band at the overlap's edge where the search segment
+        leaves frame 2. Else the ground under the last altimeter reading ± the relief margin.
+        """
+        z_cam = float(pose1.p_cam_in_world[2])
+        if len(sparse) >= _MIN_SPARSE:
+            lo, hi = (float(v) for v in np.percentile(sparse[:, 2], [1.0, 99.0]))
+            if hi < z_cam:
+                margin = 0.25 * (hi - lo) + 0.02 * (z_cam - lo)
+                return lo - margin, min(hi + margin, 0.5 * (hi + z_cam))
+        if frame1.altimeter_range_m is None and self._ground_m is not None:
+            height = z_cam - self._ground_m
+            margin = self.stereo.relief_margin_frac * max(height, 0.0)
+            return self._ground_m - margin, self._ground_m + margin
+        return None
 
     def _skip(
         self,

@@ -1275,13 +1275,15 @@ class MetricRelative(NamedTuple):
 
     ``pose_2_in_1`` is camera 2's pose in camera 1's frame with the metric baseline (``None``
     when it could not be found; ``reason`` says why); ``relative`` the relative orientation
-    it came from; ``baseline_m`` the scale the altimeter gave.
+    it came from; ``baseline_m`` the scale the altimeter gave; ``points_cam1`` the inliers
+    triangulated at that scale, in camera 1's frame (metres; empty without a pose).
     """
 
     pose_2_in_1: Pose | None
     relative: RelativeResult
     baseline_m: float
     reason: str
+    points_cam1: _Float = np.zeros((0, 3))
 
 
 def metric_relative_pose(
@@ -1322,4 +1324,5 @@ def metric_relative_pose(
     scale = scale_from_altimeter(tri.points_world[good], p1[inl][good], range1_m, camera=camera)
     if not (math.isfinite(scale) and scale > 0):
         return MetricRelative(None, rel, math.nan, "no altimeter scale from the matches")
-    return MetricRelative(rel.pose2_in_cam1(float(scale)), rel, float(scale), "")
+    points = tri.points_world[good] * float(scale)
+    return MetricRelative(rel.pose2_in_cam1(float(scale)), rel, float(scale), "", points)

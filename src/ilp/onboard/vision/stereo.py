@@ -85,9 +85,10 @@ class StereoConfig:
         Low and high percentiles of each frame mapped to 0 and 255 for the matcher.
     sigma_disparity_px : float
         Disparity uncertainty σd given to every match, pixels.
-    relief_margin_m : float
-        Half width of the expected ground height range around the altimeter's ground, metres,
-        when :func:`rectify_pair` is not given a height range.
+    relief_margin_frac : float
+        Half width of the expected ground height range around the altimeter's ground, as a
+        fraction of the altimeter range, when :func:`rectify_pair` is not given a height range
+        (0.15: ±336 m at the default 2.24 km, ±0.38 m on the 2.5 m lab rig).
     disparity_margin_px : float
         Extra disparity searched beyond the range the heights give, pixels, on each side.
     min_base_to_height : float
@@ -105,7 +106,7 @@ class StereoConfig:
     mode: Literal["sgbm", "3way", "hh", "hh4"] = "sgbm"
     stretch_percentiles: tuple[float, float] = (0.5, 99.5)
     sigma_disparity_px: float = 0.3
-    relief_margin_m: float = 300.0
+    relief_margin_frac: float = 0.15
     disparity_margin_px: float = 4.0
     min_base_to_height: float = 0.05
 
@@ -123,8 +124,8 @@ class StereoConfig:
             raise InputError(f"stretch_percentiles must satisfy 0 <= lo < hi <= 100, got {lo, hi}")
         if not (math.isfinite(self.sigma_disparity_px) and self.sigma_disparity_px > 0.0):
             raise InputError(f"sigma_disparity_px must be > 0, got {self.sigma_disparity_px}")
-        if not (math.isfinite(self.relief_margin_m) and self.relief_margin_m > 0.0):
-            raise InputError(f"relief_margin_m must be > 0, got {self.relief_margin_m}")
+        if not (math.isfinite(self.relief_margin_frac) and 0.0 < self.relief_margin_frac < 1.0):
+            raise InputError(f"relief_margin_frac must be in (0, 1), got {self.relief_margin_frac}")
         if not 1 <= self.pre_filter_cap <= 63:
             raise InputError(f"pre_filter_cap must be in 1..63, got {self.pre_filter_cap}")
         if self.disparity_margin_px < 0.0:
@@ -307,7 +308,8 @@ def rectify_pair(
         ``(R_world_from_cam, p_cam_in_world)`` of each frame.
     height_range_m : tuple of float, optional
         Lowest and highest ground height (world z, metres) expected in the overlap; by default
-        the ground under frame 1's altimeter reading ± ``config.relief_margin_m``.
+        the ground under frame 1's altimeter reading ± ``config.relief_margin_frac`` of the
+        range.
     config : StereoConfig, optional
         Matcher parameters.
 
@@ -332,7 +334,8 @@ def rectify_pair(
         if r is None or not (math.isfinite(r) and r > 0.0):
             raise InputError("no height_range_m given and frame1 has no altimeter range")
         ground = float(p1[2]) - float(r)
-        height_range_m = (ground - cfg.relief_margin_m, ground + cfg.relief_margin_m)
+        margin = cfg.relief_margin_frac * float(r)
+        height_range_m = (ground - margin, ground + margin)
     z_lo, z_hi = (float(v) for v in height_range_m)
     if not (math.isfinite(z_lo) and math.isfinite(z_hi) and z_lo <= z_hi):
         raise InputError(f"height_range_m must be finite (low, high), got {height_range_m}")
