@@ -9,6 +9,9 @@ without COLMAP installed.
 - :func:`umeyama` is the least-squares similarity between two point sets (Umeyama 1991), and
   :func:`similarity_from_start` the similarity that puts one camera on its known pose and fixes
   the scale from the first baseline, as ILP's navigator starts.
+- :func:`number_images_by_name` renumbers the images of a COLMAP database in name order:
+  COLMAP's parallel feature extractor numbers them in the order its threads finish, and the
+  mapper's result depends on that numbering (so a rerun would give another reconstruction).
 - :func:`quaternion_to_matrix`, :func:`horizontal_travelled` and :func:`summarise` are small
   numeric pieces of the error figures.
 """
@@ -16,6 +19,7 @@ without COLMAP installed.
 from __future__ import annotations
 
 import math
+import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +36,7 @@ __all__ = [
     "SparseModel",
     "colmap_camera",
     "horizontal_travelled",
+    "number_images_by_name",
     "quaternion_to_matrix",
     "read_cameras_txt",
     "read_images_txt",
@@ -307,6 +312,61 @@ def read_text_model(folder: str | Path) -> SparseModel:
     return SparseModel(cameras, images)
 
 
+# ---------------------------------------------------------------------- database
+
+
+#: Tables of a COLMAP database keyed by image id (the pair tables are keyed by a pair id).
+_IMAGE_TABLES = ("images", "keypoints", "descriptors")
+
+
+def number_images_by_name(database: str | Path) -> bool:
+    """Give the images of a COLMAP database the ids 1..n in the order of their names.
+
+    Meant for the database right after feature extraction (before matching: the pair tables
+    must be empty, as their keys encode image ids). Keypoints and descriptors follow their
+    image.
+
+    Parameters
+    ----------
+    database : str or Path
+        The SQLite file ``colmap feature_extractor`` wrote.
+
+    Returns
+    -------
+    bool
+        Whether anything had to change.
+
+    Raises
+    ------
+    ModelError
+        When the file is missing, or matches are already in it.
+    """
+    path = Path(database)
+    if not path.is_file():
+        raise ModelError(f"{path}: no such file")
+    con = sqlite3.connect(path)
+    try:
+        for table in ("matches", "two_view_geometries"):
+            if con.execute(f"SELECT COUNT(*) FROM {table}").fetchone()[0]:
+                raise ModelError(f"{path}: {table} is not empty; renumber before matching")
+        rows = con.execute("SELECT image_id, name FROM images").fetchall()
+        wanted = {old: new for new, (old, _) in enumerate(sorted(rows, key=lambda r: r[1]), 1)}
+        if all(old == new for old, new in wanted.items()):
+            return False
+        # Two steps through ids no image has (above every old and new one), so no key collides.
+        shift = max([*wanted, len(wanted)]) + 1
+        with con:
+            for table in _IMAGE_TABLES:
+                con.execute(f"UPDATE {table} SET image_id = image_id + ?", (shift,))
+                con.executemany(
+                    f"UPDATE {table} SET image_id = ? WHERE image_id = ?",
+                    [(new, old + shift) for old, new in wanted.items()],
+                )
+        return True
+    finally:
+        con.close()
+
+
 # ---------------------------------------------------------------------- similarity
 
 
@@ -365,7 +425,7 @@ def umeyama(src: ArrayLike, dst: ArrayLike, with_scale: bool = True) -> Similari
     cov = db.T @ da / a.shape[0]
     u, d, vt = np.linalg.svd(cov)
     if var_a == 0.0 or d[1] <= 1e-12 * d[0]:
-        raise ValueError("the source points are coincident or collinear: no unique rotation")
+        raise ValueError("coincident or collinear points: no unique rotation")
     sign = np.ones(3)
     if np.linalg.det(u) * np.linalg.det(vt) < 0:
         sign[2] = -1.0

@@ -11,7 +11,9 @@ existing run folder with ``--run``) and then:
    calibration from ``frames/camera.yaml`` as ``PINHOLE``/``OPENCV``), ``sequential_matcher``
    (the frames are a sequence: COLMAP 3.8 matches each frame with the next ``--overlap`` − 1,
    no quadratic overlap, no loop detection) and ``mapper`` (one model; focal length, principal
-   point and distortion held fixed, as ILP uses the calibration too), each timed;
+   point and distortion held fixed, as ILP uses the calibration too), each timed. Between the
+   first two, the database's images are renumbered in frame order: the extractor's threads
+   number them in the order they finish, and the mapper's model depends on that numbering;
 3. exports the model as text (``model_converter``) and parses ``cameras.txt``/``images.txt``;
 4. aligns COLMAP's reconstruction (arbitrary position, orientation and scale) to the truth in
    two ways:
@@ -72,6 +74,7 @@ from _colmap_io import (
     SparseModel,
     colmap_camera,
     horizontal_travelled,
+    number_images_by_name,
     quaternion_to_matrix,
     read_text_model,
     similarity_from_start,
@@ -356,6 +359,10 @@ def run_colmap(
         with err.status(f"COLMAP {command} ({n} frames, {threads} threads)"):
             opts = {"random_seed": seed, **options}
             stage_s[command] = _stage(exe, command, opts, workspace / f"{command}.log")
+        if command == "feature_extractor":
+            # Its threads number the images in the order they finish; the mapper's result
+            # depends on the numbering. Frame order makes a rerun give the same model.
+            number_images_by_name(db)
         err.print(f"  colmap {command}: {stage_s[command]:.1f} s")
     models = sorted(p for p in sparse.iterdir() if (p / "images.bin").is_file())
     if not models:
