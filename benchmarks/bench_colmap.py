@@ -51,6 +51,7 @@ import math
 import os
 import platform
 import re
+import resource
 import shutil
 import subprocess
 import sys
@@ -129,6 +130,7 @@ class Trajectory:
     true_R: NDArray[np.float64]
     est_p: NDArray[np.float64]
     est_R: NDArray[np.float64]
+    height_agl: NDArray[np.float64]
     nav_method: list[str] = field(default_factory=list)
 
 
@@ -168,7 +170,9 @@ def read_trajectory(path: Path) -> Trajectory:
     frames = np.array([int(r["frame"]) for r in rows], dtype=np.int64)
     if not np.array_equal(frames, np.arange(n)):
         raise ColmapError(f"{path}: frames are not 0..{n - 1} in order")
-    return Trajectory(frames, true_p, true_R, est_p, est_R, [r.get("nav_method", "") for r in rows])
+    height = np.array([_cell(r, "true_height_agl_m") for r in rows])
+    methods = [r.get("nav_method", "") for r in rows]
+    return Trajectory(frames, true_p, true_R, est_p, est_R, height, methods)
 
 
 # ---------------------------------------------------------------------- COLMAP
@@ -180,6 +184,7 @@ class ColmapRun:
 
     version: str
     stage_s: dict[str, float]
+    stage_cpu_s: dict[str, float]
     convert_s: float
     export_s: float
     model: SparseModel
@@ -222,7 +227,7 @@ def write_8bit_frames(frames_dir: Path, images_dir: Path) -> list[Path]:
         if image is None or image.dtype != np.uint16 or image.ndim != 2:
             raise ColmapError(f"{raw}: not a 16-bit greyscale frame")
         target = images_dir / raw.name
-        if not cv2.imwrite(str(target), to_8bit(image, 16)):
+        if not cv2.imwrite(str(target), to_8bit(np.asarray(image, dtype=np.uint16), 16)):
             raise ColmapError(f"{target}: could not write it")
         written.append(target)
     return written
@@ -253,20 +258,23 @@ def _env() -> dict[str, str]:
     return os.environ | {"QT_QPA_PLATFORM": "offscreen"}
 
 
-def _stage(exe: str, command: str, options: dict[str, Any], log: Path) -> float:
-    """Run one COLMAP command with its output in ``log``; its wall time in seconds."""
+def _stage(exe: str, command: str, options: dict[str, Any], log: Path) -> tuple[float, float]:
+    """Run one COLMAP command with its output in ``log``; its wall and CPU time in seconds."""
     argv = [exe, command, "--log_to_stderr", "1"]
     for key, value in options.items():
         argv += [f"--{key}", str(value)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     with log.open("w", encoding="utf-8") as fh:
         fh.write(" ".join(argv) + "\n")
         fh.flush()
         proc = subprocess.run(argv, stdout=fh, stderr=subprocess.STDOUT, env=_env(), check=False)
     elapsed = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     if proc.returncode != 0:
         raise ColmapError(f"colmap {command} failed (exit {proc.returncode}). " + _tail(log))
-    return elapsed
+    return elapsed, cpu
 
 
 def _tail(log: Path) -> str:
@@ -355,15 +363,19 @@ def run_colmap(
         n = len(write_8bit_frames(frames_dir, images))
         convert_s = time.perf_counter() - t0
     stage_s: dict[str, float] = {}
+    stage_cpu_s: dict[str, float] = {}
     for command, options in stages.items():
         with err.status(f"COLMAP {command} ({n} frames, {threads} threads)"):
             opts = {"random_seed": seed, **options}
-            stage_s[command] = _stage(exe, command, opts, workspace / f"{command}.log")
+            log = workspace / f"{command}.log"
+            stage_s[command], stage_cpu_s[command] = _stage(exe, command, opts, log)
         if command == "feature_extractor":
             # Its threads number the images in the order they finish; the mapper's result
             # depends on the numbering. Frame order makes a rerun give the same model.
             number_images_by_name(db)
-        err.print(f"  colmap {command}: {stage_s[command]:.1f} s")
+        err.print(
+            f"  colmap {command}: {stage_s[command]:.1f} s (CPU {stage_cpu_s[command]:.1f} s)"
+        )
     models = sorted(p for p in sparse.iterdir() if (p / "images.bin").is_file())
     if not models:
         tail = _tail(workspace / "mapper.log")
@@ -396,7 +408,9 @@ def run_colmap(
         "seed": seed,
         "models": len(models),
     }
-    return ColmapRun(version, stage_s, convert_s, export_s, best, model_name, params, settings)
+    return ColmapRun(
+        version, stage_s, stage_cpu_s, convert_s, export_s, best, model_name, params, settings
+    )
 
 
 # ---------------------------------------------------------------------- errors
@@ -407,7 +421,7 @@ def _errors(traj: Trajectory, p: NDArray[np.float64], R: NDArray[np.float64]) ->
     ok = np.all(np.isfinite(p), axis=1)
     idx = np.flatnonzero(ok)
     travelled = horizontal_travelled(traj.true_p[:, :2])
-    pos, horiz_pct, heading, attitude = [], [], [], []
+    pos, horiz_pct, alt_pct, heading, attitude = [], [], [], [], []
     for i in idx:
         pos.append(float(np.linalg.norm(p[i] - traj.true_p[i])))
         true_pose, est_pose = Pose(traj.true_R[i], traj.true_p[i]), Pose(R[i], p[i])
@@ -417,11 +431,13 @@ def _errors(traj: Trajectory, p: NDArray[np.float64], R: NDArray[np.float64]) ->
         if i >= _DRIFT_FROM_FRAME and travelled[i] > 0:
             h = float(np.hypot(*(p[i, :2] - traj.true_p[i, :2])))
             horiz_pct.append(100.0 * h / travelled[i])
+            alt_pct.append(100.0 * abs(p[i, 2] - traj.true_p[i, 2]) / traj.height_agl[i])
     return {
         "localised": len(idx),
         "final_frame": int(idx[-1]) if len(idx) else None,
         "position_m": summarise(pos),
         "drift_pct_after_frame_10": summarise(horiz_pct),
+        "altitude_pct_of_height_after_frame_10": summarise(alt_pct),
         "heading_deg": summarise(heading),
         "attitude_deg": summarise(attitude),
         "per_frame_position_m": {int(i): e for i, e in zip(idx, pos, strict=True)},
@@ -494,44 +510,82 @@ def evaluate(traj: Trajectory, model: SparseModel) -> dict[str, Any]:
 # ---------------------------------------------------------------------- report
 
 
-def _f(value: float | None, fmt: str = ".2f") -> str:
-    return "–" if value is None else format(value, fmt)
-
-
 def _ratio(a: float | None, b: float | None) -> float | None:
     if a is None or b is None or b == 0:
         return None
     return a / b
 
 
-def _table(n: int, ilp: dict[str, Any], nav_s: float, cm: dict[str, Any], run: ColmapRun) -> Table:
-    cols = [("ILP (causal, on board)", ilp, nav_s)]
-    cols += [("COLMAP start-aligned", cm["start"], run.total_s)]
-    cols += [("COLMAP 7-DoF fit", cm["fit"], run.total_s)]
-    table = Table(title=f"Relative localisation on {n} frames", title_justify="left")
+def _cell_text(values: list[float | None], fmt: str) -> str:
+    """Median of the runs' values, with their range when they differ."""
+    if any(v is None for v in values):
+        return "–"
+    vals = [float(v) for v in values if v is not None]
+    med = float(np.median(vals))
+    lo, hi = min(vals), max(vals)
+    if len(vals) == 1 or format(lo, fmt) == format(hi, fmt):
+        return format(med, fmt)
+    return f"{med:{fmt}} ({lo:{fmt}}–{hi:{fmt}})"
+
+
+def _median(values: list[float | None]) -> float | None:
+    if not values or any(v is None for v in values):
+        return None
+    return float(np.median([float(v) for v in values if v is not None]))
+
+
+#: Rows of the table: key in the error figures, label, number format, statistics shown.
+_ROWS = [
+    ("position_m", "position error m", ".1f", ("max", "final", "rms")),
+    (
+        "drift_pct_after_frame_10",
+        "horiz. error % of distance, frames ≥ 10",
+        ".3f",
+        ("max", "final"),
+    ),
+    (
+        "altitude_pct_of_height_after_frame_10",
+        "altitude error % of height, frames ≥ 10",
+        ".2f",
+        ("max",),
+    ),
+    ("heading_deg", "heading error °", ".3f", ("max", "final")),
+    ("attitude_deg", "attitude error °", ".3f", ("max", "final")),
+]
+
+
+def _table(
+    n: int, columns: list[tuple[str, list[dict[str, Any]], list[float]]], repeats: int
+) -> Table:
+    title = f"Relative localisation on {n} frames"
+    if repeats > 1:
+        title += f" (COLMAP: median of {repeats} runs, range in brackets)"
+    table = Table(title=title, title_justify="left")
     table.add_column("figure")
-    for name, _, _ in cols:
+    for name, _, _ in columns:
         table.add_column(name, justify="right")
 
-    def row(label: str, get: Any) -> None:
-        table.add_row(label, *(get(e, t) if "reason" not in e else "n/a" for _, e, t in cols))
+    def row(label: str, get: Any, fmt: str) -> None:
+        cells = []
+        for _, evals, _ in columns:
+            if any("reason" in e for e in evals):
+                cells.append("n/a")
+            else:
+                cells.append(_cell_text([get(e) for e in evals], fmt))
+        table.add_row(label, *cells)
 
-    def final(e: dict[str, Any], key: str, fmt: str) -> str:
-        text = _f(e[key]["final"], fmt)
-        return text if e["final_frame"] == n - 1 else f"{text} (frame {e['final_frame']})"
-
-    row("frames localised", lambda e, t: f"{e['localised']}/{n}")
-    for key, label, fmt in [
-        ("position_m", "position error m", ".1f"),
-        ("drift_pct_after_frame_10", "horiz. error % of dist. (frame>=10)", ".3f"),
-        ("heading_deg", "heading error °", ".3f"),
-        ("attitude_deg", "attitude error °", ".3f"),
-    ]:
-        row(f"{label}: max", lambda e, t, k=key, f=fmt: _f(e[k]["max"], f))
-        row(f"{label}: final", lambda e, t, k=key, f=fmt: final(e, k, f))
-        if key == "position_m":
-            row(f"{label}: RMS", lambda e, t, k=key, f=fmt: _f(e[k]["rms"], f))
-    row("run time s", lambda e, t: f"{t:.2f}")
+    row("frames localised", lambda e: e["localised"], ".0f")
+    for key, label, fmt, stats in _ROWS:
+        for stat in stats:
+            row(f"{label}: {stat}", lambda e, k=key, st=stat: e[k][st], fmt)
+    not_last = sorted(
+        {e["final_frame"] for _, ev, _ in columns for e in ev if e.get("final_frame") != n - 1}
+        - {None}
+    )
+    if not_last:
+        table.caption = f"'final' is the last frame localised where it is not {n - 1}"
+    cells = [_cell_text([*times], ".2f") for _, _, times in columns]
+    table.add_row("run time s", *cells)
     return table
 
 
@@ -547,9 +601,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-features", type=int, default=8192)
     parser.add_argument("--seed", type=int, default=0, help="COLMAP's --random_seed")
     parser.add_argument("--json", type=Path, help="write every figure to this JSON file")
+    parser.add_argument(
+        "--repeat", type=int, default=1, help="COLMAP runs on the same frames (median, range)"
+    )
     args = parser.parse_args(argv)
     if args.frames < 3:
         parser.error("--frames must be at least 3")
+    if args.repeat < 1:
+        parser.error("--repeat must be at least 1")
     with tempfile.TemporaryDirectory(prefix="ilp-colmap-") as tmp:
         try:
             _colmap_exe()
@@ -582,36 +641,60 @@ def _bench(run_dir: Path, workspace: Path, args: argparse.Namespace) -> int:
     summary = json.loads(summary_path.read_text(encoding="utf-8"))
     traj = read_trajectory(run_dir / "trajectory.csv")
     n = len(traj.frame)
-    run = run_colmap(
-        run_dir / "frames", workspace, args.threads, args.overlap, args.max_features, args.seed
-    )
-    cam = next(iter(run.model.cameras.values()))
-    fixed = len(run.model.cameras) == 1 and np.allclose(cam.params, run.camera_params, rtol=1e-9)
-    cm = evaluate(traj, run.model)
+    runs: list[ColmapRun] = []
+    evals: list[dict[str, Any]] = []
+    fixed: list[bool] = []
+    for k in range(args.repeat):
+        if args.repeat > 1:
+            err.print(f"COLMAP run {k + 1}/{args.repeat}")
+        folder = workspace / f"run{k}" if args.repeat > 1 else workspace
+        run = run_colmap(
+            run_dir / "frames", folder, args.threads, args.overlap, args.max_features, args.seed
+        )
+        cams = list(run.model.cameras.values())
+        fixed.append(
+            len(cams) == 1 and np.allclose(cams[0].params, run.camera_params, rtol=1e-9, atol=0)
+        )
+        runs.append(run)
+        evals.append(evaluate(traj, run.model))
     ilp = _errors(traj, traj.est_p, traj.est_R)
     nav_s = float(summary["timings_s"]["navigation_s"])
-    out.print(_table(n, ilp, nav_s, cm, run))
-    stages = ", ".join(f"{k} {v:.1f} s" for k, v in run.stage_s.items())
-    out.print(f"{run.version}; {args.threads} threads; stages: {stages}")
+    totals = [r.total_s for r in runs]
+    columns = [
+        ("ILP (causal, on board)", [ilp], [nav_s]),
+        ("COLMAP start-aligned", [e["start"] for e in evals], totals),
+        ("COLMAP 7-DoF fit", [e["fit"] for e in evals], totals),
+    ]
+    out.print(_table(n, columns, args.repeat))
+    stage_s = {k: _median([r.stage_s[k] for r in runs]) for k in runs[0].stage_s}
+    stage_cpu_s = {k: _median([r.stage_cpu_s[k] for r in runs]) for k in runs[0].stage_cpu_s}
+    stages = ", ".join(f"{k} {v:.1f} s (CPU {stage_cpu_s[k]:.1f} s)" for k, v in stage_s.items())
+    out.print(f"{runs[0].version}; {args.threads} threads; stages: {stages}")
     out.print(
-        f"  not counted: 8-bit conversion {run.convert_s:.1f} s, text export {run.export_s:.1f} s;"
-        f" camera {run.camera_model}, intrinsics held fixed: {'yes' if fixed else 'NO'}"
+        f"  not counted: 8-bit conversion {runs[0].convert_s:.1f} s, text export"
+        f" {runs[0].export_s:.1f} s; camera {runs[0].camera_model}, intrinsics held fixed:"
+        f" {'yes' if all(fixed) else 'NO'}"
     )
-    ratios: dict[str, Any] = {"run_time_ilp_over_colmap": nav_s / run.total_s}
-    out.print(f"ratio ILP/COLMAP run time: {nav_s / run.total_s:.3g}")
+    time_ratio = nav_s / float(np.median(totals))
+    ratios: dict[str, Any] = {"run_time_ilp_over_colmap": time_ratio}
+    out.print(f"ratio ILP/COLMAP run time: {time_ratio:.3g}")
     for key, label in [("start", "start-aligned"), ("fit", "7-DoF fit")]:
-        e = cm[key]
-        if "reason" in e:
-            out.print(f"ratio ILP/COLMAP position error ({label}): n/a, {e['reason']}")
+        if any("reason" in e[key] for e in evals):
+            reasons = "; ".join(sorted({e[key].get("reason", "") for e in evals} - {""}))
+            out.print(f"ratio ILP/COLMAP position error ({label}): n/a, {reasons}")
             continue
-        rms = _ratio(ilp["position_m"]["rms"], e["position_m"]["rms"])
-        fin = _ratio(ilp["position_m"]["final"], e["position_m"]["final"])
+        for stat in ("rms", "final"):
+            per_run = [_ratio(ilp["position_m"][stat], e[key]["position_m"][stat]) for e in evals]
+            ratios[f"position_{stat}_ilp_over_colmap_{key}"] = {
+                "median": _median(per_run),
+                "per_run": per_run,
+            }
+        rms = ratios[f"position_rms_ilp_over_colmap_{key}"]["per_run"]
+        fin = ratios[f"position_final_ilp_over_colmap_{key}"]["per_run"]
         out.print(
             f"ratio ILP/COLMAP position error ({label}):"
-            f" RMS {_f(rms, '.3g')}, final {_f(fin, '.3g')}"
+            f" RMS {_cell_text(rms, '.3g')}, final {_cell_text(fin, '.3g')}"
         )
-        ratios[f"position_rms_ilp_over_colmap_{key}"] = rms
-        ratios[f"position_final_ilp_over_colmap_{key}"] = fin
     if args.json is not None:
         record = {
             "date_utc": datetime.now(UTC).isoformat(timespec="seconds"),
@@ -620,18 +703,22 @@ def _bench(run_dir: Path, workspace: Path, args: argparse.Namespace) -> int:
             "run": str(run_dir),
             "frames": n,
             "distance_m": summary["truth"]["distance_m"],
-            "colmap": {
-                "version": run.version,
-                "stage_s": run.stage_s,
-                "total_s": run.total_s,
-                "convert_s": run.convert_s,
-                "export_s": run.export_s,
-                "camera_model": run.camera_model,
-                "camera_params": run.camera_params,
-                "intrinsics_fixed": bool(fixed),
-                "settings": run.settings,
-                **cm,
-            },
+            "colmap_runs": [
+                {
+                    "version": r.version,
+                    "stage_s": r.stage_s,
+                    "stage_cpu_s": r.stage_cpu_s,
+                    "total_s": r.total_s,
+                    "convert_s": r.convert_s,
+                    "export_s": r.export_s,
+                    "camera_model": r.camera_model,
+                    "camera_params": r.camera_params,
+                    "intrinsics_fixed": f,
+                    "settings": r.settings,
+                    **e,
+                }
+                for r, e, f in zip(runs, evals, fixed, strict=True)
+            ],
             "ilp": ilp | {"navigation_s": nav_s, "methods": summary["estimate"].get("methods")},
             "ratios": ratios,
         }

@@ -1,5 +1,5 @@
 """The COLMAP benchmark's pure helpers: the similarity fits, the text model reader, the camera
-conversion (no COLMAP needed)."""
+conversion, the database renumbering and the scoring of a reconstruction (no COLMAP needed)."""
 
 from __future__ import annotations
 
@@ -9,9 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from _colmap_io import (
+    ColmapCamera,
+    ColmapImage,
     ModelError,
+    SparseModel,
     colmap_camera,
     horizontal_travelled,
     number_images_by_name,
@@ -23,7 +27,9 @@ from _colmap_io import (
     summarise,
     umeyama,
 )
+from bench_colmap import Trajectory, evaluate
 from ilp.camera import CameraModel
+from ilp.onboard.nav.pose import Pose
 
 
 def _rotation(axis: list[float], angle_deg: float) -> np.ndarray:
@@ -214,3 +220,39 @@ def test_number_images_by_name_leaves_an_ordered_database_alone(tmp_path: Path) 
     assert number_images_by_name(db) is False
     with pytest.raises(ModelError, match="no such file"):
         number_images_by_name(tmp_path / "none.db")
+
+
+def test_evaluate_scores_an_exact_reconstruction_in_another_gauge_as_error_free() -> None:
+
+    n = 14
+    t = np.arange(n, dtype=np.float64)
+    true_p = np.stack([850.0 * t, 120.0 * t + 30.0 * np.sin(t), 2000.0 + 15.0 * np.cos(t)], 1)
+    true_r = np.stack(
+        [Pose.nadir(p, heading_deg=10.0 + 2.0 * i).R_world_from_cam for i, p in enumerate(true_p)]
+    )
+    g_r, g_s, g_t = _rotation([0.2, -0.4, 1.0], 33.0), 0.01, np.array([4.0, 1.0, -2.0])
+    images = {}
+    for i in range(n):
+        if i == 7:
+            continue  # one frame COLMAP did not register
+        r_cw = (g_r @ true_r[i]).T  # camera from the model's world
+        c = g_s * g_r @ true_p[i] + g_t
+        q = Rotation.from_matrix(r_cw).as_quat(scalar_first=True)
+        name = f"frame_{i:05d}.png"
+        images[name] = ColmapImage(i + 1, tuple(q), tuple(-r_cw @ c), 1, name, 0, 0)
+    cams = {1: ColmapCamera(1, "PINHOLE", 1024, 1024, (700.0, 700.0, 512.0, 512.0))}
+    nan = np.full((n, 3), np.nan)
+    traj = Trajectory(
+        np.arange(n), true_p, true_r, nan, np.full((n, 3, 3), np.nan), np.full(n, 2000.0)
+    )
+    result = evaluate(traj, SparseModel(cams, images))
+    assert result["registered"] == n - 1
+    for key in ("start", "fit"):
+        e = result[key]
+        assert e["localised"] == n - 1 and e["final_frame"] == n - 1
+        assert e["scale"] == pytest.approx(1 / g_s)
+        assert e["position_m"]["max"] < 1e-6
+        assert e["heading_deg"]["max"] < 1e-6 and e["attitude_deg"]["max"] < 1e-6
+    # Without frame 1 the start alignment is not defined, and says so.
+    del images["frame_00001.png"]
+    assert "reason" in evaluate(traj, SparseModel(cams, images))["start"]
