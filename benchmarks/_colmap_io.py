@@ -11,7 +11,7 @@ without COLMAP installed.
   the scale from the first baseline, as ILP's navigator starts.
 - :func:`number_images_by_name` renumbers the images of a COLMAP database in name order:
   COLMAP's parallel feature extractor numbers them in the order its threads finish, and the
-  mapper's result depends on that numbering (so a rerun would give another reconstruction).
+  mapper's result depends on that numbering, a needless source of run-to-run spread.
 - :func:`quaternion_to_matrix`, :func:`horizontal_travelled` and :func:`summarise` are small
   numeric pieces of the error figures.
 """

@@ -23,23 +23,29 @@ existing run folder with ``--run``) and then:
      release pose, and the altimeter's scale for the first pair); nothing later enters.
    - *7-DoF fit*: the least-squares similarity (Umeyama) of all registered camera centres onto
      the true ones. It gives COLMAP the benefit of a global fit on the truth, which ILP, running
-     causally from its start pose, never has: a lower bound on COLMAP's error.
+     causally from its start pose, never has: no alignment gives COLMAP a smaller RMS
+     position error. Fitted on centres alone, the roll about a near-straight track is weakly
+     determined, so this variant's attitude error can exceed the start-aligned one.
 
 5. computes, for COLMAP and for ILP's ``est_*`` columns of the same run, the per-frame 3-D
    position error, the horizontal error as a percentage of the horizontal distance travelled
-   (ILP's summary figure: max over the frames after the tenth, and final), the heading error
-   (image "up" direction, as :attr:`ilp.onboard.nav.pose.Pose.heading_deg`) and the attitude
-   error (angle of the rotation between true and estimated attitude).
+   (ILP's summary figure: max over frames 10 onwards, and final), the altitude error as a
+   percentage of the height above ground (frames 10 onwards, as ILP's summary), the heading
+   error (image "up" direction, as :attr:`ilp.onboard.nav.pose.Pose.heading_deg`) and the
+   attitude error (angle of the rotation between true and estimated attitude).
 
 Run times: ILP's is the run's navigation time (``summary.json`` ``timings_s.navigation_s``: the
 navigator inside the on-board step, tracking included); COLMAP's the sum of the wall times of
 its three stages (the 8-bit conversion and the text export are reported apart, not counted).
 COLMAP runs with ``--threads`` threads in every stage (default 2, the machine's cores) and its
-fixed random seed.
+fixed random seed. Its runs are not bit-reproducible (a few SIFT descriptors and so the matches
+change from run to run, on one thread as on two); ``--repeat K`` runs it K times on the same
+frames and reports the median and range of every figure.
 
 Run::
 
-    .venv/bin/python benchmarks/bench_colmap.py [--frames 30] [--run RUN_DIR] [--json OUT.json]
+    .venv/bin/python benchmarks/bench_colmap.py [--frames 30] [--run RUN_DIR] [--repeat 3]
+        [--json OUT.json] [--workspace DIR]
 """
 
 from __future__ import annotations
@@ -370,8 +376,10 @@ def run_colmap(
             log = workspace / f"{command}.log"
             stage_s[command], stage_cpu_s[command] = _stage(exe, command, opts, log)
         if command == "feature_extractor":
-            # Its threads number the images in the order they finish; the mapper's result
-            # depends on the numbering. Frame order makes a rerun give the same model.
+            # Its threads number the images in the order they finish, and the mapper's model
+            # depends on the numbering: frame order takes that out of the run-to-run spread.
+            # (Runs still differ a little: COLMAP 3.8's CPU SIFT and matching are not
+            # bit-reproducible, even on one thread; hence --repeat.)
             number_images_by_name(db)
         err.print(
             f"  colmap {command}: {stage_s[command]:.1f} s (CPU {stage_cpu_s[command]:.1f} s)"
