@@ -288,7 +288,8 @@ def _dem_text(d: dict[str, Any]) -> str:
         f"{_num(pair.get('mean'), '{:.2f}')} m mean, {_num(pair.get('max'), '{:.2f}')} m worst "
         f"({_num((pair.get('max') or math.nan) / gsd, '{:.2f}')} GSD); mosaic against the truth "
         f"at the same coordinates (navigation drift included) RMSE "
-        f"{_num(mosaic.get('rmse_m'), '{:.2f}')} m; footprints measured: median "
+        f"{_num(mosaic.get('rmse_m'), '{:.2f}')} m, co-registered chunk by chunk "
+        f"{_num(mosaic.get('rmse_coregistered_m'), '{:.2f}')} m; footprints measured: median "
         f"{_num((fp.get('median') or math.nan) * 100)} %, least (inner frames) "
         f"{_num((fp.get('min_inner') or math.nan) * 100)} %"
     )

@@ -183,8 +183,9 @@ def mosaic_error(
     chunks: Iterable[tuple[Dem, dict[str, NDArray[Any]]]],
     terrain: Terrain,
     write: Any = None,
+    shift_guess: Any = None,
 ) -> dict[str, Any]:
-    """Absolute error of a mosaic against the truth, chunk by chunk.
+    """Error of a mosaic against the truth, chunk by chunk: absolute and co-registered.
 
     Parameters
     ----------
@@ -195,15 +196,19 @@ def mosaic_error(
     write : callable, optional
         Called with ``(chunk Dem, error array float32)`` for each chunk (to write an error
         raster as it goes).
+    shift_guess : callable, optional
+        ``(x, y) -> (dx, dy)``: where the truth is expected relative to the mosaic near a
+        point (the navigation error there), to start each chunk's co-registration from.
 
     Returns
     -------
     dict
         ``cells``, ``rmse_m``, ``bias_m``, ``p95_abs_m`` over measured and filled cells,
-        ``rmse_measured_m`` over measured cells only, and the median tile ``scatter_m``.
+        ``rmse_measured_m`` over measured cells only, ``rmse_coregistered_m`` (each chunk
+        co-registered on its own, RMS over all cells) and the median tile ``scatter_m``.
     """
-    sq = sq_meas = total = 0.0
-    n = n_meas = 0
+    sq = sq_meas = sq_coreg = total = 0.0
+    n = n_meas = n_coreg = 0
     abs_err: list[NDArray[np.float32]] = []
     scatter: list[NDArray[np.float64]] = []
     for dem, fused in chunks:
@@ -231,6 +236,11 @@ def mosaic_error(
         sq_meas += float(np.sum(em * em))
         n_meas += int(em.size)
         abs_err.append(np.abs(err[ok]))
+        guess = (0.0, 0.0) if shift_guess is None else shift_guess(0.5 * (x0 + x1), 0.5 * (y0 + y1))
+        coreg = tile_error(dem, valid, terrain, guess)
+        if coreg is not None and math.isfinite(coreg.rmse_coregistered_m):
+            sq_coreg += coreg.rmse_coregistered_m**2 * coreg.cells
+            n_coreg += coreg.cells
         s = fused["scatter"]
         scatter.append(s[np.isfinite(s)].astype(np.float64))
     if n == 0:
@@ -243,6 +253,7 @@ def mosaic_error(
         "bias_m": total / n,
         "p95_abs_m": p95,
         "rmse_measured_m": math.sqrt(sq_meas / n_meas) if n_meas else None,
+        "rmse_coregistered_m": math.sqrt(sq_coreg / n_coreg) if n_coreg else None,
         "scatter_m_median": float(np.median(all_scatter)) if all_scatter.size else None,
     }
 

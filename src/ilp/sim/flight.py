@@ -357,7 +357,17 @@ def _write_dem_products(
             row = round((profile["transform"].f - chunk.transform.f) / builder.cell_m)
             dst.write(err, 1, window=Window(col, row, err.shape[1], err.shape[0]))
 
-        mosaic = mosaic_error(builder.mosaic.chunks(), world.terrain, write)
+        located = [r for r in rows if r.get("est_x_m") is not None]
+        est_xy = np.array([[r["est_x_m"], r["est_y_m"]] for r in located])
+        nav_err = np.array(
+            [[r["true_x_m"] - r["est_x_m"], r["true_y_m"] - r["est_y_m"]] for r in located]
+        )
+
+        def guess(x: float, y: float) -> tuple[float, float]:
+            i = int(np.argmin(np.hypot(est_xy[:, 0] - x, est_xy[:, 1] - y)))
+            return float(nav_err[i, 0]), float(nav_err[i, 1])
+
+        mosaic = mosaic_error(builder.mosaic.chunks(), world.terrain, write, guess)
     record["products"]["dem_error"] = "truth/dem_error.tif"
     # Each footprint where the navigator put the frame: the DEM is in the estimated frame.
     measured, anyvalid = [], []
