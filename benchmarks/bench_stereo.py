@@ -8,7 +8,9 @@ The script simulates two consecutive frames of the default Mars scenario (84 s a
 overlap) and uses their TRUE poses. It prints the median time of the whole chain and of its
 steps, the RMSE of the 2×GSD DEM against the true terrain and the completeness over the
 overlap; then the same for peers on the same pair: cv2.StereoBM on the same rectified images,
-and SGBM in full-DP (8-path) mode, with the time ratios.
+and SGBM in full-DP (8-path) mode, with the time ratios. The disparity search spans the heights
+the flight's DEM builder gives it (the pair's tracked interest points, triangulated); one more
+case searches the altimeter's default range instead.
 """
 
 from __future__ import annotations
@@ -22,12 +24,15 @@ import argparse  # noqa: E402 - the thread pins must precede the numeric imports
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.interpolate import RegularGridInterpolator  # noqa: E402
 
+from ilp.onboard.mapping.builder import sparse_height_range  # noqa: E402
 from ilp.onboard.mapping.grid import DemTile, grid_points, snap_bounds  # noqa: E402
+from ilp.onboard.nav.pose import Pose, metric_relative_pose  # noqa: E402
 from ilp.onboard.vision.stereo import (  # noqa: E402
     StereoConfig,
     StereoPoints,
@@ -35,6 +40,7 @@ from ilp.onboard.vision.stereo import (  # noqa: E402
     rectify_pair,
     triangulate,
 )
+from ilp.onboard.vision.track import Tracker  # noqa: E402
 from ilp.scenario import load_scenario  # noqa: E402
 from ilp.sim.sensors import Acquisition, SimSensors  # noqa: E402
 from ilp.sim.world import World  # noqa: E402
@@ -55,7 +61,11 @@ def make_pair(size: int) -> tuple[Acquisition, Acquisition]:
 
 
 def chain(
-    a1: Acquisition, a2: Acquisition, cfg: StereoConfig, matcher: Callable[[], object] | None
+    a1: Acquisition,
+    a2: Acquisition,
+    cfg: StereoConfig,
+    matcher: Callable[[], object] | None,
+    heights: tuple[float, float] | None = None,
 ) -> tuple[DemTile, StereoPoints, dict[str, float]]:
     """Rectify, match, triangulate and grid at 2 × GSD; returns the tile and step times."""
     t0 = time.perf_counter()
@@ -64,6 +74,7 @@ def chain(
         a2.frame,
         (a1.truth.R_world_from_cam, a1.truth.p_cam_in_world),
         (a2.truth.R_world_from_cam, a2.truth.p_cam_in_world),
+        heights,
         config=cfg,
     )
     t1 = time.perf_counter()
@@ -125,15 +136,27 @@ def main() -> None:
         matcher.setTextureThreshold(10)
         return matcher
 
-    cases: list[tuple[str, StereoConfig, Callable[[], object] | None]] = [
-        ("SGBM (5-path, ours)", StereoConfig(), None),
-        ("StereoBM 15x15", StereoConfig(block_size=15), bm),
-        ("SGBM full DP (HH)", StereoConfig(mode="hh"), None),
+    # The search range the flight uses: the pair's tracked interest points, triangulated.
+    tracker = Tracker(a1.frame.camera)
+    tracker.step(a1.frame)
+    ts = tracker.step(a2.frame)
+    k = ts.stats.tracked
+    rel = metric_relative_pose(
+        ts.prev_points[:k], ts.points[:k], a1.frame.camera, a1.frame.altimeter_range_m or 0.0
+    )
+    pose1 = Pose(a1.truth.R_world_from_cam, a1.truth.p_cam_in_world)
+    flight = sparse_height_range(pose1.to_world(rel.points_cam1)[:, 2], pose1.p_cam_in_world[2])
+    print(f"search heights: altimeter ± margin by default, {flight} from {k} tracked points")
+    cases: list[tuple[str, StereoConfig, Callable[[], object] | None, Any]] = [
+        ("SGBM (5-path, ours)", StereoConfig(), None, flight),
+        ("SGBM, altimeter range", StereoConfig(), None, None),
+        ("StereoBM 15x15", StereoConfig(block_size=15), bm, flight),
+        ("SGBM full DP (HH)", StereoConfig(mode="hh"), None, flight),
     ]
     results = []
-    for name, cfg, matcher in cases:
-        chain(a1, a2, cfg, matcher)  # warm-up
-        runs = [chain(a1, a2, cfg, matcher) for _ in range(args.runs)]
+    for name, cfg, matcher, heights in cases:
+        chain(a1, a2, cfg, matcher, heights)  # warm-up
+        runs = [chain(a1, a2, cfg, matcher, heights) for _ in range(args.runs)]
         med = {k: float(np.median([r[2][k] for r in runs])) for k in runs[0][2]}
         tile, pts, _ = runs[-1]
         rmse, complete = score(tile, a1, a2)

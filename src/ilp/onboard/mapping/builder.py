@@ -40,12 +40,31 @@ from ilp.onboard.nav.pose import Pose, metric_relative_pose
 from ilp.onboard.sensors import Frame
 from ilp.onboard.vision.stereo import StereoConfig, dense_points
 
-__all__ = ["DemBuilder", "PairDem"]
+__all__ = ["DemBuilder", "PairDem", "sparse_height_range"]
 
 #: Fewest stereo points for a pair to be gridded (a handful of cells is no DEM).
 _MIN_POINTS = 1000
 #: Fewest triangulated interest points to bound the disparity search with.
 _MIN_SPARSE = 50
+
+
+def sparse_height_range(heights: NDArray[np.float64], z_cam: float) -> tuple[float, float] | None:
+    """Ground heights for the disparity search from a pair's triangulated interest points.
+
+    They sample the whole overlap on the tracker's grid: their 1–99 % heights, widened by a
+    quarter of that spread and 2 % of the height, are far tighter than a fixed relief margin,
+    so fewer false matches and a narrower band at the overlap's edge where the search segment
+    leaves frame 2. ``None`` with fewer than 50 heights or ground not below the camera.
+    """
+    z = np.asarray(heights, dtype=np.float64)
+    z = z[np.isfinite(z)]
+    if z.size < _MIN_SPARSE:
+        return None
+    lo, hi = (float(v) for v in np.percentile(z, [1.0, 99.0]))
+    if not hi < z_cam:
+        return None
+    margin = 0.25 * (hi - lo) + 0.02 * (z_cam - lo)
+    return lo - margin, min(hi + margin, 0.5 * (hi + z_cam))
 
 
 @dataclass(frozen=True)
@@ -232,18 +251,13 @@ class DemBuilder:
     ) -> tuple[float, float] | None:
         """Ground heights the disparity search spans (``None``: the altimeter's default).
 
-        From the pair's own triangulated interest points when there are enough (they sample
-        the whole overlap on the tracker's grid): their 1–99 % heights widened by a quarter of
-        that spread and 2 % of the height, far tighter than a fixed relief margin, so fewer
-        false matches and a narrower band at the overlap's edge where the search segment
-        leaves frame 2. Else the ground under the last altimeter reading ± the relief margin.
+        From the pair's own triangulated interest points (:func:`sparse_height_range`); else
+        the ground under the last altimeter reading ± the relief margin.
         """
         z_cam = float(pose1.p_cam_in_world[2])
-        if len(sparse) >= _MIN_SPARSE:
-            lo, hi = (float(v) for v in np.percentile(sparse[:, 2], [1.0, 99.0]))
-            if hi < z_cam:
-                margin = 0.25 * (hi - lo) + 0.02 * (z_cam - lo)
-                return lo - margin, min(hi + margin, 0.5 * (hi + z_cam))
+        bounded = sparse_height_range(sparse[:, 2], z_cam)
+        if bounded is not None:
+            return bounded
         if frame1.altimeter_range_m is None and self._ground_m is not None:
             height = z_cam - self._ground_m
             margin = self.stereo.relief_margin_frac * max(height, 0.0)
