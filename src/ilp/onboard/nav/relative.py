@@ -6,8 +6,13 @@ no 3-D points yet (the first pair, or after a tracking loss that broke every tra
 comes from the relative orientation of the tracks (essential matrix) with its scale from the
 altimeter range. The start pose is the mission's knowledge of the release point.
 
-Not built yet (issue 3 goes on): the windowed bundle adjustment with altimeter constraints and
-the use of the DEM mosaic's heights for resection.
+After each localised frame a windowed bundle adjustment (:mod:`ilp.onboard.nav.bundle`) over
+the last ``window`` localised frames refines their poses and the points they see, with the
+altimeter ranges tied to the reconstructed ground and the vertical prior of the hanging
+camera; the oldest frame of the window holds the gauge. New tracks are triangulated from
+their first localised sighting; the adjustment refines them from then on.
+
+Not built yet (issue 3 goes on): the use of the DEM mosaic's heights for resection.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ilp.camera import CameraModel
+from ilp.errors import InputError
+from ilp.onboard.nav.bundle import BundleConfig, bundle_adjust
 from ilp.onboard.nav.pose import (
     FLAG_BEHIND_CAMERA,
     FLAG_NOT_FINITE,
@@ -37,6 +44,8 @@ _MIN_RESECTION_POINTS = 20
 #: The camera hangs under the balloon: its axis stays near the vertical (gondola swing
 #: of a few tenths of a degree), a prior that keeps the map from tilting over a long flight.
 _TILT_PRIOR_DEG = 0.5
+#: Fewest points a window frame must share with the newer frames to stay in the window.
+_MIN_SHARED_POINTS = 15
 
 
 @dataclass(frozen=True)
@@ -45,6 +54,10 @@ class NavStep:
 
     ``pose`` is ``None`` when the frame could not be localised (tracking lost); ``method`` says
     how it was found: ``"start"``, ``"resection"``, ``"relative"`` or ``"lost"``.
+    ``height_agl_m`` is the navigator's height of the camera above its own reconstructed
+    ground (the altimeter plane of the bundle adjustment, straight below the camera); ``None``
+    when the frame had no range constraint. ``bundle_frames`` is the size of the window
+    adjusted with this frame (0: none), ``bundle_rms_px`` its final RMS reprojection error.
     """
 
     index: int
@@ -55,6 +68,9 @@ class NavStep:
     points_3d: int
     rms_px: float
     covariance: NDArray[np.float64] | None = field(default=None)
+    height_agl_m: float | None = None
+    bundle_frames: int = 0
+    bundle_rms_px: float = float("nan")
 
 
 class RelativeNavigator:
@@ -70,6 +86,11 @@ class RelativeNavigator:
         Stream for the RANSAC stages.
     tracker_config : TrackerConfig, optional
         Settings of the interest-point tracker.
+    bundle : BundleConfig or None, optional
+        Settings of the windowed bundle adjustment (its altimeter model should be the
+        gondola's: beam axis and noise); ``None`` turns the adjustment off.
+    window : int
+        Localised frames in the adjustment window (at least 2).
     """
 
     def __init__(
@@ -78,7 +99,11 @@ class RelativeNavigator:
         initial_pose: Pose,
         rng: np.random.Generator,
         tracker_config: TrackerConfig | None = None,
+        bundle: BundleConfig | None = BundleConfig(),  # noqa: B008 - frozen, immutable
+        window: int = 6,
     ) -> None:
+        if window < 2:
+            raise InputError(f"window must be >= 2 frames, got {window}")
         self.camera = camera
         self.tracker = Tracker(camera, tracker_config)
         self._rng = rng
@@ -89,6 +114,12 @@ class RelativeNavigator:
         #: First localised sighting of each live track: (frame index, pixel).
         self._first: dict[int, tuple[int, NDArray[np.float64]]] = {}
         self._last: tuple[int, Pose] | None = None
+        self._bundle = bundle
+        self._window_size = int(window)
+        #: Localised frames of the adjustment window, oldest first.
+        self._window: list[int] = []
+        #: Pixels of the tracks seen in each window frame: frame -> {track id: (u, v)}.
+        self._obs: dict[int, dict[int, NDArray[np.float64]]] = {}
 
     def step(self, frame: Frame) -> NavStep:
         """Track the frame's interest points and estimate its pose."""
@@ -98,6 +129,8 @@ class RelativeNavigator:
         if not self._poses:
             self._poses[frame.index] = self._initial
             self._last = (frame.index, self._initial)
+            self._window = [frame.index]
+            self._obs[frame.index] = _pixels(ts.ids, ts.points)
             return NavStep(frame.index, self._initial, "start", len(ts.ids), 0, 0, 0.0)
         if ts.lost or ts.reference_index is None or ts.reference_index not in self._poses:
             return NavStep(frame.index, None, "lost", len(ts.ids), 0, len(self._points), 0.0)
@@ -111,6 +144,8 @@ class RelativeNavigator:
             self._points.clear()
             self._first.clear()
             known[:] = False
+            # The new tracks link only the reference frame and this one: a new window.
+            self._window = [ts.reference_index]
         nav = NavStep(frame.index, None, "lost", len(ts.ids), 0, 0, 0.0)
         if known.sum() >= _MIN_RESECTION_POINTS:
             nav = self._resect(frame, ts, ids[known], uv_cur[known])
@@ -122,19 +157,92 @@ class RelativeNavigator:
             self.tracker.restore(before)
             return nav
         self._poses[frame.index] = nav.pose
+        ref_obs = self._obs.setdefault(ts.reference_index, {})
+        ref_obs.update(_pixels(ids, uv_ref))
+        self._obs[frame.index] = _pixels(ts.ids, ts.points)
+        if ts.reference_index not in self._window:
+            self._window = [ts.reference_index]
+        self._window.append(frame.index)
         self._triangulate(ts.reference_index, nav.pose, ids, uv_ref, uv_cur)
+        agl, n_ba, rms_ba = None, 0, float("nan")
+        if self._bundle is not None:
+            agl, n_ba, rms_ba = self._adjust(frame.index)
+        pose = self._poses[frame.index]
         self._forget(ts)
-        self._last = (frame.index, nav.pose)
+        self._last = (frame.index, pose)
         return NavStep(
             nav.index,
-            nav.pose,
+            pose,
             nav.method,
             nav.tracks,
             nav.inliers,
             len(self._points),
             nav.rms_px,
             nav.covariance,
+            agl,
+            n_ba,
+            rms_ba,
         )
+
+    def _adjust(self, current: int) -> tuple[float | None, int, float]:
+        """Bundle-adjust the window ending at ``current``; update its poses and points."""
+        assert self._bundle is not None
+        frames = self._window[-self._window_size :]
+        # Walk back from the newest frame while each older frame still shares enough points
+        # with the newer ones (after a restart or a weak link the window starts there).
+        chosen = [frames[-1]]
+        seen = {i for i in self._obs.get(frames[-1], {}) if i in self._points}
+        for f in reversed(frames[:-1]):
+            mine = {i for i in self._obs.get(f, {}) if i in self._points}
+            if len(mine & seen) < _MIN_SHARED_POINTS:
+                break
+            chosen.append(f)
+            seen |= mine
+        chosen.reverse()
+        self._window = chosen
+        if len(chosen) < 2:
+            return None, 0, float("nan")
+        counts: dict[int, int] = {}
+        for f in chosen:
+            for i in self._obs[f]:
+                if i in self._points:
+                    counts[i] = counts.get(i, 0) + 1
+        pids = sorted(i for i, c in counts.items() if c >= 2)
+        if len(pids) < _MIN_RESECTION_POINTS:
+            return None, 0, float("nan")
+        col = {i: n for n, i in enumerate(pids)}
+        of, oj, uv = [], [], []
+        for k, f in enumerate(chosen):
+            for i, q in self._obs[f].items():
+                n = col.get(i)
+                if n is not None:
+                    of.append(k)
+                    oj.append(n)
+                    uv.append(q)
+        fixed = np.zeros(len(chosen), dtype=bool)
+        fixed[0] = True
+        res = bundle_adjust(
+            [self._poses[f] for f in chosen],
+            np.array([self._points[i] for i in pids]),
+            np.array(of, dtype=np.int64),
+            np.array(oj, dtype=np.int64),
+            np.array(uv),
+            self.camera,
+            fixed=fixed,
+            ranges_m=[self._ranges.get(f) for f in chosen],
+            config=self._bundle,
+        )
+        if not res.ok:
+            return None, 0, float("nan")
+        for f, pose in zip(chosen, res.poses, strict=True):
+            self._poses[f] = pose
+        for i, p in zip(pids, res.points, strict=True):
+            self._points[i] = np.asarray(p, dtype=np.float64)
+        # Observations the adjustment found wrong are not used again.
+        for m in np.flatnonzero(~res.inliers):
+            self._obs[chosen[of[m]]].pop(pids[oj[m]], None)
+        agl = float(res.height_agl_m[-1])
+        return (agl if np.isfinite(agl) else None), len(chosen), float(res.rms_px_after)
 
     def _resect(
         self, frame: Frame, ts: TrackStep, ids: NDArray[np.int64], uv: NDArray[np.float64]
@@ -210,8 +318,11 @@ class RelativeNavigator:
             seen = self._first.setdefault(int(i), (ref_index, uv_ref[n].copy()))
             firsts[n] = seen[0]
             uv_first[n] = seen[1]
+        fresh = np.array(
+            [self._bundle is None or int(i) not in self._points for i in ids], dtype=bool
+        )
         for first in np.unique(firsts):
-            sel = firsts == first
+            sel = (firsts == first) & fresh
             pose_first = self._poses[int(first)]
             tri = triangulate(pose_first, pose_cur, uv_first[sel], uv_cur[sel], self.camera)
             ok = (tri.flags == 0) & (tri.reprojection_error_px < 2.0)
@@ -227,12 +338,22 @@ class RelativeNavigator:
             if i not in alive:
                 del self._first[i]
         # Keep only the poses a live track or the next step can still refer to.
-        needed = {f for f, _ in self._first.values()} | {ts.index}
+        needed = {f for f, _ in self._first.values()} | {ts.index} | set(self._window)
         if ts.reference_index is not None:
             needed.add(ts.reference_index)
+        self._window = self._window[-self._window_size :]
+        for f in list(self._obs):
+            if f not in self._window:
+                del self._obs[f]
         for f in list(self._poses):
             if f not in needed:
                 del self._poses[f]
         for f in list(self._ranges):
             if f not in needed:
                 del self._ranges[f]
+
+
+def _pixels(ids: NDArray[np.int64], points: NDArray[np.floating]) -> dict[int, NDArray[np.float64]]:
+    """Track id -> pixel (float64) of one frame."""
+    pts = np.asarray(points, dtype=np.float64)
+    return {int(i): pts[n].copy() for n, i in enumerate(ids[: len(pts)])}
