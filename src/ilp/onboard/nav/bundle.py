@@ -8,8 +8,9 @@ the points are adjusted together to minimise
   the window;
 - the **altimeter ranges**: the laser range measured along the beam must equal the distance
   from the beam's origin to the reconstructed ground, the plane through the window's 3-D
-  points seen nearest the beam's footprint in that frame. The plane's normal is fitted once
-  per call and held; its offset follows the points (the mean of ``n·X`` over the neighbours),
+  points seen nearest the beam's footprint in that frame (weighted by their image distance
+  from the beam). The plane's normal is fitted once per call and held; its offset follows
+  the points (the weighted mean of ``n·X`` over the neighbours),
   so the residual ties the camera's height to the heights of the points. σ is the
   altimeter's noise in quadrature with the plane's fit scatter (the ground between the points
   is not a plane). This is what holds the scale and the height above the reconstructed
@@ -31,7 +32,7 @@ sparse Jacobian (``method="trf"``, ``x_scale="jac"``, the LSMR trust-region solv
 cost model stays in one readable place. Parameters are corrections to the input: per free
 pose ``(dp, dtheta)`` in the world frame (``R = Exp(dtheta) R0``, see
 :mod:`ilp.onboard.nav.pose`), per free point ``dX``. A point observed fewer than twice is held
-(its depth would be free).
+(its depth would be free) and its observation left out of the cost.
 
 Failures of the geometry are reported in the result; bad arguments raise
 :class:`ilp.errors.InputError`.
@@ -45,7 +46,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
@@ -57,6 +57,8 @@ __all__ = ["AltimeterModel", "BundleConfig", "BundleResult", "bundle_adjust"]
 
 _Float = NDArray[np.float64]
 _LOSSES = ("linear", "huber", "soft_l1", "cauchy")
+#: Typical attitude correction (the x_scale of an angle): 1 m of position, 1 mrad of angle.
+_ANGLE_SCALE_RAD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -121,7 +123,7 @@ class BundleConfig:
     loss : {"huber", "cauchy", "soft_l1", "linear"}
         Robust loss (the names of ``scipy.optimize.least_squares``), applied by iteratively
         re-weighted least squares to each observation's whitened reprojection error (the
-        vector norm) and to each range residual.
+        vector norm).
     robust_scale : float
         Where the loss starts to down-weight, in σ.
     robust_rounds : int
@@ -131,7 +133,9 @@ class BundleConfig:
     altimeter : AltimeterModel or None
         The altimeter; ``None`` ignores the ranges.
     max_nfev : int
-        Cap on the cost evaluations of the solver.
+        Cap on the cost evaluations of the solver (over all rounds).
+    ftol : float
+        Relative decrease of the cost below which a round stops.
     outlier_px : float
         Observations whose reprojection error (vector norm) ends above this are reported as
         outliers.
@@ -140,10 +144,11 @@ class BundleConfig:
     sigma_px: float = 0.5
     loss: str = "huber"
     robust_scale: float = 2.0
-    robust_rounds: int = 3
+    robust_rounds: int = 2
     tilt_prior_deg: float | None = 0.5
     altimeter: AltimeterModel | None = field(default_factory=AltimeterModel)
-    max_nfev: int = 20
+    max_nfev: int = 10
+    ftol: float = 1e-5
     outlier_px: float = 3.0
 
     def __post_init__(self) -> None:
@@ -155,6 +160,8 @@ class BundleConfig:
             raise InputError(f"tilt_prior_deg must be > 0 or None, got {self.tilt_prior_deg}")
         if self.max_nfev < 1 or self.robust_rounds < 1:
             raise InputError("max_nfev and robust_rounds must be >= 1")
+        if not self.ftol > 0.0:
+            raise InputError(f"ftol must be > 0, got {self.ftol}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,9 +181,11 @@ class BundleResult:
     residual_px : ndarray of shape (M,)
         Reprojection error (vector norm) of each observation after the adjustment, pixels.
     inliers : ndarray of shape (M,), bool
-        ``residual_px <= outlier_px`` (and in front of the camera).
+        ``residual_px <= outlier_px`` (and in front of the camera). Observations of held
+        points (seen once) are reported too, though they are not in the cost.
     rms_px_before, rms_px_after : float
-        RMS reprojection error over the final inliers, before and after, pixels.
+        RMS reprojection error over the final inliers of the adjusted points, before and
+        after, pixels.
     ground_height_m : ndarray of shape (F,)
         Height of the reconstructed ground (the altimeter plane) straight below each camera
         after the adjustment, metres; NaN for a frame without a range constraint.
@@ -210,22 +219,27 @@ class BundleResult:
 
 @dataclass(frozen=True)
 class _Plane:
-    """Altimeter constraint of one frame: neighbour points, fixed normal, σ."""
+    """Ground plane of one frame: neighbour points and weights (sum 1), held normal, the
+    plane's scatter σ, the range (NaN for none) and its σ, and the input offset."""
 
     frame: int
     range_m: float
     points: NDArray[np.int64]
+    weights: _Float
     normal: _Float
-    sigma_m: float
+    sigma_s: float
+    sigma_r: float
+    d0: float
 
 
-def _fit_plane(x: _Float) -> tuple[_Float, NDArray[np.bool_]]:
-    """Unit normal (z up) of a least-squares plane, refitted once without 3σ outliers."""
+def _fit_plane(x: _Float, w: _Float) -> tuple[_Float, NDArray[np.bool_]]:
+    """Unit normal (z up) of a weighted least-squares plane, refitted without 3σ outliers."""
     keep = np.ones(x.shape[0], dtype=bool)
     nrm = np.array([0.0, 0.0, 1.0])
     for _ in range(2):
-        c = x[keep].mean(axis=0)
-        _, _, vt = np.linalg.svd(x[keep] - c)
+        wk = w[keep] / w[keep].sum()
+        c = wk @ x[keep]
+        _, _, vt = np.linalg.svd((x[keep] - c) * np.sqrt(wk)[:, None])
         nrm = vt[-1] if vt[-1][2] >= 0.0 else -vt[-1]
         res = np.abs((x - c) @ nrm)
         sigma = 1.4826 * float(np.median(res[keep])) + 1e-9
@@ -314,7 +328,7 @@ def bundle_adjust(
     """
     cfg = config or BundleConfig()
     x0, of, oj, uv = _check_inputs(poses, points, obs_frame, obs_point, obs_uv)
-    n_f, n_p, n_o = len(poses), x0.shape[0], of.shape[0]
+    n_f = len(poses)
     fix = np.zeros(n_f, dtype=bool)
     if fixed is None:
         fix[0] = True
@@ -326,278 +340,366 @@ def bundle_adjust(
         raise InputError("at least one frame must be fixed (the gauge)")
     if ranges_m is not None and len(ranges_m) != n_f:
         raise InputError(f"ranges_m must have one entry per pose ({n_f}), got {len(ranges_m)}")
+    prob = _Problem(list(poses), x0, of, oj, uv, camera, fix, ranges_m, cfg)
+    return prob.solve()
 
-    counts = np.bincount(oj, minlength=n_p)
-    free_pt = counts >= 2
-    pose_col = np.full(n_f, -1, dtype=np.int64)
-    pose_col[~fix] = 6 * np.arange(int(np.count_nonzero(~fix)))
-    n_pose_par = 6 * int(np.count_nonzero(~fix))
-    pt_col = np.full(n_p, -1, dtype=np.int64)
-    pt_col[free_pt] = n_pose_par + 3 * np.arange(int(np.count_nonzero(free_pt)))
-    n_par = n_pose_par + 3 * int(np.count_nonzero(free_pt))
 
-    r0 = [p.R_world_from_cam for p in poses]
-    p0 = [p.p_cam_in_world for p in poses]
-    by_frame = [np.flatnonzero(of == k) for k in range(n_f)]
+class _Problem:
+    """The window's cost, split into camera-side unknowns and points (variable projection).
 
-    # ---- altimeter planes (neighbours and normals from the input geometry)
-    planes: list[_Plane] = []
-    alt = cfg.altimeter
-    if alt is not None and ranges_m is not None:
-        axis_c = alt.unit_axis_cam
-        beam_px = np.asarray(camera.project(axis_c), dtype=np.float64).reshape(2)
-        limit = alt.max_offset_frac * math.hypot(camera.width, camera.height)
-        for k in range(n_f):
+    Camera-side unknowns ``c``: ``(dp, dtheta)`` of each free frame, then the offset ``d`` of
+    each frame's ground plane ``n·X = d``. Given ``c`` the points are independent (each one's
+    residuals are its reprojections and its plane memberships), so :meth:`points_for` solves
+    them by a few vectorised 3×3 Gauss–Newton steps, and ``least_squares`` runs on ``c``
+    alone with the reduced Jacobian ``J_c - J_p (J_pᵀ J_p)⁻¹ J_pᵀ J_c`` (exact trust-region
+    steps: ``c`` has at most a few tens of entries). This solves the same problem as a full
+    sparse adjustment, with exact steps along the weak directions (scale, tilt against shift)
+    that an iterative sparse solver resolves last.
+    """
+
+    def __init__(
+        self,
+        poses: list[Pose],
+        x0: _Float,
+        of: NDArray[np.int64],
+        oj: NDArray[np.int64],
+        uv: _Float,
+        camera: CameraModel,
+        fix: NDArray[np.bool_],
+        ranges_m: Sequence[float | None] | None,
+        cfg: BundleConfig,
+    ) -> None:
+        self.poses, self.x0, self.of, self.oj, self.uv = poses, x0, of, oj, uv
+        self.camera, self.fix, self.cfg = camera, fix, cfg
+        n_f, n_p, n_o = len(poses), x0.shape[0], of.shape[0]
+        self.n_o = n_o
+        self.free_pt = np.bincount(oj, minlength=n_p) >= 2
+        self.pose_col = np.full(n_f, -1, dtype=np.int64)
+        self.pose_col[~fix] = 6 * np.arange(int(np.count_nonzero(~fix)))
+        self.n_pose = 6 * int(np.count_nonzero(~fix))
+        self.by_frame = [np.flatnonzero(of == k) for k in range(n_f)]
+        self.planes = self._planes(ranges_m)
+        self.n_c = self.n_pose + len(self.planes)
+        tilt = cfg.tilt_prior_deg
+        self.tilt_sigma = math.radians(tilt) if tilt is not None else math.nan
+        self.tilt_frames = np.flatnonzero(~fix).tolist() if tilt is not None else []
+        # Row layout: reprojections (2 per observation), plane memberships, ranges, tilts.
+        self.n_member = sum(pl.points.size for pl in self.planes)
+        self.n_range = sum(1 for pl in self.planes if math.isfinite(pl.range_m))
+        self.n_rows = 2 * n_o + self.n_member + self.n_range + 2 * len(self.tilt_frames)
+        pt = np.full(self.n_rows, -1, dtype=np.int64)
+        pt[: 2 * n_o] = np.repeat(np.where(self.free_pt[oj], oj, -1), 2)
+        row = 2 * n_o
+        for pl in self.planes:
+            pt[row : row + pl.points.size] = np.where(self.free_pt[pl.points], pl.points, -1)
+            row += pl.points.size
+        self.row_pt = pt
+        # Rows of free points, sorted by point, for segment sums (np.add.reduceat).
+        sel = np.flatnonzero(pt >= 0)
+        order = sel[np.argsort(pt[sel], kind="stable")]
+        self.seg_rows = order
+        pts_sorted = pt[order]
+        starts = np.flatnonzero(np.r_[True, pts_sorted[1:] != pts_sorted[:-1]])
+        self.seg_starts = starts
+        self.seg_point = pts_sorted[starts] if order.size else np.zeros(0, np.int64)
+        self.weights = np.ones(self.n_rows)
+        # Typical sizes of the unknowns: the trust region starts at one of these. (``"jac"``
+        # scaling would make it centimetres for a pose seen by hundreds of points, and a
+        # correction of tens of metres would take ten doublings of the region.)
+        self.x_scale = np.ones(self.n_c)
+        for k in np.flatnonzero(~fix):
+            c0 = int(self.pose_col[k])
+            self.x_scale[c0 + 3 : c0 + 6] = _ANGLE_SCALE_RAD
+
+    # ------------------------------------------------------------------ set-up
+
+    def _planes(self, ranges_m: Sequence[float | None] | None) -> list[_Plane]:
+        alt = self.cfg.altimeter
+        planes: list[_Plane] = []
+        if alt is None or ranges_m is None:
+            return planes
+        cam = self.camera
+        beam_px = np.asarray(cam.project(alt.unit_axis_cam), dtype=np.float64).reshape(2)
+        limit = alt.max_offset_frac * math.hypot(cam.width, cam.height)
+        for k in range(len(self.poses)):
             rk = ranges_m[k]
-            if rk is None or not (math.isfinite(rk) and rk > 0.0):
-                continue
-            sel = by_frame[k]
+            rng_m = float(rk) if rk is not None and math.isfinite(rk) and rk > 0.0 else math.nan
+            sel = self.by_frame[k]
+            sel = sel[self.free_pt[self.oj[sel]]]
             if sel.size < alt.neighbours:
                 continue
-            dist = np.linalg.norm(uv[sel] - beam_px, axis=1)
+            dist = np.linalg.norm(self.uv[sel] - beam_px, axis=1)
             near = np.argsort(dist, kind="stable")[: alt.neighbours]
             if dist[near[-1]] > limit:
                 continue
-            pts_idx = oj[sel[near]]
-            nrm, keep = _fit_plane(x0[pts_idx])
-            pts_idx = pts_idx[keep]
+            pts_idx = self.oj[sel[near]]
+            # Gaussian weights in the image, σ the 4th neighbour distance: the nearest points
+            # carry the ground under the beam, the farther ones its slope.
+            d_near = dist[near]
+            s_px = max(float(d_near[min(3, d_near.size - 1)]), 1.0)
+            w = np.exp(-0.5 * (d_near / s_px) ** 2)
+            nrm, keep = _fit_plane(self.x0[pts_idx], w)
+            pts_idx, w = pts_idx[keep], w[keep] / w[keep].sum()
             if pts_idx.size < 3:
                 continue
-            c = x0[pts_idx].mean(axis=0)
-            scatter = float(np.sqrt(np.mean(((x0[pts_idx] - c) @ nrm) ** 2)))
-            sigma = math.hypot(alt.sigma_at(float(rk)), scatter)
-            planes.append(_Plane(k, float(rk), pts_idx, nrm, sigma))
-    tilt_sigma = None if cfg.tilt_prior_deg is None else math.radians(cfg.tilt_prior_deg)
-    tilt_frames = np.flatnonzero(~fix) if tilt_sigma is not None else np.zeros(0, np.int64)
-    tilt_s = 1.0 if tilt_sigma is None else tilt_sigma
+            c = w @ self.x0[pts_idx]
+            scatter = float(np.sqrt(w @ (((self.x0[pts_idx] - c) @ nrm) ** 2)))
+            sigma_s = max(scatter, 0.1)
+            sigma_r = alt.sigma_at(rng_m) if math.isfinite(rng_m) else math.nan
+            d0 = float(nrm @ c)
+            planes.append(_Plane(k, rng_m, pts_idx, w, nrm, sigma_s, sigma_r, d0))
+        return planes
 
-    n_res = 2 * n_o + len(planes) + 2 * tilt_frames.size
+    # ------------------------------------------------------------------ model
 
-    # ---- sparsity structure (row, col) in a fixed order; jac() fills the values in it
-    rows_l: list[NDArray[np.int64]] = []
-    cols_l: list[NDArray[np.int64]] = []
-    ob_rows = np.repeat(2 * np.arange(n_o), 2).reshape(-1, 2) + np.array([0, 1])
-    for k in range(n_f):
-        sel = by_frame[k]
-        if pose_col[k] >= 0 and sel.size:
-            rows_l.append(np.repeat(ob_rows[sel].ravel(), 6))
-            cols_l.append(np.tile(pose_col[k] + np.arange(6), 2 * sel.size))
-    obs_free = np.flatnonzero(free_pt[oj])
-    if obs_free.size:
-        rows_l.append(np.repeat(ob_rows[obs_free].ravel(), 3))
-        cols_l.append(
-            np.repeat(pt_col[oj[obs_free]], 6).reshape(-1, 6) + np.array([0, 1, 2, 0, 1, 2])
-        )
-    row = 2 * n_o
-    for pl in planes:
-        if pose_col[pl.frame] >= 0:
-            rows_l.append(np.full(6, row))
-            cols_l.append(pose_col[pl.frame] + np.arange(6))
-        fp = pl.points[free_pt[pl.points]]
-        if fp.size:
-            rows_l.append(np.full(3 * fp.size, row))
-            cols_l.append((pt_col[fp][:, None] + np.arange(3)).ravel())
-        row += 1
-    for k in tilt_frames.tolist():
-        rows_l.append(np.repeat(np.array([row, row + 1]), 3))
-        cols_l.append(np.tile(pose_col[k] + 3 + np.arange(3), 2))
-        row += 2
-    jr = np.concatenate([a.ravel() for a in rows_l]) if rows_l else np.zeros(0, np.int64)
-    jc = np.concatenate([a.ravel() for a in cols_l]) if cols_l else np.zeros(0, np.int64)
-
-    def state(xv: _Float) -> tuple[list[_Float], list[_Float], _Float]:
+    def poses_for(self, c: _Float) -> tuple[list[_Float], list[_Float]]:
         rs, ps = [], []
-        for k in range(n_f):
-            c0 = pose_col[k]
+        for k, pose in enumerate(self.poses):
+            c0 = int(self.pose_col[k])
             if c0 < 0:
-                rs.append(r0[k])
-                ps.append(p0[k])
+                rs.append(pose.R_world_from_cam)
+                ps.append(pose.p_cam_in_world)
             else:
-                rs.append(_exp_so3(xv[c0 + 3 : c0 + 6]) @ r0[k])
-                ps.append(p0[k] + xv[c0 : c0 + 3])
-        xs = x0.copy()
-        if n_par > n_pose_par:
-            xs[free_pt] += xv[n_pose_par:].reshape(-1, 3)
-        return rs, ps, xs
+                rs.append(_exp_so3(c[c0 + 3 : c0 + 6]) @ pose.R_world_from_cam)
+                ps.append(pose.p_cam_in_world + c[c0 : c0 + 3])
+        return rs, ps
 
-    cache: dict[str, Any] = {}
-
-    def evaluate(xv: _Float) -> dict[str, Any]:
-        if cache.get("x") is not None and np.array_equal(cache["x"], xv):
-            return cache
-        rs, ps, xs = state(xv)
-        res = np.empty(n_res)
-        vals: list[_Float] = []
-        pose_vals: list[_Float] = []
-        d_point = np.empty((n_o, 2, 3))
-        depth = np.empty(n_o)
-        for k in range(n_f):
-            sel = by_frame[k]
+    def linearise(self, c: _Float, x: _Float, want_jc: bool = True) -> dict[str, Any]:
+        """Whitened residuals and their derivatives w.r.t. ``c`` (dense) and the points."""
+        cfg, n_o = self.cfg, self.n_o
+        rs, ps = self.poses_for(c)
+        r = np.zeros(self.n_rows)
+        jc = np.zeros((self.n_rows, self.n_c)) if want_jc else np.zeros((0, 0))
+        jp = np.zeros((self.n_rows, 3))
+        depth = np.zeros(n_o)
+        for k, sel in enumerate(self.by_frame):
             if sel.size == 0:
                 continue
-            proj, z, jac = _project_with_jacobian(rs[k].T, ps[k], xs[oj[sel]], camera)
-            res[2 * sel] = (proj[:, 0] - uv[sel, 0]) / cfg.sigma_px
-            res[2 * sel + 1] = (proj[:, 1] - uv[sel, 1]) / cfg.sigma_px
+            proj, z, jac = _project_with_jacobian(rs[k].T, ps[k], x[self.oj[sel]], self.camera)
+            jac /= cfg.sigma_px
+            rows = 2 * sel
+            r[rows] = (proj[:, 0] - self.uv[sel, 0]) / cfg.sigma_px
+            r[rows + 1] = (proj[:, 1] - self.uv[sel, 1]) / cfg.sigma_px
             depth[sel] = z
-            d_point[sel] = -jac[:, :, :3] / cfg.sigma_px
-            if pose_col[k] >= 0:
-                pose_vals.append((jac / cfg.sigma_px).ravel())
-        vals.extend(pose_vals)
-        if obs_free.size:
-            vals.append(d_point[obs_free].ravel())
-        row_i = 2 * n_o
-        ground = np.full(n_f, np.nan)
-        rres = np.full(n_f, np.nan)
-        for pl in planes:
-            k = pl.frame
-            a = rs[k] @ alt.unit_axis_cam if alt is not None else np.zeros(3)
+            jp[rows] = -jac[:, 0, :3]
+            jp[rows + 1] = -jac[:, 1, :3]
+            c0 = int(self.pose_col[k])
+            if want_jc and c0 >= 0:
+                jc[rows, c0 : c0 + 6] = jac[:, 0]
+                jc[rows + 1, c0 : c0 + 6] = jac[:, 1]
+        row = 2 * n_o
+        ground = np.full(len(self.poses), np.nan)
+        rres = np.full(len(self.poses), np.nan)
+        for q, pl in enumerate(self.planes):
+            col = self.n_pose + q
+            d = pl.d0 + c[col]
+            sw = np.sqrt(pl.weights) / pl.sigma_s
+            m = pl.points.size
+            r[row : row + m] = sw * (x[pl.points] @ pl.normal - d)
+            jp[row : row + m] = sw[:, None] * pl.normal
+            if want_jc:
+                jc[row : row + m, col] = -sw
+            row += m
+            p = ps[pl.frame]
             n = pl.normal
+            ground[pl.frame] = (d - n[0] * p[0] - n[1] * p[1]) / n[2]
+        alt = cfg.altimeter
+        for q, pl in enumerate(self.planes):
+            if not math.isfinite(pl.range_m) or alt is None:
+                continue
+            k, n = pl.frame, pl.normal
+            a = rs[k] @ alt.unit_axis_cam
             na = float(n @ a)
-            off = float(np.mean(xs[pl.points] @ n))
-            rp = (off - float(n @ ps[k])) / na if abs(na) > 1e-9 else math.nan
-            res[row_i] = (rp - pl.range_m) / pl.sigma_m
+            d = pl.d0 + c[self.n_pose + q]
+            rp = (d - float(n @ ps[k])) / na
+            r[row] = (rp - pl.range_m) / pl.sigma_r
             rres[k] = rp - pl.range_m
-            ground[k] = (off - n[0] * ps[k][0] - n[1] * ps[k][1]) / n[2]
-            if pose_col[k] >= 0:
-                dp = -n / na
-                dth = -(rp / na) * np.cross(a, n)
-                vals.append(np.concatenate([dp, dth]) / pl.sigma_m)
-            fp = pl.points[free_pt[pl.points]]
-            if fp.size:
-                vals.append(np.tile(n / (pl.points.size * na * pl.sigma_m), fp.size))
-            row_i += 1
-        for k in tilt_frames.tolist():
+            if want_jc:
+                c0 = int(self.pose_col[k])
+                if c0 >= 0:
+                    jc[row, c0 : c0 + 3] = -n / (na * pl.sigma_r)
+                    jc[row, c0 + 3 : c0 + 6] = -(rp / na) * np.cross(a, n) / pl.sigma_r
+                jc[row, self.n_pose + q] = 1.0 / (na * pl.sigma_r)
+            row += 1
+        for k in self.tilt_frames:
             zax = rs[k][:, 2]
-            res[row_i : row_i + 2] = zax[:2] / tilt_s
-            vals.append((-_skew(zax)[:2] / tilt_s).ravel())
-            row_i += 2
-        data = np.concatenate(vals) if vals else np.zeros(0)
-        cache.clear()
-        cache.update(
-            x=xv.copy(),
-            res=res,
-            data=data,
-            depth=depth,
-            ground=ground,
-            rres=rres,
-            state=(rs, ps, xs),
-        )
-        return cache
+            r[row : row + 2] = zax[:2] / self.tilt_sigma
+            if want_jc:
+                c0 = int(self.pose_col[k])
+                jc[row : row + 2, c0 + 3 : c0 + 6] = -_skew(zax)[:2] / self.tilt_sigma
+            row += 2
+        return {"r": r, "jc": jc, "jp": jp, "depth": depth, "ground": ground, "rres": rres}
 
-    weights = np.ones(n_res)
-    n_alt = len(planes)
+    def _point_blocks(self, jp_w: _Float, other: _Float) -> tuple[_Float, _Float]:
+        """Per free point: ``Σ Jpᵀ Jp`` (Q, 3, 3) and ``Σ Jpᵀ other`` (Q, 3, ...)."""
+        rows = self.seg_rows
+        a = jp_w[rows]
+        h = np.add.reduceat(a[:, :, None] * a[:, None, :], self.seg_starts, axis=0)
+        o = other[rows]
+        if o.ndim == 1:
+            g = np.add.reduceat(a * o[:, None], self.seg_starts, axis=0)
+        else:
+            g = np.add.reduceat(a[:, :, None] * o[:, None, :], self.seg_starts, axis=0)
+        # A whisper of damping keeps a point whose rows were all weighted out in place.
+        h += 1e-9 * np.eye(3)
+        return h, g
 
-    def fun(xv: _Float) -> _Float:
-        out: _Float = evaluate(xv)["res"] * weights
-        return out
+    def points_for(
+        self, c: _Float, x: _Float, steps: int = 2, want_jc: bool = False
+    ) -> tuple[_Float, dict[str, Any]]:
+        """The free points' optimum given ``c`` (Gauss–Newton from ``x``) and the model there."""
+        x = x.copy()
+        for _ in range(steps if self.seg_point.size else 0):
+            lin = self.linearise(c, x, want_jc=False)
+            w = self.weights
+            h, g = self._point_blocks(lin["jp"] * w[:, None], lin["r"] * w)
+            x[self.seg_point] -= np.linalg.solve(h, g[:, :, None])[:, :, 0]
+        return x, self.linearise(c, x, want_jc=want_jc)
 
-    def jac(xv: _Float) -> sp.csr_matrix:
-        data = evaluate(xv)["data"] * weights[jr]
-        return sp.csr_matrix((data, (jr, jc)), shape=(n_res, n_par))
+    # ------------------------------------------------------------------ solve
 
-    def reproj(e: dict[str, Any]) -> tuple[_Float, NDArray[np.bool_]]:
-        r = e["res"][: 2 * n_o].reshape(-1, 2) * cfg.sigma_px
-        norm = np.linalg.norm(r, axis=1)
-        inl = (norm <= cfg.outlier_px) & (e["depth"] > 0.0)
-        return norm, inl
-
-    def reweight(e: dict[str, Any]) -> None:
-        # Robust weights (square roots) per observation from its whitened vector norm, and
-        # per range residual; the vertical prior stays quadratic.
-        res = e["res"]
-        norm = np.hypot(res[0 : 2 * n_o : 2], res[1 : 2 * n_o : 2])
+    def reweight(self, lin: dict[str, Any]) -> None:
+        """IRLS weights (square roots) per observation."""
+        cfg, n_o, r = self.cfg, self.n_o, lin["r"]
+        norm = np.hypot(r[0 : 2 * n_o : 2], r[1 : 2 * n_o : 2])
         w = _robust_sqrt_weight(norm, cfg.loss, cfg.robust_scale)
-        w[~(e["depth"] > 0.0)] = 0.0
-        weights[: 2 * n_o] = np.repeat(w, 2)
-        alt_res = np.abs(res[2 * n_o : 2 * n_o + n_alt])
-        weights[2 * n_o : 2 * n_o + n_alt] = _robust_sqrt_weight(
-            alt_res, cfg.loss, cfg.robust_scale
-        )
+        w[~(lin["depth"] > 0.0)] = 0.0
+        # A point seen once is held, and its single ray says nothing about the poses.
+        w[~self.free_pt[self.oj]] = 0.0
+        self.weights[: 2 * n_o] = np.repeat(w, 2)
+        # Plane memberships and ranges stay quadratic: the plane's outliers were trimmed when
+        # it was fitted, and a down-weighted membership would let the plane leave its points
+        # (the range then holds the plane, not the window's scale).
 
-    start = evaluate(np.zeros(n_par))
-    norm0, _ = reproj(start)
-    ground0, rres0 = start["ground"].copy(), start["rres"].copy()
-    if n_par == 0 or n_res < n_par:
-        inl0 = (norm0 <= cfg.outlier_px) & (start["depth"] > 0.0)
-        rms = float(np.sqrt(np.mean(norm0[inl0] ** 2))) if inl0.any() else math.nan
-        return BundleResult(
-            n_par == 0,
-            "" if n_par == 0 else f"underdetermined: {n_res} residuals for {n_par} unknowns",
-            tuple(poses),
-            x0.copy(),
-            norm0,
-            inl0,
-            rms,
-            rms,
-            ground0,
-            rres0,
-            free_pt,
-        )
-    xv = np.zeros(n_par)
-    nfev = 0
-    try:
-        # Iteratively re-weighted least squares: each round is a weighted Gauss-Newton
-        # problem (trust region, sparse LSMR steps) with the weights of the round's start.
-        for _round in range(cfg.robust_rounds):
-            reweight(evaluate(xv))
-            sol = least_squares(
-                fun,
-                xv,
-                jac=jac,
-                method="trf",
-                x_scale="jac",
-                tr_solver="lsmr",
-                max_nfev=max(1, cfg.max_nfev - nfev),
-                xtol=1e-10,
-                ftol=1e-6,
-                gtol=1e-10,
+    def solve(self) -> BundleResult:
+        cfg, n_o = self.cfg, self.n_o
+        c = np.zeros(self.n_c)
+        x = self.x0.copy()
+        start = self.linearise(c, x, want_jc=False)
+
+        def reproj(lin: dict[str, Any]) -> tuple[_Float, NDArray[np.bool_]]:
+            rr = lin["r"][: 2 * n_o].reshape(-1, 2) * cfg.sigma_px
+            norm = np.linalg.norm(rr, axis=1)
+            return norm, (norm <= cfg.outlier_px) & (lin["depth"] > 0.0)
+
+        norm0, _ = reproj(start)
+        if self.n_c == 0 and self.seg_point.size == 0:
+            return self._result(True, "", c, x, start, norm0, 0)
+        # Points of the best (lowest-cost) evaluation so far start each inner solve: the
+        # trust region only accepts steps that lower the cost, so that is the iterate's.
+        cache: dict[str, Any] = {"c": None, "x": x, "best": (math.inf, x)}
+
+        def evaluate(cv: _Float) -> dict[str, Any]:
+            if cache["c"] is not None and np.array_equal(cache["c"], cv):
+                return cache
+            xs, lin = self.points_for(cv, cache["best"][1], steps=2, want_jc=True)
+            cost = float(np.sum((lin["r"] * self.weights) ** 2))
+            if cost < cache["best"][0]:
+                cache["best"] = (cost, xs)
+            cache.update(c=cv.copy(), x=xs, lin=lin)
+            return cache
+
+        def fun(cv: _Float) -> _Float:
+            out: _Float = evaluate(cv)["lin"]["r"] * self.weights
+            return out
+
+        def jac(cv: _Float) -> _Float:
+            lin = evaluate(cv)["lin"]
+            w = self.weights
+            jc_w = lin["jc"] * w[:, None]
+            jp_w = lin["jp"] * w[:, None]
+            if self.seg_point.size:
+                h, b = self._point_blocks(jp_w, jc_w)
+                m = np.linalg.solve(h, b)  # (Q, 3, n_c)
+                slot = np.full(self.x0.shape[0], -1, dtype=np.int64)
+                slot[self.seg_point] = np.arange(self.seg_point.size)
+                rows = np.flatnonzero(self.row_pt >= 0)
+                jc_w[rows] -= np.einsum("ri,rin->rn", jp_w[rows], m[slot[self.row_pt[rows]]])
+            return jc_w
+
+        nfev = 0
+        try:
+            # Iteratively re-weighted least squares: each round a weighted Gauss–Newton
+            # problem (trust region, exact steps) with the weights of the round's start.
+            for _round in range(cfg.robust_rounds):
+                xs, lin = self.points_for(c, cache["best"][1])
+                self.reweight(lin)
+                cache.update(c=None, x=xs, best=(math.inf, xs))
+                if self.n_c == 0:
+                    xs, lin = self.points_for(c, xs, steps=4)
+                    cache.update(x=xs, best=(0.0, xs))
+                    nfev += 1
+                    continue
+                sol = least_squares(
+                    fun,
+                    c,
+                    jac=jac,
+                    method="trf",
+                    x_scale=self.x_scale,
+                    # The reduced Jacobian has at most a few tens of columns: LSMR solves
+                    # each step to round-off within that many iterations, with matrix-vector
+                    # products only (no SVD of the tall matrix).
+                    tr_solver="lsmr",
+                    tr_options={"atol": 1e-12, "btol": 1e-12, "maxiter": 2 * self.n_c + 10},
+                    max_nfev=max(1, cfg.max_nfev - nfev),
+                    xtol=1e-10,
+                    ftol=cfg.ftol,
+                    gtol=1e-10,
+                )
+                step = np.asarray(sol.x, dtype=np.float64) - c
+                c = np.asarray(sol.x, dtype=np.float64)
+                nfev += int(sol.nfev)
+                if nfev >= cfg.max_nfev or float(np.max(np.abs(step), initial=0.0)) < 1e-7:
+                    break
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            return self._result(False, f"solver failed: {exc}", None, self.x0, start, norm0, nfev)
+        e = evaluate(c)
+        if not (np.all(np.isfinite(c)) and np.all(np.isfinite(e["x"]))):
+            return self._result(False, "non-finite solution", None, self.x0, start, norm0, nfev)
+        return self._result(True, "", c, e["x"], e["lin"], norm0, nfev)
+
+    def _result(
+        self,
+        ok: bool,
+        reason: str,
+        c: _Float | None,
+        x: _Float,
+        lin: dict[str, Any],
+        norm0: _Float,
+        nfev: int,
+    ) -> BundleResult:
+        cfg, n_o = self.cfg, self.n_o
+        rr = lin["r"][: 2 * n_o].reshape(-1, 2) * cfg.sigma_px
+        norm = np.linalg.norm(rr, axis=1)
+        inl = (norm <= cfg.outlier_px) & (lin["depth"] > 0.0)
+        if c is None:
+            poses = tuple(self.poses)
+        else:
+            rs, ps = self.poses_for(c)
+            poses = tuple(
+                self.poses[k] if self.fix[k] else Pose(_orthonormalised(rs[k]), ps[k])
+                for k in range(len(self.poses))
             )
-            step = np.asarray(sol.x, dtype=np.float64) - xv
-            xv = np.asarray(sol.x, dtype=np.float64)
-            nfev += int(sol.nfev)
-            if nfev >= cfg.max_nfev or float(np.max(np.abs(step), initial=0.0)) < 1e-6:
-                break
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        inl0 = (norm0 <= cfg.outlier_px) & (start["depth"] > 0.0)
-        rms = float(np.sqrt(np.mean(norm0[inl0] ** 2))) if inl0.any() else math.nan
+
+        used = inl & self.free_pt[self.oj]
+
+        def rms(v: _Float) -> float:
+            return float(np.sqrt(np.mean(v[used] ** 2))) if used.any() else math.nan
+
         return BundleResult(
-            False,
-            f"solver failed: {exc}",
-            tuple(poses),
-            x0.copy(),
-            norm0,
-            inl0,
-            rms,
-            rms,
-            ground0,
-            rres0,
-            free_pt,
+            ok,
+            reason,
+            poses,
+            np.asarray(x, dtype=np.float64),
+            norm,
+            inl,
+            rms(norm0),
+            rms(norm),
+            lin["ground"],
+            lin["rres"],
+            self.free_pt,
+            nfev,
         )
-    end = evaluate(xv)
-    norm1, inl1 = reproj(end)
-    rs, ps, xs = end["state"]
-    out_poses = tuple(
-        poses[k] if fix[k] else Pose(_orthonormalised(rs[k]), ps[k]) for k in range(n_f)
-    )
-
-    def rms_of(norm: _Float) -> float:
-        return float(np.sqrt(np.mean(norm[inl1] ** 2))) if inl1.any() else math.nan
-
-    ok = bool(np.all(np.isfinite(xv)))
-    return BundleResult(
-        ok,
-        "" if ok else "solver returned non-finite corrections",
-        out_poses if ok else tuple(poses),
-        xs if ok else x0.copy(),
-        norm1,
-        inl1,
-        rms_of(norm0),
-        rms_of(norm1),
-        end["ground"],
-        end["rres"],
-        free_pt,
-        nfev,
-    )
 
 
 def _robust_sqrt_weight(norm: _Float, loss: str, scale: float) -> _Float:

@@ -239,7 +239,7 @@ class RelativeNavigator:
         for i, p in zip(pids, res.points, strict=True):
             self._points[i] = np.asarray(p, dtype=np.float64)
         # Observations the adjustment found wrong are not used again.
-        for m in np.flatnonzero(~res.inliers):
+        for m in np.flatnonzero(~res.inliers & res.free_points[np.array(oj)]):
             self._obs[chosen[of[m]]].pop(pids[oj[m]], None)
         agl = float(res.height_agl_m[-1])
         return (agl if np.isfinite(agl) else None), len(chosen), float(res.rms_px_after)
