@@ -330,21 +330,27 @@ class RelativeNavigator:
                 self._points[int(i)] = np.asarray(p, dtype=np.float64)
 
     def _forget(self, ts: TrackStep) -> None:
-        alive = {int(i) for i in ts.ids}
-        for i in list(self._points):
-            if i not in alive:
-                del self._points[i]
-        for i in list(self._first):
-            if i not in alive:
-                del self._first[i]
-        # Keep only the poses a live track or the next step can still refer to.
-        needed = {f for f, _ in self._first.values()} | {ts.index} | set(self._window)
-        if ts.reference_index is not None:
-            needed.add(ts.reference_index)
         self._window = self._window[-self._window_size :]
         for f in list(self._obs):
             if f not in self._window:
                 del self._obs[f]
+        # A point stays while its track lives or a window frame still sees it (the
+        # adjustment uses it to tie the older frames of the window to the newer ones).
+        alive = {int(i) for i in ts.ids}
+        if self._bundle is not None:
+            for f in self._window:
+                alive.update(self._obs.get(f, {}))
+        for i in list(self._points):
+            if i not in alive:
+                del self._points[i]
+        live = {int(i) for i in ts.ids}
+        for i in list(self._first):
+            if i not in live:
+                del self._first[i]
+        # Keep only the poses a live track, the window or the next step can still refer to.
+        needed = {f for f, _ in self._first.values()} | {ts.index} | set(self._window)
+        if ts.reference_index is not None:
+            needed.add(ts.reference_index)
         for f in list(self._poses):
             if f not in needed:
                 del self._poses[f]
