@@ -16,6 +16,9 @@ from ilp.onboard.nav.pose import Pose
 CAM = CameraModel.from_fov(1024, 1024, 70.0, distortion=(-0.045, 0.012, 0.0002, -0.0001, 0.0))
 H = 2000.0
 STEP = 700.0
+#: These windows start far from their optimum (metres, per cent of scale): a larger budget
+#: than the navigator's default, which starts from the window adjusted the frame before.
+CFG = BundleConfig(max_nfev=30)
 
 
 def terrain(x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -87,7 +90,14 @@ def test_noisy_window_converges_to_the_truth() -> None:
     start = perturbed(truth, 1, dp_m=6.0, dtheta_deg=0.15, dx_m=4.0)
     dp0, dth0 = pose_errors(start.poses, truth.poses)
     res = bundle_adjust(
-        start.poses, start.points, start.of, start.oj, start.uv, CAM, ranges_m=truth.ranges
+        start.poses,
+        start.points,
+        start.of,
+        start.oj,
+        start.uv,
+        CAM,
+        ranges_m=truth.ranges,
+        config=CFG,
     )
     assert res.ok, res.reason
     dp, dth = pose_errors(res.poses, truth.poses)
@@ -112,7 +122,7 @@ def test_gauge_frame_is_held_exactly() -> None:
     start = perturbed(truth, 2, dp_m=3.0, dtheta_deg=0.1, dx_m=2.0)
     fixed = np.array([True, True, False, False])
     args = (start.poses, start.points, start.of, start.oj, start.uv, CAM)
-    res = bundle_adjust(*args, fixed=fixed, ranges_m=truth.ranges)
+    res = bundle_adjust(*args, fixed=fixed, ranges_m=truth.ranges, config=CFG)
     for k in (0, 1):
         assert res.poses[k] is start.poses[k]
     assert not np.allclose(res.poses[2].p_cam_in_world, start.poses[2].p_cam_in_world)
@@ -135,8 +145,9 @@ def test_altimeter_removes_a_scale_error_reprojection_cannot_see() -> None:
     truth = make_scene(seed=3)
     big = scaled_about_first(truth, 1.03)
     args = (big.poses, big.points, big.of, big.oj, big.uv, CAM)
-    blind = bundle_adjust(*args, ranges_m=truth.ranges, config=BundleConfig(altimeter=None))
-    seeing = bundle_adjust(*args, ranges_m=truth.ranges)
+    blind_cfg = BundleConfig(max_nfev=30, altimeter=None)
+    blind = bundle_adjust(*args, ranges_m=truth.ranges, config=blind_cfg)
+    seeing = bundle_adjust(*args, ranges_m=truth.ranges, config=CFG)
     baseline = np.linalg.norm(truth.poses[-1].p_cam_in_world - truth.poses[0].p_cam_in_world)
 
     def scale(res_poses: tuple[Pose, ...]) -> float:
@@ -161,8 +172,12 @@ def test_outliers_are_down_weighted_and_flagged() -> None:
     uv = start.uv.copy()
     uv[bad] += rng.choice([-1.0, 1.0], (int(bad.sum()), 2)) * rng.uniform(8.0, 30.0, (bad.sum(), 2))
     args = (start.poses, start.points, start.of, start.oj, uv, CAM)
-    robust = bundle_adjust(*args, ranges_m=truth.ranges, config=BundleConfig(loss="cauchy"))
-    plain = bundle_adjust(*args, ranges_m=truth.ranges, config=BundleConfig(loss="linear"))
+    robust = bundle_adjust(
+        *args, ranges_m=truth.ranges, config=BundleConfig(max_nfev=30, loss="cauchy")
+    )
+    plain = bundle_adjust(
+        *args, ranges_m=truth.ranges, config=BundleConfig(max_nfev=30, loss="linear")
+    )
     dp_r, dth_r = pose_errors(robust.poses, truth.poses)
     dp_l, _ = pose_errors(plain.poses, truth.poses)
     assert dp_r < 2.5 and dth_r < 0.06, (dp_r, dth_r)

@@ -133,7 +133,9 @@ class BundleConfig:
     altimeter : AltimeterModel or None
         The altimeter; ``None`` ignores the ranges.
     max_nfev : int
-        Cap on the cost evaluations of the solver (over all rounds).
+        Cap on the cost evaluations of the solver (over all rounds). The default suits a
+        window that starts near its optimum (the navigator's, adjusted the frame before);
+        a window metres or per cent of scale away needs a few tens.
     ftol : float
         Relative decrease of the cost below which a round stops.
     outlier_px : float
@@ -147,7 +149,7 @@ class BundleConfig:
     robust_rounds: int = 2
     tilt_prior_deg: float | None = 0.5
     altimeter: AltimeterModel | None = field(default_factory=AltimeterModel)
-    max_nfev: int = 10
+    max_nfev: int = 6
     ftol: float = 1e-5
     outlier_px: float = 3.0
 
@@ -592,7 +594,7 @@ class _Problem:
         def evaluate(cv: _Float) -> dict[str, Any]:
             if cache["c"] is not None and np.array_equal(cache["c"], cv):
                 return cache
-            xs, lin = self.points_for(cv, cache["best"][1], steps=2, want_jc=True)
+            xs, lin = self.points_for(cv, cache["best"][1], steps=1, want_jc=True)
             cost = float(np.sum((lin["r"] * self.weights) ** 2))
             if cost < cache["best"][0]:
                 cache["best"] = (cost, xs)
