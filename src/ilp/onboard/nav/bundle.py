@@ -129,7 +129,10 @@ class BundleConfig:
     robust_rounds : int
         Re-weighting rounds at most.
     tilt_prior_deg : float or None
-        σ of the vertical prior per axis, degrees; ``None`` for none.
+        σ of the vertical prior per axis, degrees; ``None`` for none. The default is the
+        gondola's swing (0.2° RMS per axis in the default scenario) with a margin: a looser
+        prior lets the window pitch slowly and the absolute altitude drift with it (default
+        flight, 40 frames: 100 m at 0.5°, 45 m at 0.25°).
     altimeter : AltimeterModel or None
         The altimeter; ``None`` ignores the ranges.
     max_nfev : int
@@ -147,7 +150,7 @@ class BundleConfig:
     loss: str = "huber"
     robust_scale: float = 2.0
     robust_rounds: int = 2
-    tilt_prior_deg: float | None = 0.5
+    tilt_prior_deg: float | None = 0.25
     altimeter: AltimeterModel | None = field(default_factory=AltimeterModel)
     max_nfev: int = 6
     ftol: float = 1e-5
