@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,7 +38,7 @@ class Flown:
         return np.array(out)
 
 
-def fly(frames: int, bundle: BundleConfig | None) -> Flown:
+def fly(frames: int, bundle: BundleConfig | None, dropouts: tuple[int, ...] = ()) -> Flown:
     sc = load_scenario(
         ROOT / "scenarios" / "mars-default.yaml", ["camera.width=512", "camera.height=512"]
     )
@@ -52,6 +53,8 @@ def fly(frames: int, bundle: BundleConfig | None) -> Flown:
         frame = sensors.read()
         assert frame is not None and sensors.last is not None
         truth = sensors.last.truth
+        if frame.index in dropouts:
+            frame = dataclasses.replace(frame, altimeter_range_m=None)
         if nav is None:
             start = Pose(truth.R_world_from_cam, truth.p_cam_in_world)
             nav = RelativeNavigator(world.camera, start, np.random.default_rng(0), bundle=bundle)
@@ -105,6 +108,12 @@ def test_the_adjustment_reduces_the_drift(adjusted: Flown) -> None:
     assert all(s.bundle_frames == 0 and s.height_agl_m is None for s in plain.steps)
     assert plain.drift().max() <= 0.01
     assert adjusted.drift()[1:].mean() < 0.6 * plain.drift()[1:].mean()
+
+
+def test_start_with_the_reference_range_dropped_out_takes_this_frames() -> None:
+    flown = fly(3, BundleConfig(), dropouts=(0,))
+    assert [s.method for s in flown.steps] == ["start", "relative", "resection"]
+    assert flown.drift().max() <= 0.005
 
 
 def test_window_must_hold_two_frames() -> None:

@@ -274,18 +274,25 @@ class RelativeNavigator:
         uv_cur: NDArray[np.float64],
     ) -> NavStep:
         rel = relative_orientation(uv_ref, uv_cur, self.camera, rng=self._rng)
-        range_m = self._ranges.get(ref_index)
-        if not rel.ok or range_m is None:
+        range_ref = self._ranges.get(ref_index)
+        range_cur = frame.altimeter_range_m
+        if not rel.ok:
             return NavStep(frame.index, None, "lost", len(uv_cur), 0, 0, 0.0)
         inl = np.asarray(rel.inliers, dtype=bool)
-        # Unit-baseline geometry in the reference camera, then the altimeter's metric scale.
+        # Unit-baseline geometry in the reference camera, then the altimeter's metric scale:
+        # the reference frame's range, or this frame's when the reference's dropped out.
         cam_ref = Pose(np.eye(3), np.zeros(3))
         cam_cur_unit = rel.pose2_in_cam1(1.0)
         tri = triangulate(cam_ref, cam_cur_unit, uv_ref[inl], uv_cur[inl], self.camera)
         good = (tri.flags & (FLAG_BEHIND_CAMERA | FLAG_NOT_FINITE)) == 0
-        scale = scale_from_altimeter(
-            tri.points_world[good], uv_ref[inl][good], range_m, camera=self.camera
-        )
+        if range_ref is not None:
+            pts, uv_beam, range_m = tri.points_world[good], uv_ref[inl][good], range_ref
+        elif range_cur is not None:
+            pts = cam_cur_unit.to_cam(tri.points_world[good])
+            uv_beam, range_m = uv_cur[inl][good], range_cur
+        else:
+            return NavStep(frame.index, None, "lost", len(uv_cur), 0, 0, 0.0)
+        scale = scale_from_altimeter(pts, uv_beam, range_m, camera=self.camera)
         if not np.isfinite(scale) or scale <= 0:
             return NavStep(frame.index, None, "lost", len(uv_cur), 0, 0, 0.0)
         cur_in_ref = rel.pose2_in_cam1(float(scale))
