@@ -7,14 +7,14 @@ the points are adjusted together to minimise
   robust loss (Huber or Cauchy) so that a wrong track is down-weighted instead of bending
   the window;
 - the **altimeter ranges**: the laser range measured along the beam must equal the distance
-  from the beam's origin to the reconstructed ground, the plane through the window's 3-D
-  points seen nearest the beam's footprint in that frame (weighted by their image distance
-  from the beam). The plane's normal is fitted once per call and held; its offset follows
-  the points (the weighted mean of ``n·X`` over the neighbours),
-  so the residual ties the camera's height to the heights of the points. σ is the
-  altimeter's noise in quadrature with the plane's fit scatter (the ground between the points
-  is not a plane). This is what holds the scale and the height above the reconstructed
-  ground, which reprojection alone leaves free (a scaled window reprojects the same);
+  from the beam's origin to the reconstructed ground, a plane ``n·X = d`` under the beam's
+  footprint in that frame. The plane is tied to the window's 3-D points seen nearest the
+  footprint (weighted by their image distance from the beam): each of them lies on it within
+  the plane's fit scatter (the ground between the points is not a plane). The normal is
+  fitted once per call and held; the offset ``d`` is an unknown. The range's σ is the
+  altimeter's noise. This is what holds the scale and the height above the reconstructed
+  ground, which reprojection alone leaves free (a window scaled about its fixed camera
+  reprojects the same). A frame without a range still gets its plane (its ground height);
 - the **vertical prior**: the camera hangs under the balloon, its optical axis within a few
   tenths of a degree of the nadir; a soft prior of σ ``tilt_prior_deg`` per axis keeps the
   window from tilting (over near-flat ground a tilt trades almost exactly for a horizontal
@@ -25,14 +25,24 @@ by holding the oldest frame(s) at their values (``fixed``). Those frames were ad
 earlier windows; holding them is the simple form of marginalising them, without carrying
 their covariance forward as a prior.
 
-Why written here: GTSAM, Ceres and g2o are not dependencies of ILP (and do not build for the
-flight computer's Python as a wheel); the problem is small (≈ 10 poses, a few hundred
-points) and has the structure ``scipy.optimize.least_squares`` handles well with an analytic
-sparse Jacobian (``method="trf"``, ``x_scale="jac"``, the LSMR trust-region solver), so the
-cost model stays in one readable place. Parameters are corrections to the input: per free
-pose ``(dp, dtheta)`` in the world frame (``R = Exp(dtheta) R0``, see
-:mod:`ilp.onboard.nav.pose`), per free point ``dX``. A point observed fewer than twice is held
-(its depth would be free) and its observation left out of the cost.
+Solution (variable projection): given the poses and the plane offsets, every point's
+residuals are its own (its reprojections and plane memberships), so the points are solved
+per point by vectorised 3×3 Gauss–Newton steps, and ``scipy.optimize.least_squares`` runs on
+the camera-side unknowns alone (a few tens) with the reduced Jacobian
+``J_c − J_p (J_pᵀ J_p)⁻¹ J_pᵀ J_c``, by MINPACK's Levenberg–Marquardt (``method="lm"``,
+``x_scale="jac"``). This is the Schur complement of a sparse bundle adjustment written as a
+least-squares problem: the steps are exact along the weak directions (the window's scale,
+which only the ranges see; tilt against shift), which an iterative sparse solver on the full
+problem resolves last (``benchmarks/bench_bundle.py`` compares both). The robust loss is
+applied by iteratively re-weighted least squares (weights per observation, from its vector
+norm). Unknowns are corrections to the input: per free pose ``(dp, dtheta)`` in the world
+frame (``R = Exp(dtheta) R0``, see :mod:`ilp.onboard.nav.pose`), per plane its offset, per
+free point ``dX``. A point observed fewer than twice is held (its depth would be free) and
+its observation left out of the cost.
+
+Why written here: GTSAM, Ceres and g2o are not dependencies of ILP (nor available for the
+flight computer's Python); the problem is small (≈ 6 poses, several hundred points) and
+scipy, which ILP already uses, has the solver; the cost model stays in one readable place.
 
 Failures of the geometry are reported in the result; bad arguments raise
 :class:`ilp.errors.InputError`.
@@ -57,8 +67,6 @@ __all__ = ["AltimeterModel", "BundleConfig", "BundleResult", "bundle_adjust"]
 
 _Float = NDArray[np.float64]
 _LOSSES = ("linear", "huber", "soft_l1", "cauchy")
-#: Typical attitude correction (the x_scale of an angle): 1 m of position, 1 mrad of angle.
-_ANGLE_SCALE_RAD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -355,11 +363,8 @@ class _Problem:
     Camera-side unknowns ``c``: ``(dp, dtheta)`` of each free frame, then the offset ``d`` of
     each frame's ground plane ``n·X = d``. Given ``c`` the points are independent (each one's
     residuals are its reprojections and its plane memberships), so :meth:`points_for` solves
-    them by a few vectorised 3×3 Gauss–Newton steps, and ``least_squares`` runs on ``c``
-    alone with the reduced Jacobian ``J_c - J_p (J_pᵀ J_p)⁻¹ J_pᵀ J_c`` (exact trust-region
-    steps: ``c`` has at most a few tens of entries). This solves the same problem as a full
-    sparse adjustment, with exact steps along the weak directions (scale, tilt against shift)
-    that an iterative sparse solver resolves last.
+    them by vectorised 3×3 Gauss–Newton steps (warm-started from the best evaluation so
+    far), and ``least_squares`` runs on ``c`` alone with the reduced Jacobian.
     """
 
     def __init__(
@@ -408,13 +413,6 @@ class _Problem:
         self.seg_starts = starts
         self.seg_point = pts_sorted[starts] if order.size else np.zeros(0, np.int64)
         self.weights = np.ones(self.n_rows)
-        # Typical sizes of the unknowns: the trust region starts at one of these. (``"jac"``
-        # scaling would make it centimetres for a pose seen by hundreds of points, and a
-        # correction of tens of metres would take ten doublings of the region.)
-        self.x_scale = np.ones(self.n_c)
-        for k in np.flatnonzero(~fix):
-            c0 = int(self.pose_col[k])
-            self.x_scale[c0 + 3 : c0 + 6] = _ANGLE_SCALE_RAD
 
     # ------------------------------------------------------------------ set-up
 
@@ -625,7 +623,10 @@ class _Problem:
         nfev = 0
         try:
             # Iteratively re-weighted least squares: each round a weighted Gauss–Newton
-            # problem (trust region, exact steps) with the weights of the round's start.
+            # problem with the weights of the round's start. MINPACK's Levenberg–Marquardt
+            # suits the small dense reduced problem: exact steps by QR (no threaded BLAS),
+            # and its first step is not held to one unit of x_scale as the trf trust region
+            # is (a window a per cent of scale off took ten doublings of that region).
             for _round in range(cfg.robust_rounds):
                 xs, lin = self.points_for(c, cache["best"][1])
                 self.reweight(lin)
@@ -639,13 +640,8 @@ class _Problem:
                     fun,
                     c,
                     jac=jac,
-                    method="trf",
-                    x_scale=self.x_scale,
-                    # The reduced Jacobian has at most a few tens of columns: LSMR solves
-                    # each step to round-off within that many iterations, with matrix-vector
-                    # products only (no SVD of the tall matrix).
-                    tr_solver="lsmr",
-                    tr_options={"atol": 1e-12, "btol": 1e-12, "maxiter": 2 * self.n_c + 10},
+                    method="lm",
+                    x_scale="jac",
                     max_nfev=max(1, cfg.max_nfev - nfev),
                     xtol=1e-10,
                     ftol=cfg.ftol,
