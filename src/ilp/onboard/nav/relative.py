@@ -54,9 +54,12 @@ class NavStep:
 
     ``pose`` is ``None`` when the frame could not be localised (tracking lost); ``method`` says
     how it was found: ``"start"``, ``"resection"``, ``"relative"`` or ``"lost"``.
+    ``pose`` is the adjusted one; ``inliers``, ``rms_px`` and ``covariance`` are those of the
+    resection (or relative orientation) before the adjustment.
     ``height_agl_m`` is the navigator's height of the camera above its own reconstructed
-    ground (the altimeter plane of the bundle adjustment, straight below the camera); ``None``
-    when the frame had no range constraint. ``bundle_frames`` is the size of the window
+    ground (the altimeter plane of the bundle adjustment, straight below the camera; a frame
+    whose range dropped out still has one); ``None`` when there is none (too few points near
+    the beam, or no adjustment). ``bundle_frames`` is the size of the window
     adjusted with this frame (0: none), ``bundle_rms_px`` its final RMS reprojection error.
     """
 
@@ -166,7 +169,7 @@ class RelativeNavigator:
         self._triangulate(ts.reference_index, nav.pose, ids, uv_ref, uv_cur)
         agl, n_ba, rms_ba = None, 0, float("nan")
         if self._bundle is not None:
-            agl, n_ba, rms_ba = self._adjust(frame.index)
+            agl, n_ba, rms_ba = self._adjust()
         pose = self._poses[frame.index]
         self._forget(ts)
         self._last = (frame.index, pose)
@@ -184,9 +187,11 @@ class RelativeNavigator:
             rms_ba,
         )
 
-    def _adjust(self, current: int) -> tuple[float | None, int, float]:
-        """Bundle-adjust the window ending at ``current``; update its poses and points."""
-        assert self._bundle is not None
+    def _adjust(self) -> tuple[float | None, int, float]:
+        """Bundle-adjust the window ending at the newest frame; update its poses and points."""
+        config = self._bundle
+        if config is None:
+            return None, 0, float("nan")
         frames = self._window[-self._window_size :]
         # Walk back from the newest frame while each older frame still shares enough points
         # with the newer ones (after a restart or a weak link the window starts there).
@@ -230,7 +235,7 @@ class RelativeNavigator:
             self.camera,
             fixed=fixed,
             ranges_m=[self._ranges.get(f) for f in chosen],
-            config=self._bundle,
+            config=config,
         )
         if not res.ok:
             return None, 0, float("nan")
