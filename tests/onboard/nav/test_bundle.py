@@ -18,7 +18,7 @@ H = 2000.0
 STEP = 700.0
 #: These windows start far from their optimum (metres, per cent of scale): a larger budget
 #: than the navigator's default, which starts from the window adjusted the frame before.
-CFG = BundleConfig(max_nfev=30)
+CFG = BundleConfig(max_nfev=30, robust_rounds=2)
 
 
 def terrain(x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -145,7 +145,7 @@ def test_altimeter_removes_a_scale_error_reprojection_cannot_see() -> None:
     truth = make_scene(seed=3)
     big = scaled_about_first(truth, 1.03)
     args = (big.poses, big.points, big.of, big.oj, big.uv, CAM)
-    blind_cfg = BundleConfig(max_nfev=30, altimeter=None)
+    blind_cfg = BundleConfig(max_nfev=30, robust_rounds=2, altimeter=None)
     blind = bundle_adjust(*args, ranges_m=truth.ranges, config=blind_cfg)
     seeing = bundle_adjust(*args, ranges_m=truth.ranges, config=CFG)
     baseline = np.linalg.norm(truth.poses[-1].p_cam_in_world - truth.poses[0].p_cam_in_world)
@@ -173,7 +173,9 @@ def test_outliers_are_down_weighted_and_flagged() -> None:
     uv[bad] += rng.choice([-1.0, 1.0], (int(bad.sum()), 2)) * rng.uniform(8.0, 30.0, (bad.sum(), 2))
     args = (start.poses, start.points, start.of, start.oj, uv, CAM)
     robust = bundle_adjust(
-        *args, ranges_m=truth.ranges, config=BundleConfig(max_nfev=30, loss="cauchy")
+        *args,
+        ranges_m=truth.ranges,
+        config=BundleConfig(max_nfev=30, robust_rounds=3, loss="cauchy"),
     )
     plain = bundle_adjust(
         *args, ranges_m=truth.ranges, config=BundleConfig(max_nfev=30, loss="linear")

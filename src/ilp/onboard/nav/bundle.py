@@ -135,7 +135,10 @@ class BundleConfig:
     robust_scale : float
         Where the loss starts to down-weight, in σ.
     robust_rounds : int
-        Re-weighting rounds at most.
+        Re-weighting rounds at most. One suits the navigator: it adjusts the window again
+        with every new frame, from weights of the last solution (on the default flight a
+        second round changed nothing and cost a third more time); a cold start with
+        outliers wants two or three.
     tilt_prior_deg : float or None
         σ of the vertical prior per axis, degrees; ``None`` for none. The default is the
         gondola's swing (0.2° RMS per axis in the default scenario) with a margin: a looser
@@ -157,7 +160,7 @@ class BundleConfig:
     sigma_px: float = 0.5
     loss: str = "huber"
     robust_scale: float = 2.0
-    robust_rounds: int = 2
+    robust_rounds: int = 1
     tilt_prior_deg: float | None = 0.25
     altimeter: AltimeterModel | None = field(default_factory=AltimeterModel)
     max_nfev: int = 6
