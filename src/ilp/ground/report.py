@@ -234,7 +234,10 @@ def _estimate_text(e: dict[str, Any]) -> str:
         f"{e['method']}: {e['frames_localised']} frames localised, {e['frames_lost']} lost; "
         f"horizontal error after frame 10 at most {_num(drift.get('max'), '{:.2f}')} % of the "
         f"distance travelled (final {_num(drift.get('final'), '{:.2f}')} %); heading error "
-        f"at most {_num(head.get('max'), '{:.2f}')}°"
+        f"at most {_num(head.get('max'), '{:.2f}')}°; altitude error at most "
+        f"{_num(e.get('altitude_error_pct_of_height_max'), '{:.2f}')} % of the height above "
+        f"ground, the height above its own reconstructed ground within "
+        f"{_num(e.get('height_agl_error_pct_max'), '{:.2f}')} %"
     )
 
 

@@ -101,6 +101,7 @@ TRAJECTORY_COLUMNS = [
     "est_qx",
     "est_qy",
     "est_qz",
+    "nav_height_agl_m",
 ]
 
 #: Spacing of the truth overview DEM written for the report, in camera footprints.
@@ -303,6 +304,9 @@ def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
             "est_qz": qe[3],
             "est_heading_deg": est.heading_deg,
         }
+        agl = result.nav.height_agl_m if result.nav is not None else None
+        if agl is not None:
+            row["nav_height_agl_m"] = agl
     return row
 
 
@@ -625,6 +629,7 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     horizontal_m: list[float] = []
     drift_pct: list[float] = []
     alt_pct: list[float] = []
+    agl_pct: list[float] = []
     heading_err: list[float] = []
     prev = None
     for r in rows:
@@ -641,6 +646,10 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             continue
         drift_pct.append(100.0 * err / travelled)
         alt_pct.append(100.0 * abs(r["est_alt_m"] - r["true_alt_m"]) / r["true_height_agl_m"])
+        if r.get("nav_height_agl_m") is not None:
+            agl_pct.append(
+                100.0 * abs(r["nav_height_agl_m"] - r["true_height_agl_m"]) / r["true_height_agl_m"]
+            )
         d = (r["est_heading_deg"] - r["true_heading_deg"] + 180.0) % 360.0 - 180.0
         heading_err.append(abs(d))
     last = located[-1]
@@ -655,6 +664,8 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "final": drift_pct[-1] if drift_pct else None,
         },
         "altitude_error_pct_of_height_max": max(alt_pct) if alt_pct else None,
+        "height_agl_error_pct_max": max(agl_pct) if agl_pct else None,
+        "height_agl_frames": len(agl_pct),
         "heading_error_deg": {
             "max": max(heading_err) if heading_err else None,
             "final": heading_err[-1] if heading_err else None,

@@ -181,24 +181,18 @@ class DemBuilder:
         geometry = "navigation"
         sparse = np.zeros((0, 3))
         if matches is not None:
-            uv1, uv2 = matches
-            if frame1.altimeter_range_m is not None:
-                rel = metric_relative_pose(
-                    uv1, uv2, self.camera, frame1.altimeter_range_m, self._rng
-                )
-                if rel.pose_2_in_1 is not None:
-                    pose2 = pose1.compose(rel.pose_2_in_1)
-                    sparse = pose1.to_world(rel.points_cam1)
-                    geometry = "tracks"
-            elif frame2.altimeter_range_m is not None:
-                # Frame 1's altimeter dropped out: scale by frame 2's instead.
-                rel = metric_relative_pose(
-                    uv2, uv1, self.camera, frame2.altimeter_range_m, self._rng
-                )
-                if rel.pose_2_in_1 is not None:
-                    pose2 = pose1.compose(rel.pose_2_in_1.inverse())
-                    sparse = pose2.to_world(rel.points_cam1)
-                    geometry = "tracks"
+            rel = metric_relative_pose(
+                matches[0],
+                matches[1],
+                self.camera,
+                frame1.altimeter_range_m,
+                self._rng,
+                frame2.altimeter_range_m,
+            )
+            if rel.pose_2_in_1 is not None:
+                pose2 = pose1.compose(rel.pose_2_in_1)
+                sparse = pose1.to_world(rel.points_cam1)
+                geometry = "tracks"
         heights = self._height_range(pose1, frame1, sparse)
         try:
             pts = dense_points(

@@ -1290,15 +1290,17 @@ def metric_relative_pose(
     uv1: ArrayLike,
     uv2: ArrayLike,
     camera: CameraModel,
-    range1_m: float,
+    range1_m: float | None,
     rng: np.random.Generator | None = None,
+    range2_m: float | None = None,
 ) -> MetricRelative:
-    """Camera 2 relative to camera 1 from image matches, scaled by camera 1's altimeter.
+    """Camera 2 relative to camera 1 from image matches, scaled by an altimeter range.
 
     The relative orientation of the matches (:func:`relative_orientation`) fixes the rotation
     and the baseline direction; its inliers are triangulated at unit baseline and the range
     camera 1's altimeter measured along the optical axis sets the metric baseline
-    (:func:`scale_from_altimeter`).
+    (:func:`scale_from_altimeter`); when camera 1's range dropped out, camera 2's does, on
+    the same points seen from camera 2.
 
     Parameters
     ----------
@@ -1306,8 +1308,8 @@ def metric_relative_pose(
         Matched pixels in image 1 and image 2.
     camera : CameraModel
         The camera of both images.
-    range1_m : float
-        Camera 1's altimeter range, metres.
+    range1_m, range2_m : float or None
+        The altimeter ranges of camera 1 and camera 2, metres (``None``: a drop-out).
     rng : numpy.random.Generator, optional
         Stream for the RANSAC stage.
     """
@@ -1316,12 +1318,18 @@ def metric_relative_pose(
     rel = relative_orientation(p1, p2, camera, rng=rng)
     if not rel.ok:
         return MetricRelative(None, rel, math.nan, rel.reason)
+    if range1_m is None and range2_m is None:
+        return MetricRelative(None, rel, math.nan, "no altimeter range in either frame")
     inl = np.asarray(rel.inliers, dtype=bool)
-    tri = triangulate(
-        Pose(np.eye(3), np.zeros(3)), rel.pose2_in_cam1(1.0), p1[inl], p2[inl], camera
-    )
+    unit = rel.pose2_in_cam1(1.0)
+    tri = triangulate(Pose(np.eye(3), np.zeros(3)), unit, p1[inl], p2[inl], camera)
     good = (tri.flags & (FLAG_BEHIND_CAMERA | FLAG_NOT_FINITE)) == 0
-    scale = scale_from_altimeter(tri.points_world[good], p1[inl][good], range1_m, camera=camera)
+    if range1_m is not None:
+        pts, uv_beam, range_m = tri.points_world[good], p1[inl][good], float(range1_m)
+    else:
+        pts, uv_beam = unit.to_cam(tri.points_world[good]), p2[inl][good]
+        range_m = float(range2_m) if range2_m is not None else math.nan
+    scale = scale_from_altimeter(pts, uv_beam, range_m, camera=camera)
     if not (math.isfinite(scale) and scale > 0):
         return MetricRelative(None, rel, math.nan, "no altimeter scale from the matches")
     points = tri.points_world[good] * float(scale)

@@ -12,8 +12,13 @@ pose and the next one is tracked from the last localised frame, seeded by the mo
 the frame takes the motion model's pose (``"predicted"``) and the chain starts again from it:
 the next frame's pose comes from the relative orientation to it, scaled by the altimeter.
 
-Not built yet (issue 3 goes on): the windowed bundle adjustment with altimeter constraints and
-the use of the DEM mosaic's heights for resection.
+After each localised frame a windowed bundle adjustment (:mod:`ilp.onboard.nav.bundle`) over
+the last ``window`` localised frames refines their poses and the points they see, with the
+altimeter ranges tied to the reconstructed ground and the vertical prior of the hanging
+camera; the oldest frame of the window holds the gauge. New tracks are triangulated from
+their first localised sighting; the adjustment refines them from then on.
+
+Not built yet (issue 3 goes on): the use of the DEM mosaic's heights for resection.
 """
 
 from __future__ import annotations
@@ -25,13 +30,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ilp.camera import CameraModel
+from ilp.errors import InputError
+from ilp.onboard.nav.bundle import BundleConfig, bundle_adjust
 from ilp.onboard.nav.pose import (
-    FLAG_BEHIND_CAMERA,
-    FLAG_NOT_FINITE,
     Pose,
-    relative_orientation,
+    metric_relative_pose,
     resect,
-    scale_from_altimeter,
     triangulate,
 )
 from ilp.onboard.sensors import Frame
@@ -44,6 +48,8 @@ _MIN_RESECTION_POINTS = 20
 #: The camera hangs under the balloon: its axis stays near the vertical (gondola swing
 #: of a few tenths of a degree), a prior that keeps the map from tilting over a long flight.
 _TILT_PRIOR_DEG = 0.5
+#: Fewest points a window frame must share with the newer frames to stay in the window.
+_MIN_SHARED_POINTS = 15
 
 
 @dataclass(frozen=True)
@@ -54,6 +60,16 @@ class NavStep:
     how it was found: ``"start"``, ``"resection"``, ``"relative"``, ``"predicted"`` (the
     constant-velocity motion model, for the second frame in a row that no track ties to a
     localised one) or ``"lost"``.
+    ``pose`` is the adjusted one; ``inliers``, ``rms_px`` and ``covariance`` are those of the
+    resection (or relative orientation) before the adjustment.
+    ``height_agl_m`` is the navigator's height of the camera above its own reconstructed
+    ground (the altimeter plane of the bundle adjustment, straight below the camera; a frame
+    whose range dropped out still has one); ``None`` when there is none (too few points near
+    the beam, or no adjustment). ``bundle_frames`` is the size of the window
+    adjusted with this frame (0: none), ``bundle_rms_px`` its final RMS reprojection error.
+    ``reference_index`` is the frame the pose was tracked from and ``matches`` the tracked
+    pixels in it and in this frame (for the DEM's pair geometry); ``None`` when the frame was
+    not tracked to one.
     """
 
     index: int
@@ -64,8 +80,9 @@ class NavStep:
     points_3d: int
     rms_px: float
     covariance: NDArray[np.float64] | None = field(default=None)
-    #: Frame the pose was tracked from, and the tracked pixels in it and in this frame
-    #: (for the DEM's pair geometry); ``None`` when the frame was not tracked to one.
+    height_agl_m: float | None = None
+    bundle_frames: int = 0
+    bundle_rms_px: float = float("nan")
     reference_index: int | None = None
     matches: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
 
@@ -83,6 +100,11 @@ class RelativeNavigator:
         Stream for the RANSAC stages.
     tracker_config : TrackerConfig, optional
         Settings of the interest-point tracker.
+    bundle : BundleConfig or None, optional
+        Settings of the windowed bundle adjustment (its altimeter model should be the
+        gondola's: beam axis and noise); ``None`` turns the adjustment off.
+    window : int
+        Localised frames in the adjustment window (at least 2).
     """
 
     def __init__(
@@ -91,7 +113,11 @@ class RelativeNavigator:
         initial_pose: Pose,
         rng: np.random.Generator,
         tracker_config: TrackerConfig | None = None,
+        bundle: BundleConfig | None = BundleConfig(),  # noqa: B008 - frozen, immutable
+        window: int = 6,
     ) -> None:
+        if window < 2:
+            raise InputError(f"window must be >= 2 frames, got {window}")
         self.camera = camera
         self.tracker = Tracker(camera, tracker_config)
         self._rng = rng
@@ -106,8 +132,12 @@ class RelativeNavigator:
         self._motion: list[tuple[float, Pose]] = []
         #: Frames since the last localised one (0 while tracking frame to frame).
         self._missed = 0
-        #: Ground height under the last localised altimeter reading (world z, metres).
-        self._ground_m: float | None = None
+        self._bundle = bundle
+        self._window_size = int(window)
+        #: Localised frames of the adjustment window, oldest first.
+        self._window: list[int] = []
+        #: Pixels of the tracks seen in each window frame: frame -> {track id: (u, v)}.
+        self._obs: dict[int, dict[int, NDArray[np.float64]]] = {}
 
     def step(self, frame: Frame) -> NavStep:
         """Track the frame's interest points and estimate its pose."""
@@ -118,6 +148,8 @@ class RelativeNavigator:
             self._poses[frame.index] = self._initial
             self._last = (frame.index, self._initial)
             self._motion.append((frame.t_s, self._initial))
+            self._window = [frame.index]
+            self._obs[frame.index] = _pixels(ts.ids, ts.points)
             return NavStep(frame.index, self._initial, "start", len(ts.ids), 0, 0, 0.0)
         if ts.lost or ts.reference_index is None or ts.reference_index not in self._poses:
             predicted = self._predicted_pose(frame) if self._missed > 0 else None
@@ -140,6 +172,8 @@ class RelativeNavigator:
             self._points.clear()
             self._first.clear()
             known[:] = False
+            # The new tracks link only the reference frame and this one: a new window.
+            self._window = [ts.reference_index]
         nav = NavStep(frame.index, None, "lost", len(ts.ids), 0, 0, 0.0)
         if known.sum() >= _MIN_RESECTION_POINTS:
             nav = self._resect(frame, ts, ids[known], uv_cur[known])
@@ -153,22 +187,32 @@ class RelativeNavigator:
             return nav
         self._poses[frame.index] = nav.pose
         self._missed = 0
-        if frame.altimeter_range_m is not None:
-            down = abs(float(nav.pose.R_world_from_cam[2, 2]))
-            self._ground_m = float(nav.pose.p_cam_in_world[2]) - frame.altimeter_range_m * down
+        ref_obs = self._obs.setdefault(ts.reference_index, {})
+        ref_obs.update(_pixels(ids, uv_ref))
+        self._obs[frame.index] = _pixels(ts.ids, ts.points)
+        if ts.reference_index not in self._window:
+            self._window = [ts.reference_index]
+        self._window.append(frame.index)
         self._triangulate(ts.reference_index, nav.pose, ids, uv_ref, uv_cur)
+        agl, n_ba, rms_ba = None, 0, float("nan")
+        if self._bundle is not None:
+            agl, n_ba, rms_ba = self._adjust()
+        pose = self._poses[frame.index]
         self._forget(ts)
-        self._last = (frame.index, nav.pose)
-        self._motion = [*self._motion[-1:], (frame.t_s, nav.pose)]
+        self._last = (frame.index, pose)
+        self._motion = [*self._motion[-1:], (frame.t_s, pose)]
         return NavStep(
             nav.index,
-            nav.pose,
+            pose,
             nav.method,
             nav.tracks,
             nav.inliers,
             len(self._points),
             nav.rms_px,
             nav.covariance,
+            agl,
+            n_ba,
+            rms_ba,
             ts.reference_index,
             (uv_ref, uv_cur),
         )
@@ -190,6 +234,9 @@ class RelativeNavigator:
         self._last = (frame.index, pose)
         self._motion = [*self._motion[-1:], (frame.t_s, pose)]
         self._missed = 0
+        # A new chain: the adjustment window starts again from this frame.
+        self._window = [frame.index]
+        self._obs = {frame.index: _pixels(ts.ids, ts.points)}
         return NavStep(frame.index, pose, "predicted", len(ts.ids), 0, 0, 0.0)
 
     def _prediction(self, frame: Frame) -> NDArray[np.float64] | None:
@@ -231,6 +278,68 @@ class RelativeNavigator:
         h, _ = cv2.findHomography(uv.astype(np.float32), uv2.astype(np.float32), 0)
         return None if h is None else np.asarray(h, np.float64)
 
+    def _adjust(self) -> tuple[float | None, int, float]:
+        """Bundle-adjust the window ending at the newest frame; update its poses and points."""
+        config = self._bundle
+        if config is None:
+            return None, 0, float("nan")
+        frames = self._window[-self._window_size :]
+        # Walk back from the newest frame while each older frame still shares enough points
+        # with the newer ones (after a restart or a weak link the window starts there).
+        chosen = [frames[-1]]
+        seen = {i for i in self._obs.get(frames[-1], {}) if i in self._points}
+        for f in reversed(frames[:-1]):
+            mine = {i for i in self._obs.get(f, {}) if i in self._points}
+            if len(mine & seen) < _MIN_SHARED_POINTS:
+                break
+            chosen.append(f)
+            seen |= mine
+        chosen.reverse()
+        self._window = chosen
+        if len(chosen) < 2:
+            return None, 0, float("nan")
+        counts: dict[int, int] = {}
+        for f in chosen:
+            for i in self._obs[f]:
+                if i in self._points:
+                    counts[i] = counts.get(i, 0) + 1
+        pids = sorted(i for i, c in counts.items() if c >= 2)
+        if len(pids) < _MIN_RESECTION_POINTS:
+            return None, 0, float("nan")
+        col = {i: n for n, i in enumerate(pids)}
+        of, oj, uv = [], [], []
+        for k, f in enumerate(chosen):
+            for i, q in self._obs[f].items():
+                n = col.get(i)
+                if n is not None:
+                    of.append(k)
+                    oj.append(n)
+                    uv.append(q)
+        fixed = np.zeros(len(chosen), dtype=bool)
+        fixed[0] = True
+        res = bundle_adjust(
+            [self._poses[f] for f in chosen],
+            np.array([self._points[i] for i in pids]),
+            np.array(of, dtype=np.int64),
+            np.array(oj, dtype=np.int64),
+            np.array(uv),
+            self.camera,
+            fixed=fixed,
+            ranges_m=[self._ranges.get(f) for f in chosen],
+            config=config,
+        )
+        if not res.ok:
+            return None, 0, float("nan")
+        for f, pose in zip(chosen, res.poses, strict=True):
+            self._poses[f] = pose
+        for i, p in zip(pids, res.points, strict=True):
+            self._points[i] = np.asarray(p, dtype=np.float64)
+        # Observations the adjustment found wrong are not used again.
+        for m in np.flatnonzero(~res.inliers & res.free_points[np.array(oj)]):
+            self._obs[chosen[of[m]]].pop(pids[oj[m]], None)
+        agl = float(res.height_agl_m[-1])
+        return (agl if np.isfinite(agl) else None), len(chosen), float(res.rms_px_after)
+
     def _resect(
         self, frame: Frame, ts: TrackStep, ids: NDArray[np.int64], uv: NDArray[np.float64]
     ) -> NavStep:
@@ -260,28 +369,21 @@ class RelativeNavigator:
         uv_ref: NDArray[np.float64],
         uv_cur: NDArray[np.float64],
     ) -> NavStep:
-        rel = relative_orientation(uv_ref, uv_cur, self.camera, rng=self._rng)
-        range_m = self._ranges.get(ref_index)
-        if range_m is None and self._ground_m is not None:
-            # The reference frame's altimeter dropped out: its height over the last ground an
-            # altimeter reading gave.
-            down = abs(float(ref_pose.R_world_from_cam[2, 2]))
-            height = float(ref_pose.p_cam_in_world[2]) - self._ground_m
-            range_m = height / max(down, 1e-3) if height > 0 else None
-        if not rel.ok or range_m is None:
-            return NavStep(frame.index, None, "lost", len(uv_cur), 0, 0, 0.0)
-        inl = np.asarray(rel.inliers, dtype=bool)
-        # Unit-baseline geometry in the reference camera, then the altimeter's metric scale.
-        cam_ref = Pose(np.eye(3), np.zeros(3))
-        cam_cur_unit = rel.pose2_in_cam1(1.0)
-        tri = triangulate(cam_ref, cam_cur_unit, uv_ref[inl], uv_cur[inl], self.camera)
-        good = (tri.flags & (FLAG_BEHIND_CAMERA | FLAG_NOT_FINITE)) == 0
-        scale = scale_from_altimeter(
-            tri.points_world[good], uv_ref[inl][good], range_m, camera=self.camera
+        # Unit-baseline geometry in the reference camera, then the altimeter's metric scale:
+        # the reference frame's range, or this frame's when the reference's dropped out.
+        out = metric_relative_pose(
+            uv_ref,
+            uv_cur,
+            self.camera,
+            self._ranges.get(ref_index),
+            self._rng,
+            frame.altimeter_range_m,
         )
-        if not np.isfinite(scale) or scale <= 0:
+        if out.pose_2_in_1 is None:
             return NavStep(frame.index, None, "lost", len(uv_cur), 0, 0, 0.0)
-        cur_in_ref = rel.pose2_in_cam1(float(scale))
+        rel = out.relative
+        inl = np.asarray(rel.inliers, dtype=bool)
+        cur_in_ref = out.pose_2_in_1
         pose = ref_pose.compose(cur_in_ref)
         return NavStep(
             frame.index,
@@ -311,8 +413,11 @@ class RelativeNavigator:
             seen = self._first.setdefault(int(i), (ref_index, uv_ref[n].copy()))
             firsts[n] = seen[0]
             uv_first[n] = seen[1]
+        fresh = np.array(
+            [self._bundle is None or int(i) not in self._points for i in ids], dtype=bool
+        )
         for first in np.unique(firsts):
-            sel = firsts == first
+            sel = (firsts == first) & fresh
             pose_first = self._poses[int(first)]
             tri = triangulate(pose_first, pose_cur, uv_first[sel], uv_cur[sel], self.camera)
             ok = (tri.flags == 0) & (tri.reprojection_error_px < 2.0)
@@ -320,15 +425,25 @@ class RelativeNavigator:
                 self._points[int(i)] = np.asarray(p, dtype=np.float64)
 
     def _forget(self, ts: TrackStep) -> None:
+        self._window = self._window[-self._window_size :]
+        for f in list(self._obs):
+            if f not in self._window:
+                del self._obs[f]
+        # A point stays while its track lives or a window frame still sees it (the
+        # adjustment uses it to tie the older frames of the window to the newer ones).
         alive = {int(i) for i in ts.ids}
+        if self._bundle is not None:
+            for f in self._window:
+                alive.update(self._obs.get(f, {}))
         for i in list(self._points):
             if i not in alive:
                 del self._points[i]
+        live = {int(i) for i in ts.ids}
         for i in list(self._first):
-            if i not in alive:
+            if i not in live:
                 del self._first[i]
-        # Keep only the poses a live track or the next step can still refer to.
-        needed = {f for f, _ in self._first.values()} | {ts.index}
+        # Keep only the poses a live track, the window or the next step can still refer to.
+        needed = {f for f, _ in self._first.values()} | {ts.index} | set(self._window)
         if ts.reference_index is not None:
             needed.add(ts.reference_index)
         for f in list(self._poses):
@@ -337,3 +452,9 @@ class RelativeNavigator:
         for f in list(self._ranges):
             if f not in needed:
                 del self._ranges[f]
+
+
+def _pixels(ids: NDArray[np.int64], points: NDArray[np.floating]) -> dict[int, NDArray[np.float64]]:
+    """Track id -> pixel (float64) of one frame."""
+    pts = np.asarray(points, dtype=np.float64)
+    return {int(i): pts[n].copy() for n, i in enumerate(ids[: len(pts)])}
