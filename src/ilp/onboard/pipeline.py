@@ -23,6 +23,7 @@ from ilp.camera import CameraModel
 from ilp.errors import InputError
 from ilp.onboard.mapping.builder import DemBuilder, PairDem
 from ilp.onboard.mapping.pyramid import image_pyramid
+from ilp.onboard.nav.bundle import AltimeterModel, BundleConfig
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.nav.relative import NavStep, RelativeNavigator
 from ilp.onboard.sensors import Frame, check_frame
@@ -57,6 +58,9 @@ class PipelineConfig:
         Where the mosaic keeps the chunks it cannot hold in memory.
     pyramid_levels : int
         Levels of each frame's image pyramid (4: full, 1/2, 1/4, 1/8).
+    altimeter : AltimeterModel
+        The laser altimeter as calibrated: beam axis in the camera frame and range noise
+        (the bundle adjustment weighs the ranges with it; the pairs' scale uses the axis).
     """
 
     overlap: float
@@ -70,6 +74,7 @@ class PipelineConfig:
     map_crs: object = None
     map_spill_dir: Path | None = None
     pyramid_levels: int = 4
+    altimeter: AltimeterModel = field(default_factory=AltimeterModel)
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.overlap < 1.0:
@@ -130,7 +135,12 @@ class Pipeline:
         self.navigator = (
             None
             if config.initial_pose is None
-            else RelativeNavigator(camera, config.initial_pose, np.random.default_rng(config.seed))
+            else RelativeNavigator(
+                camera,
+                config.initial_pose,
+                np.random.default_rng(config.seed),
+                bundle=BundleConfig(altimeter=config.altimeter),
+            )
         )
         self.dem = (
             None
@@ -141,6 +151,7 @@ class Pipeline:
                 config.map_crs,
                 config.map_spill_dir,
                 rng=np.random.default_rng([config.seed, 1]),
+                altimeter_axis_cam=config.altimeter.axis_cam,
             )
         )
 

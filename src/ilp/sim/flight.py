@@ -41,13 +41,14 @@ from ilp import __version__
 from ilp.camera import write_ros_camera_info
 from ilp.dem import Dem, write_dem
 from ilp.errors import InputError
+from ilp.onboard.nav.bundle import AltimeterModel
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import FrameResult, Pipeline, PipelineConfig
 from ilp.scenario import Scenario
 from ilp.sim.evaluate import footprint_completeness, mosaic_error, tile_error
 from ilp.sim.raycast import cast_rays
 from ilp.sim.reference import make_reference
-from ilp.sim.sensors import Acquisition, SimSensors
+from ilp.sim.sensors import Acquisition, SimSensors, altimeter_axis_cam
 from ilp.sim.world import World
 from ilp.streams import stream
 
@@ -483,8 +484,10 @@ def fly(
         nominal_speed = float(np.hypot(*scenario.thrusters.velocity_mps))
     else:
         nominal_speed = scenario.wind.speed_mps
-    # The mission knows where and how the gondola was released: the start pose.
+    # The mission knows where and how the gondola was released (the start pose) and how its
+    # altimeter is calibrated (beam axis, noise).
     start = world.truth()
+    axis = altimeter_axis_cam(scenario.altimeter)
     config = PipelineConfig(
         overlap=scenario.camera.overlap,
         nominal_speed_mps=max(nominal_speed, 1e-3),
@@ -495,6 +498,11 @@ def fly(
         dem_cell_m=2.0 * world.camera.gsd_m(scenario.balloon.float_height_m),
         map_crs=world.frame.crs,
         map_spill_dir=spill,
+        altimeter=AltimeterModel(
+            axis_cam=(float(axis[0]), float(axis[1]), float(axis[2])),
+            sigma_m=scenario.altimeter.range_noise_m,
+            sigma_frac=scenario.altimeter.range_noise_frac,
+        ),
     )
     pipeline = Pipeline(world.camera, config)
     timings["setup_s"] = time.perf_counter() - t_start

@@ -23,7 +23,7 @@ from ilp.sim.terrain import TerrainWindow
 from ilp.sim.world import TruthState, World
 from ilp.streams import stream
 
-__all__ = ["Acquisition", "SimSensors", "imager_model"]
+__all__ = ["Acquisition", "SimSensors", "altimeter_axis_cam", "imager_model"]
 
 
 def imager_model(spec: CameraSpec) -> ImagerModel:
@@ -67,7 +67,8 @@ def _inject(
     return np.clip(np.rint(flat), 0, np.iinfo(np.uint16).max).astype(np.uint16)
 
 
-def _boresight(spec: AltimeterSpec) -> NDArray[np.float64]:
+def altimeter_axis_cam(spec: AltimeterSpec) -> NDArray[np.float64]:
+    """Unit beam direction of the altimeter in the camera frame, from its boresight angles."""
     ax, ay = (math.radians(a) for a in spec.boresight_deg)
     d = np.array([math.tan(ay), -math.tan(ax), 1.0])
     return d / np.linalg.norm(d)
@@ -93,7 +94,7 @@ class SimSensors:
             (world.camera.height, world.camera.width), stream(world.seed, "imager-patterns")
         )
         self._alt_spec = spec.altimeter
-        self._alt_axis_cam = _boresight(spec.altimeter)
+        self._alt_axis_cam = altimeter_axis_cam(spec.altimeter)
         self._faults = {f.frame: f for f in spec.faults}
         self._index = 0
         self.last: Acquisition | None = None

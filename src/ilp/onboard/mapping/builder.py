@@ -108,6 +108,8 @@ class DemBuilder:
         Dense matcher settings.
     rng : numpy.random.Generator, optional
         Stream for the relative orientation's RANSAC.
+    altimeter_axis_cam : tuple of 3 float
+        The altimeter's beam in the camera frame (the pairs' scale).
     """
 
     def __init__(
@@ -119,12 +121,14 @@ class DemBuilder:
         max_chunks: int = 64,
         stereo: StereoConfig | None = None,
         rng: np.random.Generator | None = None,
+        altimeter_axis_cam: tuple[float, float, float] = (0.0, 0.0, 1.0),
     ) -> None:
         self.camera = camera
         self.cell_m = float(cell_m)
         self.mosaic = DemMosaic(self.cell_m, crs, max_chunks=max_chunks, spill_dir=spill_dir)
         self.stereo = stereo or StereoConfig()
         self._rng = rng if rng is not None else np.random.default_rng(0)
+        self._axis = altimeter_axis_cam
         self.pairs = 0
         self.skipped: list[tuple[int, str]] = []
         self._last: tuple[Frame, Pose] | None = None
@@ -188,6 +192,7 @@ class DemBuilder:
                 frame1.altimeter_range_m,
                 self._rng,
                 frame2.altimeter_range_m,
+                self._axis,
             )
             if rel.pose_2_in_1 is not None:
                 pose2 = pose1.compose(rel.pose_2_in_1)

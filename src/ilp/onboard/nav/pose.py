@@ -1293,12 +1293,13 @@ def metric_relative_pose(
     range1_m: float | None,
     rng: np.random.Generator | None = None,
     range2_m: float | None = None,
+    altimeter_axis_cam: ArrayLike = (0.0, 0.0, 1.0),
 ) -> MetricRelative:
     """Camera 2 relative to camera 1 from image matches, scaled by an altimeter range.
 
     The relative orientation of the matches (:func:`relative_orientation`) fixes the rotation
     and the baseline direction; its inliers are triangulated at unit baseline and the range
-    camera 1's altimeter measured along the optical axis sets the metric baseline
+    camera 1's altimeter measured along its beam sets the metric baseline
     (:func:`scale_from_altimeter`); when camera 1's range dropped out, camera 2's does, on
     the same points seen from camera 2.
 
@@ -1312,6 +1313,8 @@ def metric_relative_pose(
         The altimeter ranges of camera 1 and camera 2, metres (``None``: a drop-out).
     rng : numpy.random.Generator, optional
         Stream for the RANSAC stage.
+    altimeter_axis_cam : array_like of 3 float
+        The beam direction in the camera frame (default: the optical axis).
     """
     p1 = _array("uv1", uv1, (None, 2))
     p2 = _array("uv2", uv2, (None, 2))
@@ -1329,7 +1332,7 @@ def metric_relative_pose(
     else:
         pts, uv_beam = unit.to_cam(tri.points_world[good]), p2[inl][good]
         range_m = float(range2_m) if range2_m is not None else math.nan
-    scale = scale_from_altimeter(pts, uv_beam, range_m, camera=camera)
+    scale = scale_from_altimeter(pts, uv_beam, range_m, altimeter_axis_cam, camera=camera)
     if not (math.isfinite(scale) and scale > 0):
         return MetricRelative(None, rel, math.nan, "no altimeter scale from the matches")
     points = tri.points_world[good] * float(scale)

@@ -378,6 +378,7 @@ class RelativeNavigator:
             self._ranges.get(ref_index),
             self._rng,
             frame.altimeter_range_m,
+            self._altimeter_axis(),
         )
         if out.pose_2_in_1 is None:
             return NavStep(frame.index, None, "lost", len(uv_cur), 0, 0, 0.0)
@@ -394,6 +395,11 @@ class RelativeNavigator:
             0,
             float(rel.rms_sampson_px),
         )
+
+    def _altimeter_axis(self) -> tuple[float, float, float]:
+        """The altimeter's beam in the camera frame, as the adjustment is configured."""
+        model = None if self._bundle is None else self._bundle.altimeter
+        return (0.0, 0.0, 1.0) if model is None else model.axis_cam
 
     def _triangulate(
         self,
