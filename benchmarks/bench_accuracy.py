@@ -76,10 +76,13 @@ def main() -> None:
             rows.append(figures(result.summary))
             console.print(f"seed {seed}: done in {rows[-1]['run_s']:.0f} s")
     table = Table(title=f"{Path(args.scenario).stem}, {args.frames} frames")
-    for key in rows[0]:
-        table.add_column(key, justify="right")
+    table.add_column("figure")
     for row in rows:
-        table.add_row(*(f"{v:.3g}" if isinstance(v, float) else str(v) for v in row.values()))
+        table.add_column(f"seed {row['seed']}", justify="right")
+    for key in rows[0]:
+        if key != "seed":
+            values = (row[key] for row in rows)
+            table.add_row(key, *(f"{v:.3g}" if isinstance(v, float) else str(v) for v in values))
     console.print(table)
     if args.json is not None:
         args.json.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")
