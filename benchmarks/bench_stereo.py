@@ -148,17 +148,24 @@ def main() -> None:
     flight = sparse_height_range(pose1.to_world(rel.points_cam1)[:, 2], pose1.p_cam_in_world[2])
     print(f"search heights: altimeter ± margin by default, {flight} from {k} tracked points")
     cases: list[tuple[str, StereoConfig, Callable[[], object] | None, Any]] = [
-        ("SGBM (5-path, ours)", StereoConfig(), None, flight),
         ("SGBM, altimeter range", StereoConfig(), None, None),
+        ("SGBM (5-path, ours)", StereoConfig(), None, flight),
         ("StereoBM 15x15", StereoConfig(block_size=15), bm, flight),
         ("SGBM full DP (HH)", StereoConfig(mode="hh"), None, flight),
     ]
+    # Warm every case up first: the first chain run in a process pays fresh memory pages,
+    # which would be charged to whichever case came first.
+    for _, cfg, matcher, heights in cases:
+        chain(a1, a2, cfg, matcher, heights)
     results = []
     for name, cfg, matcher, heights in cases:
-        chain(a1, a2, cfg, matcher, heights)  # warm-up
-        runs = [chain(a1, a2, cfg, matcher, heights) for _ in range(args.runs)]
-        med = {k: float(np.median([r[2][k] for r in runs])) for k in runs[0][2]}
-        tile, pts, _ = runs[-1]
+        # Only the last run's products are kept: holding every run's points would charge
+        # fresh memory pages to the first case measured.
+        times = []
+        for _ in range(args.runs):
+            tile, pts, t = chain(a1, a2, cfg, matcher, heights)
+            times.append(t)
+        med = {k: float(np.median([t[k] for t in times])) for k in times[0]}
         rmse, complete = score(tile, a1, a2)
         results.append((name, med, rmse, complete, pts.gsd_m))
         steps = " ".join(f"{k} {v * 1e3:.0f}" for k, v in med.items() if k != "total")
@@ -166,9 +173,9 @@ def main() -> None:
             f"{name:22s} total {med['total'] * 1e3:6.0f} ms ({steps} ms)  RMSE {rmse:5.2f} m "
             f"({rmse / pts.gsd_m:.2f} GSD, GSD {pts.gsd_m:.2f} m)  complete {complete:.1%}"
         )
-    ours = results[0][1]["total"]
+    ours = next(r[1]["total"] for r in results if r[0].endswith("(5-path, ours)"))
     print(f"target <= 500 ms: {'met' if ours <= 0.5 else 'NOT met'} ({ours * 1e3:.0f} ms)")
-    for name, med, *_ in results[1:]:
+    for name, med, *_ in (r for r in results if not r[0].endswith("(5-path, ours)")):
         print(f"time ratio {name} / ours: {med['total'] / ours:.2f}")
 
 

@@ -71,8 +71,9 @@ class StereoConfig:
     speckle_window_px : int
         Largest connected region of consistent disparity that is removed as a speckle, pixels;
         0 disables the filter. Mismatches on steep crater walls come as coherent patches of a
-        few hundred pixels: 400 removes them (pair RMSE 19.2 → 4.0 m on the worst pair of the
-        default flight, true poses) for a 0.5 % loss of matches.
+        few hundred to a thousand pixels: 1500 removes them (on the worst pairs of the default
+        scenario's seeds, true poses: RMSE 19.2 → 3.6 m, 13.3 → 3.0 m, 14.0 → 2.5 m) for under
+        1 % of the matches.
     speckle_range_px : int
         Largest disparity step inside one connected region, pixels.
     disp12_max_diff_px : int
@@ -99,7 +100,7 @@ class StereoConfig:
     p1_factor: float = 8.0
     p2_factor: float = 32.0
     uniqueness_ratio: int = 10
-    speckle_window_px: int = 400
+    speckle_window_px: int = 1500
     speckle_range_px: int = 2
     disp12_max_diff_px: int = 1
     pre_filter_cap: int = 31
