@@ -325,7 +325,8 @@ def _mosaic_figure(run: Path, products: dict[str, str]) -> str | None:
         z = dem.as_float()
         ext = _extent(dem, k)
         if key == "dem":
-            ax.imshow(hillshade(dem), cmap="gray", extent=ext, origin="upper")
+            shade = np.where(np.isfinite(z), hillshade(dem), np.nan)
+            ax.imshow(shade, cmap="gray", extent=ext, origin="upper")
             im = ax.imshow(z, cmap="terrain", alpha=0.45, extent=ext, origin="upper")
         elif key == "dem_error":
             finite = z[np.isfinite(z)]
