@@ -171,12 +171,18 @@ def tile_error(
     x, y, h = _valid_cells(dem, valid)
     if h.size == 0:
         return None
+    truth = _truth_around(dem, terrain, shift_guess_xy, margin_frac)
+    return coregister(x, y, h, truth, shift_guess_xy)
+
+
+def _truth_around(
+    dem: Dem, terrain: Terrain, shift_guess_xy: tuple[float, float], margin_frac: float = 0.1
+) -> TruthSurface:
+    """The truth over a DEM's bounds grown by the expected shift and a margin for the fit."""
     x0, y0, x1, y1 = dem.bounds
-    sx, sy = shift_guess_xy
-    pad = margin_frac * max(x1 - x0, y1 - y0) + math.hypot(sx, sy)
+    pad = margin_frac * max(x1 - x0, y1 - y0) + math.hypot(*shift_guess_xy)
     level = truth_level(terrain, dem.transform.a)
-    window = terrain.window(x0 - pad, y0 - pad, x1 + pad, y1 + pad, level)
-    return coregister(x, y, h, TruthSurface(window.heights), shift_guess_xy)
+    return TruthSurface(terrain.window(x0 - pad, y0 - pad, x1 + pad, y1 + pad, level).heights)
 
 
 def mosaic_error(
@@ -216,8 +222,9 @@ def mosaic_error(
         if not valid.any():
             continue
         x0, y0, x1, y1 = dem.bounds
-        level = truth_level(terrain, dem.transform.a)
-        truth = TruthSurface(terrain.window(x0, y0, x1, y1, level).heights)
+        guess = (0.0, 0.0) if shift_guess is None else shift_guess(0.5 * (x0 + x1), 0.5 * (y0 + y1))
+        # One truth window serves the absolute error and the co-registration.
+        truth = _truth_around(dem, terrain, guess)
         xs, ys = dem.cell_centers()
         gx, gy = np.meshgrid(xs, ys)
         err = (dem.as_float() - truth.sample(gx.ravel(), gy.ravel()).reshape(gx.shape)).astype(
@@ -236,9 +243,9 @@ def mosaic_error(
         sq_meas += float(np.sum(em * em))
         n_meas += int(em.size)
         abs_err.append(np.abs(err[ok]))
-        guess = (0.0, 0.0) if shift_guess is None else shift_guess(0.5 * (x0 + x1), 0.5 * (y0 + y1))
-        coreg = tile_error(dem, valid, terrain, guess)
-        if coreg is not None and math.isfinite(coreg.rmse_coregistered_m):
+        cx, cy, ch = _valid_cells(dem, valid)
+        coreg = coregister(cx, cy, ch, truth, guess)
+        if math.isfinite(coreg.rmse_coregistered_m):
             sq_coreg += coreg.rmse_coregistered_m**2 * coreg.cells
             n_coreg += coreg.cells
         s = fused["scatter"]

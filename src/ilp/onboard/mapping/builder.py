@@ -220,7 +220,8 @@ class DemBuilder:
         # far off) must not stretch it to kilometres of empty cells.
         cam = self.camera
         corners = np.array([[0.0, 0.0], [cam.width - 1.0, cam.height - 1.0]])
-        span = np.ptp(cam.rays(corners)[:, :2] / cam.rays(corners)[:, 2:], axis=0)
+        rays = cam.rays(corners)
+        span = np.ptp(rays[:, :2] / rays[:, 2:], axis=0)
         reach = 0.75 * float(np.max(span)) * pts.height_m
         centre = np.median(pts.points[:, :2], axis=0)
         keep = np.all(np.abs(pts.points[:, :2] - centre) <= reach, axis=1)

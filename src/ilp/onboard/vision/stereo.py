@@ -494,7 +494,7 @@ def compute_disparity(
     # search segment: where part of it falls outside frame 2 the true match may lie there,
     # and the matcher then finds a false one inside (the gross errors along the edge of the
     # overlap). Masks are shrunk by half the matching window for the same reason.
-    half = max(int(config.block_size if config else StereoConfig().block_size) // 2, 1)
+    half = max((config or StereoConfig()).block_size // 2, 1)
     kernel = np.ones((2 * half + 1, 2 * half + 1), np.uint8)
     left_ok = cv2.erode(rect.left_valid.astype(np.uint8), kernel).astype(bool)
     right_ok = cv2.erode(rect.right_valid.astype(np.uint8), kernel).astype(bool)
