@@ -47,6 +47,7 @@ def figures(summary: dict[str, Any]) -> dict[str, Any]:
         "heading_max_deg": head.get("max"),
         "heading_final_deg": head.get("final"),
         "altitude_max_pct_of_height": est.get("altitude_error_pct_of_height_max"),
+        "altitude_drift_max_pct": est.get("altitude_drift_pct_of_distance_max"),
         "height_agl_max_pct": est.get("height_agl_error_pct_max"),
         "pair_rmse_mean_gsd": (pair.get("mean") or float("nan")) / gsd,
         "pair_rmse_max_gsd": (pair.get("max") or float("nan")) / gsd,

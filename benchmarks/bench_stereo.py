@@ -32,7 +32,8 @@ from scipy.interpolate import RegularGridInterpolator  # noqa: E402
 
 from ilp.onboard.mapping.builder import sparse_height_range  # noqa: E402
 from ilp.onboard.mapping.grid import DemTile, grid_points, snap_bounds  # noqa: E402
-from ilp.onboard.nav.pose import Pose, metric_relative_pose  # noqa: E402
+from ilp.onboard.nav.pose import Pose  # noqa: E402
+from ilp.onboard.nav.pose import triangulate as triangulate_tracks  # noqa: E402
 from ilp.onboard.vision.stereo import (  # noqa: E402
     StereoConfig,
     StereoPoints,
@@ -141,11 +142,11 @@ def main() -> None:
     tracker.step(a1.frame)
     ts = tracker.step(a2.frame)
     k = ts.stats.tracked
-    rel = metric_relative_pose(
-        ts.prev_points[:k], ts.points[:k], a1.frame.camera, a1.frame.altimeter_range_m or 0.0
-    )
     pose1 = Pose(a1.truth.R_world_from_cam, a1.truth.p_cam_in_world)
-    flight = sparse_height_range(pose1.to_world(rel.points_cam1)[:, 2], pose1.p_cam_in_world[2])
+    pose2 = Pose(a2.truth.R_world_from_cam, a2.truth.p_cam_in_world)
+    tri = triangulate_tracks(pose1, pose2, ts.prev_points[:k], ts.points[:k], a1.frame.camera)
+    sparse = tri.points_world[(tri.flags == 0) & (tri.reprojection_error_px < 2.0)]
+    flight = sparse_height_range(sparse[:, 2], pose1.p_cam_in_world[2])
     print(f"search heights: altimeter ± margin by default, {flight} from {k} tracked points")
     cases: list[tuple[str, StereoConfig, Callable[[], object] | None, Any]] = [
         ("SGBM, altimeter range", StereoConfig(), None, None),

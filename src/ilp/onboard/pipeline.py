@@ -3,7 +3,9 @@
 The loop checks each frame, builds its image pyramid (full, 1/2, 1/4, 1/8) for storage,
 localises it relative to the frames before (:class:`ilp.onboard.nav.relative.RelativeNavigator`,
 when the mission gives a start pose), fuses the stereo DEM of it and the last localised frame
-into the mosaic (:class:`ilp.onboard.mapping.builder.DemBuilder`, when a DEM cell is set), keeps
+into the mosaic (:class:`ilp.onboard.mapping.builder.DemBuilder`, when a DEM cell is set; a
+pair is built ``dem_lag`` frames later, with the poses the navigator's adjustment refined; call
+:meth:`Pipeline.finish` at the end of the flight for the last ones), keeps
 the last valid altimeter height and schedules the next trigger from the overlap rule (brief §3):
 ``T = (1 − overlap) · 2h · tan(FOV_along / 2) / v``, with ``v`` the nominal speed the mission
 uplinks (the wind forecast). Absolute localisation, richness and the downlink plug in here as
@@ -29,6 +31,9 @@ from ilp.onboard.nav.relative import NavStep, RelativeNavigator
 from ilp.onboard.sensors import Frame, check_frame
 
 __all__ = ["FrameResult", "Pipeline", "PipelineConfig"]
+
+#: Frames in the navigator's adjustment window.
+_NAV_WINDOW = 6
 
 
 @dataclass(frozen=True)
@@ -60,7 +65,11 @@ class PipelineConfig:
         Levels of each frame's image pyramid (4: full, 1/2, 1/4, 1/8).
     altimeter : AltimeterModel
         The laser altimeter as calibrated: beam axis in the camera frame and range noise
-        (the bundle adjustment weighs the ranges with it; the pairs' scale uses the axis).
+        (the bundle adjustment weighs the ranges with it).
+    dem_lag : int
+        Localised frames a stereo pair waits for the navigator's adjustment to refine its two
+        poses (0: built at once with the real-time poses). It must be less than the
+        navigator's window (6 frames), which holds the poses.
     """
 
     overlap: float
@@ -75,6 +84,7 @@ class PipelineConfig:
     map_spill_dir: Path | None = None
     pyramid_levels: int = 4
     altimeter: AltimeterModel = field(default_factory=AltimeterModel)
+    dem_lag: int = 2
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.overlap < 1.0:
@@ -92,6 +102,8 @@ class PipelineConfig:
                 raise InputError(f"dem_cell_m must be positive, got {self.dem_cell_m}")
             if self.initial_pose is None:
                 raise InputError("a DEM (dem_cell_m) needs localisation: give initial_pose")
+        if not 0 <= self.dem_lag < _NAV_WINDOW:
+            raise InputError(f"dem_lag must be in 0..{_NAV_WINDOW - 1}, got {self.dem_lag}")
         if not 1 <= self.pyramid_levels <= 8:
             raise InputError(f"pyramid_levels must be in 1..8, got {self.pyramid_levels}")
 
@@ -102,9 +114,10 @@ class FrameResult:
 
     ``height_m`` is the altimeter height the trigger used (the last valid one when this
     frame's reading dropped out); ``nav`` is the navigator's answer (``None`` when the loop
-    runs without localisation); ``dem`` what the frame's stereo pair gave the mosaic (``None``
-    without a pair); ``pyramid`` the frame's image pyramid, full resolution first, handed on
-    for storage; ``timings_s`` the time of each stage (``pyramid_s``, ``navigation_s``,
+    runs without localisation); ``dem`` what the stereo pair built in this step gave the
+    mosaic (``None`` without one; the pair ends ``dem_lag`` localised frames before this
+    one); ``pyramid`` the frame's image pyramid, full resolution first, handed on for
+    storage; ``timings_s`` the time of each stage (``pyramid_s``, ``navigation_s``,
     ``stereo_s``, ``grid_s``, ``mosaic_s``).
     """
 
@@ -140,6 +153,7 @@ class Pipeline:
                 config.initial_pose,
                 np.random.default_rng(config.seed),
                 bundle=BundleConfig(altimeter=config.altimeter),
+                window=_NAV_WINDOW,
             )
         )
         self.dem = (
@@ -150,8 +164,7 @@ class Pipeline:
                 config.dem_cell_m,
                 config.map_crs,
                 config.map_spill_dir,
-                rng=np.random.default_rng([config.seed, 1]),
-                altimeter_axis_cam=config.altimeter.axis_cam,
+                lag=config.dem_lag,
             )
         )
 
@@ -180,6 +193,7 @@ class Pipeline:
                 restart=nav.method == "predicted",
                 matches=nav.matches,
                 matches_from=nav.reference_index,
+                adjusted=self.navigator.poses if self.navigator is not None else None,
             )
             if pair is not None:
                 timings |= pair.timings_s
@@ -201,3 +215,10 @@ class Pipeline:
             pyramid=pyramid,
             timings_s=timings,
         )
+
+    def finish(self) -> list[PairDem]:
+        """Build the stereo pairs still waiting for their adjustment (the flight's last
+        ``dem_lag`` frames), with the navigator's last poses."""
+        if self.dem is None:
+            return []
+        return self.dem.finish(self.navigator.poses if self.navigator is not None else None)

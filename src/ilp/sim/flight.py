@@ -41,6 +41,7 @@ from ilp import __version__
 from ilp.camera import write_ros_camera_info
 from ilp.dem import Dem, write_dem
 from ilp.errors import InputError
+from ilp.onboard.mapping.builder import PairDem
 from ilp.onboard.nav.bundle import AltimeterModel
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import FrameResult, Pipeline, PipelineConfig
@@ -213,10 +214,8 @@ DEM_PAIR_COLUMNS = [
 ]
 
 
-def _pair_row(result: FrameResult, rows: list[dict[str, Any]], world: World) -> dict[str, Any]:
+def _pair_row(pair: PairDem, rows: list[dict[str, Any]], world: World) -> dict[str, Any]:
     """One stereo pair's record, with its error against the truth."""
-    pair = result.dem
-    assert pair is not None
     row: dict[str, Any] = {
         "reference_frame": pair.reference_index,
         "frame": pair.index,
@@ -537,7 +536,7 @@ def fly(
         timings["io_s"] += time.perf_counter() - t0
         if result.dem is not None:
             t0 = time.perf_counter()
-            pairs.append(_pair_row(result, rows, world))
+            pairs.append(_pair_row(result.dem, rows, world))
             timings["dem_truth_s"] += time.perf_counter() - t0
         if progress is not None:
             progress(len(rows), planned, row)
@@ -545,6 +544,15 @@ def fly(
 
     if not rows:
         raise InputError("the flight produced no frame: check frames/duration_s")
+    t0 = time.perf_counter()
+    last_pairs = pipeline.finish()
+    t1 = time.perf_counter()
+    timings["onboard_s"] += t1 - t0
+    for pair in last_pairs:
+        for key, value in pair.timings_s.items():
+            timings[key] += value
+        pairs.append(_pair_row(pair, rows, world))
+    timings["dem_truth_s"] += time.perf_counter() - t1
     t0 = time.perf_counter()
     _write_csv(out / "trajectory.csv", TRAJECTORY_COLUMNS, rows)
     footprint_cell = max(world.camera.footprint_m(scenario.balloon.float_height_m)) / 200.0
@@ -637,6 +645,7 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     horizontal_m: list[float] = []
     drift_pct: list[float] = []
     alt_pct: list[float] = []
+    alt_drift_pct: list[float] = []
     agl_pct: list[float] = []
     heading_err: list[float] = []
     prev = None
@@ -653,7 +662,9 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         if r["frame"] < 10 or travelled <= 0:
             continue
         drift_pct.append(100.0 * err / travelled)
-        alt_pct.append(100.0 * abs(r["est_alt_m"] - r["true_alt_m"]) / r["true_height_agl_m"])
+        alt_err = abs(r["est_alt_m"] - r["true_alt_m"])
+        alt_pct.append(100.0 * alt_err / r["true_height_agl_m"])
+        alt_drift_pct.append(100.0 * alt_err / travelled)
         if r.get("nav_height_agl_m") is not None:
             agl_pct.append(
                 100.0 * abs(r["nav_height_agl_m"] - r["true_height_agl_m"]) / r["true_height_agl_m"]
@@ -672,6 +683,7 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "final": drift_pct[-1] if drift_pct else None,
         },
         "altitude_error_pct_of_height_max": max(alt_pct) if alt_pct else None,
+        "altitude_drift_pct_of_distance_max": max(alt_drift_pct) if alt_drift_pct else None,
         "height_agl_error_pct_max": max(agl_pct) if agl_pct else None,
         "height_agl_frames": len(agl_pct),
         "heading_error_deg": {

@@ -35,9 +35,9 @@ def _pose(acq: Acquisition) -> Pose:
     return Pose(acq.truth.R_world_from_cam, acq.truth.p_cam_in_world)
 
 
-def _builder(world: World) -> DemBuilder:
+def _builder(world: World, lag: int = 0) -> DemBuilder:
     gsd = world.camera.gsd_m(world.scenario.balloon.float_height_m)
-    return DemBuilder(world.camera, 2.0 * gsd, world.frame.crs)
+    return DemBuilder(world.camera, 2.0 * gsd, world.frame.crs, lag=lag)
 
 
 def test_pairs_fuse_into_the_mosaic_within_two_gsd(flight: tuple[World, list[Acquisition]]) -> None:
@@ -88,3 +88,24 @@ def test_altimeter_dropout_uses_the_last_ground_height(
     builder.step(dropped, _pose(acqs[1]))
     pair = builder.step(acqs[2].frame, _pose(acqs[2]))  # frame 1, the reference, has no range
     assert pair is not None and pair.tile is not None, pair and pair.reason
+
+
+def test_a_pair_waits_for_the_adjusted_poses(flight: tuple[World, list[Acquisition]]) -> None:
+    world, acqs = flight
+    builder = _builder(world, lag=1)
+    true = {a.frame.index: _pose(a) for a in acqs}
+    # Real-time poses 20 m and 0.5° off; the adjustment "refines" them to the truth.
+    off = {i: p.perturbed([20.0, 0.0, 0.0, 0.0, 0.0087, 0.0]) for i, p in true.items()}
+    assert builder.step(acqs[0].frame, off[0], adjusted=true) is None
+    assert builder.step(acqs[1].frame, off[1], adjusted=true) is None  # pair (0, 1) waits
+    pair = builder.step(acqs[2].frame, off[2], adjusted=true)
+    assert pair is not None and (pair.reference_index, pair.index) == (0, 1)
+    assert pair.geometry == "adjusted" and pair.tile is not None
+    gsd = world.camera.gsd_m(acqs[0].truth.height_above_ground_m)
+    err = tile_error(pair.tile.dem, pair.tile.valid & ~pair.tile.filled, world.terrain)
+    assert err is not None and err.rmse_m <= 2.0 * gsd  # built at the adjusted (true) poses
+    # The flight ends: the last pair is built with the poses the navigator still holds;
+    # without them, with the real-time ones.
+    (last,) = builder.finish(adjusted={0: true[0]})
+    assert (last.reference_index, last.index) == (1, 2) and last.geometry == "real-time"
+    assert builder.finish() == [] and builder.pairs == 2

@@ -94,6 +94,27 @@ def test_dem_from_true_poses_meets_accuracy_and_completeness(
     assert 0.5 < np.std(z) < 1.5
 
 
+def test_sparse_points_recover_the_edge_of_the_overlap(
+    pair: tuple[Acquisition, Acquisition],
+) -> None:
+    a1, a2 = pair
+    # The altimeter's default search (± 15 % of the range) is far wider than the relief: its
+    # segment leaves frame 2 over a wide band along the overlap's edge, where matches are
+    # dropped. 300 points of known height (the truth here, the triangulated tracks in flight)
+    # bound each pixel's disparity and give that band back, with no loss of accuracy.
+    wide = dense_points(a1.frame, a2.frame, _pose(a1), _pose(a2))
+    pick = np.random.default_rng(0).choice(len(wide), 300, replace=False)
+    xy = wide.points[pick, :2]
+    sparse = np.column_stack([xy, _truth_at(a1, xy[:, 0], xy[:, 1])])
+    sparse = sparse[np.isfinite(sparse[:, 2])]
+    env = dense_points(a1.frame, a2.frame, _pose(a1), _pose(a2), sparse_points_world=sparse)
+    assert env.info["num_disparities"] == wide.info["num_disparities"]  # the same search
+    assert env.info["matched_fraction"] >= wide.info["matched_fraction"] + 0.05
+    for pts in (wide, env):
+        err = pts.points[:, 2] - _truth_at(a1, pts.points[:, 0], pts.points[:, 1])
+        assert float(np.sqrt(np.nanmean(err**2))) <= 2.0 * pts.gsd_m
+
+
 def test_bad_input_raises(pair: tuple[Acquisition, Acquisition]) -> None:
     a1, a2 = pair
     with pytest.raises(InputError, match="baseline"):

@@ -1,30 +1,33 @@
 """DEM and ortho-mosaic generation from consecutive localised frames (paper §3).
 
-Each new frame that has a pose is paired with the last frame before it that has one. The
-pair's relative pose comes from the interest points tracked between the two frames: relative
-orientation (essential matrix, refined) for the rotation and the baseline direction, and frame
-1's altimeter range for the baseline length (:func:`ilp.onboard.nav.pose.metric_relative_pose`).
-Frame-to-frame, that is far more accurate than the difference of the two navigation poses,
-which carry the drift of the whole chain (measured on the default flight after 100 frames: a
-relative rotation error of 0.03° against 2.4°, baseline 0.3 % against 10 %); stereo needs the
-epipolar lines to a fraction of a pixel. Frame 1's navigation pose then places the pair in the
-world. Without matches, or when they give no geometry, the two navigation poses are used.
+Each new frame that has a pose is paired with the last frame before it that has one. The pair
+waits ``lag`` localised frames before it is built, so that its two poses are the ones the
+navigator's windowed bundle adjustment left after the next frames joined the window (a
+fixed-lag smoother): the stereo geometry comes from those adjusted poses. Measured on the
+default flight, seed 2, over 13 pairs spread along 120 frames: co-registered RMSE 2.89 m mean
+and 4.82 m worst with the poses adjusted 2 frames on, 3.05 and 4.87 m with the real-time
+poses, 3.79 and 8.49 m with the pair's own relative orientation from the tracks scaled by one
+altimeter range (the way before the adjustment existed), 2.85 and 4.87 m with the true poses.
+The matches tracked between the two frames, triangulated with those poses, bound the
+disparity search (:func:`sparse_height_range`).
 The pair is rectified, matched densely and triangulated
 (:func:`ilp.onboard.vision.stereo.dense_points`), the points are gridded into a DEM tile with
 per-cell sigma and validity on the mosaic's lattice (:func:`ilp.onboard.mapping.grid.
 grid_points`), and tile and ortho tile are fused into the growing :class:`DemMosaic`.
+:meth:`DemBuilder.finish` builds the pairs still waiting when the flight ends.
 
-The disparity search is bounded by the ground under frame 1's altimeter reading ± the relief
-margin (a fraction of the range); when that reading dropped out, by the last ground height an
-altimeter gave. A pair the
-geometry refuses (a baseline too short for the height when the balloon stalls, no ground height
-known yet, ground not below both cameras) is skipped and the reason recorded; the mosaic
-already built is never touched by a refused pair.
+Without matches the disparity search is bounded by the ground under frame 1's altimeter
+reading ± the relief margin (a fraction of the range); when that reading dropped out, by the
+last ground height an altimeter gave. A pair the geometry refuses (a baseline too short for the
+height when the balloon stalls, no ground height known yet, ground not below both cameras) is
+skipped and the reason recorded; the mosaic already built is never touched by a refused pair.
 """
 
 from __future__ import annotations
 
 import time
+from collections import deque
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,7 +39,7 @@ from ilp.camera import CameraModel
 from ilp.errors import InputError
 from ilp.onboard.mapping.grid import DemTile, OrthoTile, grid_ortho, grid_points, snap_bounds
 from ilp.onboard.mapping.mosaic import DemMosaic
-from ilp.onboard.nav.pose import Pose, metric_relative_pose
+from ilp.onboard.nav.pose import Pose, triangulate
 from ilp.onboard.sensors import Frame
 from ilp.onboard.vision.stereo import StereoConfig, dense_points
 
@@ -51,19 +54,25 @@ _MIN_SPARSE = 50
 def sparse_height_range(heights: NDArray[np.float64], z_cam: float) -> tuple[float, float] | None:
     """Ground heights for the disparity search from a pair's triangulated interest points.
 
-    They sample the whole overlap on the tracker's grid: their 1–99 % heights, widened by a
-    quarter of that spread and 2 % of the height, are far tighter than a fixed relief margin,
-    so fewer false matches and a narrower band at the overlap's edge where the search segment
-    leaves frame 2. ``None`` with fewer than 50 heights or ground not below the camera.
+    They sample the whole overlap on the tracker's grid: their second lowest and second
+    highest, widened by half that spread and 5 % of the height, are far tighter than a fixed
+    relief margin, so fewer false matches and a narrower band at the overlap's edge where the
+    search segment leaves frame 2. The margin is wide because the grid misses the extremes: a
+    crater floor between the grid's points, cut off by a search clipped to the points' 1–99 %
+    heights, matched as a coherent false surface (seed 2, frames 55–56: 17 m co-registered RMSE
+    against 3.6 m). ``None`` with fewer than 50 heights or ground not below the camera.
     """
     z = np.asarray(heights, dtype=np.float64)
     z = z[np.isfinite(z)]
     if z.size < _MIN_SPARSE:
         return None
-    lo, hi = (float(v) for v in np.percentile(z, [1.0, 99.0]))
+    # The second lowest and highest: a lone blunder (an ill-conditioned triangulation) must
+    # not open the search by kilometres; a crater floor has more than one point.
+    z.sort()
+    lo, hi = float(z[1]), float(z[-2])
     if not hi < z_cam:
         return None
-    margin = 0.25 * (hi - lo) + 0.02 * (z_cam - lo)
+    margin = 0.5 * (hi - lo) + 0.05 * (z_cam - lo)
     return lo - margin, min(hi + margin, 0.5 * (hi + z_cam))
 
 
@@ -84,8 +93,23 @@ class PairDem:
     matched_fraction: float
     reason: str = ""
     timings_s: dict[str, float] = field(default_factory=dict)
-    #: ``"tracks"`` (relative pose from the matches and the altimeter) or ``"navigation"``.
+    #: ``"adjusted"`` (both poses as the navigator's adjustment left them ``lag`` frames
+    #: later), ``"real-time"`` (a pose as the navigator gave it when its frame was taken: the
+    #: adjustment no longer held the frame) or ``"given"`` (:meth:`DemBuilder.add_pair`).
     geometry: str = ""
+
+
+@dataclass(frozen=True)
+class _Pending:
+    """A pair waiting for the adjustment: frames, real-time poses, matches, and the count of
+    localised frames when it was queued."""
+
+    frame1: Frame
+    pose1: Pose
+    frame2: Frame
+    pose2: Pose
+    matches: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+    queued_at: int
 
 
 class DemBuilder:
@@ -106,10 +130,9 @@ class DemBuilder:
         Chunks kept in memory.
     stereo : StereoConfig, optional
         Dense matcher settings.
-    rng : numpy.random.Generator, optional
-        Stream for the relative orientation's RANSAC.
-    altimeter_axis_cam : tuple of 3 float
-        The altimeter's beam in the camera frame (the pairs' scale).
+    lag : int
+        Localised frames a pair waits before it is built (0: at once, with the real-time
+        poses).
     """
 
     def __init__(
@@ -120,18 +143,21 @@ class DemBuilder:
         spill_dir: str | Path | None = None,
         max_chunks: int = 64,
         stereo: StereoConfig | None = None,
-        rng: np.random.Generator | None = None,
-        altimeter_axis_cam: tuple[float, float, float] = (0.0, 0.0, 1.0),
+        lag: int = 2,
     ) -> None:
+        if lag < 0:
+            raise InputError(f"lag must be >= 0 frames, got {lag}")
         self.camera = camera
         self.cell_m = float(cell_m)
         self.mosaic = DemMosaic(self.cell_m, crs, max_chunks=max_chunks, spill_dir=spill_dir)
         self.stereo = stereo or StereoConfig()
-        self._rng = rng if rng is not None else np.random.default_rng(0)
-        self._axis = altimeter_axis_cam
+        self.lag = int(lag)
         self.pairs = 0
         self.skipped: list[tuple[int, str]] = []
         self._last: tuple[Frame, Pose] | None = None
+        self._pending: deque[_Pending] = deque()
+        #: Localised frames seen.
+        self._localised = 0
         #: Last ground height under an altimeter reading (world z, metres).
         self._ground_m: float | None = None
 
@@ -142,18 +168,23 @@ class DemBuilder:
         restart: bool = False,
         matches: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
         matches_from: int | None = None,
+        adjusted: Mapping[int, Pose] | None = None,
     ) -> PairDem | None:
-        """Pair a frame with the last localised one and fuse their DEM.
+        """Queue the pair of a frame and the last localised one; build the pair due now.
 
-        Returns ``None`` when there is no pair: the first localised frame, a frame with no pose
-        (left out of the DEM), or ``restart`` (the pose is not tied to the last frame's by
-        image measurements, e.g. a motion-model prediction after lost frames: the next pair
-        starts from this frame). ``matches`` are pixels tracked from frame ``matches_from``
-        (first) into this frame (second); they set the pair geometry when ``matches_from`` is
-        the frame this one pairs with.
+        A frame with no pose is left out of the DEM. ``restart`` says the pose is not tied to
+        the last frame's by image measurements (e.g. a motion-model prediction after lost
+        frames): no pair ends at this frame, the next one starts from it. ``matches`` are
+        pixels tracked from frame ``matches_from`` (first) into this frame (second); they bound
+        the pair's disparity search when ``matches_from`` is the frame this one pairs with.
+        ``adjusted`` holds the navigator's current poses of earlier frames (by index).
+
+        Returns the pair queued ``lag`` localised frames ago (``None`` when there is none),
+        built with the poses in ``adjusted`` where it has both frames.
         """
         if pose is None:
             return None
+        self._localised += 1
         if restart:
             self._last = None
         if frame.altimeter_range_m is not None:
@@ -161,11 +192,26 @@ class DemBuilder:
             down = abs(float(pose.R_world_from_cam[2, 2]))
             self._ground_m = float(pose.p_cam_in_world[2]) - frame.altimeter_range_m * down
         last, self._last = self._last, (frame, pose)
-        if last is None:
-            return None
-        if matches_from != last[0].index:
-            matches = None
-        return self.add_pair(last[0], last[1], frame, pose, matches)
+        if last is not None:
+            if matches_from != last[0].index:
+                matches = None
+            self._pending.append(_Pending(last[0], last[1], frame, pose, matches, self._localised))
+        if self._pending and self._localised - self._pending[0].queued_at >= self.lag:
+            return self._build(self._pending.popleft(), adjusted)
+        return None
+
+    def finish(self, adjusted: Mapping[int, Pose] | None = None) -> list[PairDem]:
+        """Build the pairs still waiting (the flight's last ``lag`` frames)."""
+        out = [self._build(p, adjusted) for p in self._pending]
+        self._pending.clear()
+        return out
+
+    def _build(self, p: _Pending, adjusted: Mapping[int, Pose] | None) -> PairDem:
+        a = adjusted or {}
+        pose1, pose2 = a.get(p.frame1.index), a.get(p.frame2.index)
+        if pose1 is not None and pose2 is not None:
+            return self.add_pair(p.frame1, pose1, p.frame2, pose2, p.matches, "adjusted")
+        return self.add_pair(p.frame1, p.pose1, p.frame2, p.pose2, p.matches, "real-time")
 
     def add_pair(
         self,
@@ -174,30 +220,19 @@ class DemBuilder:
         frame2: Frame,
         pose2: Pose,
         matches: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
+        geometry: str = "given",
     ) -> PairDem:
-        """Dense DEM of one pair (frame 1 the reference), fused into the mosaic.
+        """Dense DEM of one pair (frame 1 the reference) at these poses, fused into the mosaic.
 
-        ``matches`` (pixels in frame 1, pixels in frame 2) give the pair's relative pose, scaled
-        by frame 1's altimeter range (frame 2's when frame 1's dropped out); ``pose2`` is used
-        otherwise.
+        ``matches`` (pixels in frame 1, pixels in frame 2), triangulated with the poses, bound
+        the disparity search; ``geometry`` is recorded with the pair.
         """
         t0 = time.perf_counter()
-        geometry = "navigation"
         sparse = np.zeros((0, 3))
-        if matches is not None:
-            rel = metric_relative_pose(
-                matches[0],
-                matches[1],
-                self.camera,
-                frame1.altimeter_range_m,
-                self._rng,
-                frame2.altimeter_range_m,
-                self._axis,
-            )
-            if rel.pose_2_in_1 is not None:
-                pose2 = pose1.compose(rel.pose_2_in_1)
-                sparse = pose1.to_world(rel.points_cam1)
-                geometry = "tracks"
+        if matches is not None and len(matches[0]) > 0:
+            tri = triangulate(pose1, pose2, matches[0], matches[1], self.camera)
+            # Off its epipolar line a match is a wrong track, not a height.
+            sparse = tri.points_world[(tri.flags == 0) & (tri.reprojection_error_px < 2.0)]
         heights = self._height_range(pose1, frame1, sparse)
         try:
             pts = dense_points(
@@ -207,6 +242,7 @@ class DemBuilder:
                 (pose2.R_world_from_cam, pose2.p_cam_in_world),
                 height_range_m=heights,
                 config=self.stereo,
+                sparse_points_world=sparse if len(sparse) else None,
             )
         except InputError as exc:
             timings = {"stereo_s": time.perf_counter() - t0}

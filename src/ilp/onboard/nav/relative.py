@@ -18,12 +18,18 @@ altimeter ranges tied to the reconstructed ground and the vertical prior of the 
 camera; the oldest frame of the window holds the gauge. New tracks are triangulated from
 their first localised sighting; the adjustment refines them from then on.
 
-Not built yet (issue 3 goes on): the use of the DEM mosaic's heights for resection.
+The 3-D points the resection uses are the DEM's sparse points: the tracks triangulated and
+then adjusted, not heights read back from the dense mosaic. By design: the dense tile under a
+frame waits for the adjustment (:class:`ilp.onboard.mapping.builder.DemBuilder` builds a pair a
+few frames later), and a point the adjustment holds is tied to every frame that saw it, where
+a mosaic cell carries the matching noise of one pair.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import cv2
 import numpy as np
@@ -138,6 +144,12 @@ class RelativeNavigator:
         self._window: list[int] = []
         #: Pixels of the tracks seen in each window frame: frame -> {track id: (u, v)}.
         self._obs: dict[int, dict[int, NDArray[np.float64]]] = {}
+
+    @property
+    def poses(self) -> Mapping[int, Pose]:
+        """The current pose of each frame still held (by index), read-only: the window's
+        frames as the last adjustment left them, and the frames live tracks refer to."""
+        return MappingProxyType(self._poses)
 
     def step(self, frame: Frame) -> NavStep:
         """Track the frame's interest points and estimate its pose."""

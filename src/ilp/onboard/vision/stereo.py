@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -41,6 +41,7 @@ __all__ = [
     "StereoPoints",
     "compute_disparity",
     "dense_points",
+    "disparity_envelope",
     "make_matcher",
     "rectify_pair",
     "triangulate",
@@ -446,10 +447,75 @@ def make_matcher(rect: RectifiedPair, config: StereoConfig | None = None) -> cv2
     )
 
 
+def disparity_envelope(
+    rect: RectifiedPair,
+    points_world: ArrayLike,
+    margin_px: float = 4.0,
+    cell_px: int = 32,
+    radius_cells: int = 2,
+    margin_frac: float = 0.5,
+) -> tuple[NDArray[np.float32], NDArray[np.float32]] | None:
+    """Where each pixel's true disparity can lie, from sparse 3-D points of the pair.
+
+    The points (the tracked interest points, triangulated) are projected into the rectified
+    frame 1 with their disparities; on a grid of ``cell_px`` cells the lowest and highest
+    disparity within ``radius_cells`` cells, widened by ``margin_frac`` of that spread and
+    ``margin_px``, bound the pixel's disparity. Cells with no point near keep the
+    whole search range, and the envelope never leaves it.
+
+    The envelope serves the edge test of :func:`compute_disparity`: near the edge of the
+    overlap the search segment of the whole range leaves frame 2 over a band as wide as the
+    range (a third of the overlap when the range spans a crater), but the local segment does
+    so only where the ground's own match does.
+
+    Returns ``(low, high)`` arrays of the rectified shape, pixels; ``None`` with no point
+    inside the rectified frame.
+    """
+    x = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
+    q = (x - rect.p_cam1_in_world) @ rect.R_world_from_rect
+    q = q[np.isfinite(q).all(axis=1) & (q[:, 2] > 0.0)]
+    rows, cols = rect.shape
+    u = rect.f_px * q[:, 0] / q[:, 2] + rect.cx
+    v = rect.f_px * q[:, 1] / q[:, 2] + rect.cy
+    d = rect.f_px * rect.baseline_m / q[:, 2]
+    on = (u >= 0) & (u < cols) & (v >= 0) & (v < rows)
+    if not on.any():
+        return None
+    d_lo = float(rect.min_disparity)
+    d_hi = float(rect.min_disparity + rect.num_disparities - 1)
+    gr, gc = -(-rows // cell_px), -(-cols // cell_px)
+    cell_hi = np.full((gr, gc), -np.inf, np.float32)
+    cell_lo = np.full((gr, gc), np.inf, np.float32)
+    r = (v[on] // cell_px).astype(np.int64)
+    c = (u[on] // cell_px).astype(np.int64)
+    np.maximum.at(cell_hi, (r, c), d[on].astype(np.float32))
+    np.minimum.at(cell_lo, (r, c), d[on].astype(np.float32))
+    k = np.ones((2 * radius_cells + 1, 2 * radius_cells + 1), np.uint8)
+    hi = np.asarray(
+        cv2.dilate(cell_hi, k, borderType=cv2.BORDER_CONSTANT, borderValue=-np.inf), np.float32
+    )
+    lo = np.asarray(
+        cv2.erode(cell_lo, k, borderType=cv2.BORDER_CONSTANT, borderValue=np.inf), np.float32
+    )
+    known = np.isfinite(hi)
+    margin = np.zeros_like(hi)
+    margin[known] = margin_frac * (hi[known] - lo[known])
+    margin += np.float32(margin_px)
+    hi = np.where(known, np.minimum(hi + margin, d_hi), d_hi).astype(np.float32)
+    lo = np.where(known, np.maximum(lo - margin, d_lo), d_lo).astype(np.float32)
+
+    def up(a: NDArray[np.float32]) -> NDArray[np.float32]:
+        big = np.repeat(np.repeat(a, cell_px, axis=0), cell_px, axis=1)
+        return np.ascontiguousarray(big[:rows, :cols])
+
+    return up(lo), up(hi)
+
+
 def compute_disparity(
     rect: RectifiedPair,
     config: StereoConfig | None = None,
     matcher: cv2.StereoMatcher | None = None,
+    envelope: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None,
 ) -> NDArray[np.float32]:
     """Dense disparity of frame 1's rectified pixels.
 
@@ -465,6 +531,9 @@ def compute_disparity(
         Parameters of the default SGBM matcher.
     matcher : cv2.StereoMatcher, optional
         Another matcher (e.g. :class:`cv2.StereoBM`); its disparity range is set here.
+    envelope : tuple of ndarray, optional
+        Per-pixel bounds of the true disparity (:func:`disparity_envelope`) for the edge
+        test; by default the whole search range.
 
     Returns
     -------
@@ -491,7 +560,8 @@ def compute_disparity(
     d[~good] = np.nan
     out[:, a:] = d
     # Both pixels of a match must come from inside their frames, and so must the whole
-    # search segment: where part of it falls outside frame 2 the true match may lie there,
+    # segment where the true match can be (the search range, or the envelope the sparse
+    # points give): where part of it falls outside frame 2 the true match may lie there,
     # and the matcher then finds a false one inside (the gross errors along the edge of the
     # overlap). Masks are shrunk by half the matching window for the same reason.
     half = max((config or StereoConfig()).block_size // 2, 1)
@@ -500,12 +570,23 @@ def compute_disparity(
     right_ok = cv2.erode(rect.right_valid.astype(np.uint8), kernel).astype(bool)
     out[~left_ok] = np.nan
     ys, xs = np.nonzero(np.isfinite(out))
-    ok = np.ones(xs.size, bool)
-    for shift in (out[ys, xs], rect.min_disparity, rect.min_disparity + num - 1):
-        x2 = np.rint(xs - shift).astype(np.int64)
-        inside = (x2 >= 0) & (x2 < cols)
-        ok &= inside
-        ok[inside] &= right_ok[ys[inside], x2[inside]]
+    d = out[ys, xs]
+
+    def seen(*shifts: Any) -> NDArray[np.bool_]:
+        """Matches whose pixels at these disparities all fall inside frame 2's mask."""
+        ok = np.ones(xs.size, bool)
+        for shift in shifts:
+            x2 = np.rint(xs - shift).astype(np.int64)
+            inside = (x2 >= 0) & (x2 < cols)
+            ok &= inside
+            ok[inside] &= right_ok[ys[inside], x2[inside]]
+        return ok
+
+    safe = seen(rect.min_disparity, rect.min_disparity + num - 1)
+    if envelope is not None:
+        lo, hi = envelope[0][ys, xs], envelope[1][ys, xs]
+        safe |= (d >= lo) & (d <= hi) & seen(lo, hi)
+    ok = seen(d) & safe
     out[ys[~ok], xs[~ok]] = np.nan
     return out
 
@@ -573,6 +654,7 @@ def dense_points(
     pose2: tuple[ArrayLike, ArrayLike],
     height_range_m: tuple[float, float] | None = None,
     config: StereoConfig | None = None,
+    sparse_points_world: ArrayLike | None = None,
 ) -> StereoPoints:
     """Dense DEM points from two overlapping frames and their poses.
 
@@ -586,6 +668,9 @@ def dense_points(
         Expected ground heights (world z, metres); see :func:`rectify_pair`.
     config : StereoConfig, optional
         Matcher parameters.
+    sparse_points_world : array_like of shape (N, 3), optional
+        3-D points of the pair already known (the tracks, triangulated): they set the
+        disparity envelope of the edge test (:func:`disparity_envelope`).
 
     Returns
     -------
@@ -606,7 +691,10 @@ def dense_points(
     t0 = time.perf_counter()
     rect = rectify_pair(frame1, frame2, pose1, pose2, height_range_m, cfg)
     t1 = time.perf_counter()
-    disp = compute_disparity(rect, cfg)
+    envelope = None
+    if sparse_points_world is not None:
+        envelope = disparity_envelope(rect, sparse_points_world, cfg.disparity_margin_px)
+    disp = compute_disparity(rect, cfg, envelope=envelope)
     t2 = time.perf_counter()
     pts = triangulate(rect, disp, cfg.sigma_disparity_px, cfg.block_size)
     t3 = time.perf_counter()
