@@ -151,6 +151,11 @@ def test_dem_mosaic_products_against_the_truth(mars_run: Path) -> None:
     summary = json.loads((mars_run / "summary.json").read_text())
     dem = summary["dem"]
     assert dem["available"] and dem["pairs"] == 5 and dem["pairs_skipped"] == 0
+    # Every pair waited for the adjustment, the flight's last two too (built at its end).
+    with (mars_run / "dem_pairs.csv").open() as f:
+        pairs = list(csv.DictReader(f))
+    assert [int(p["frame"]) for p in pairs] == [1, 2, 3, 4, 5]
+    assert {p["geometry"] for p in pairs} == {"adjusted"}
     # Each pair's DEM, once its navigation shift is removed, is within 2 × GSD of the truth.
     assert dem["pair_rmse_coregistered_m"]["max"] <= 2.0 * dem["gsd_m"]
     assert dem["footprint_measured_fraction"]["median"] >= 0.9

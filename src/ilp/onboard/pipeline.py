@@ -45,7 +45,7 @@ class PipelineConfig:
     overlap : float
         Wanted forward overlap between consecutive frames, in [0, 1).
     nominal_speed_mps : float
-        Ground speed assumed by the trigger rule until navigation estimates it, m/s.
+        Ground speed the trigger rule assumes (the wind forecast the mission uplinks), m/s.
     initial_height_m : float
         Height above ground assumed before the first valid altimeter reading, metres.
     min_cycle_s, max_cycle_s : float

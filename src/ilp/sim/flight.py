@@ -493,7 +493,7 @@ def fly(
         initial_height_m=scenario.balloon.float_height_m,
         initial_pose=Pose(start.R_world_from_cam, start.p_cam_in_world),
         seed=int(stream(scenario.seed, "onboard").integers(2**62)),
-        # Twice the nominal GSD suits the matcher's 5-pixel window.
+        # Twice the nominal GSD: the matcher's 9-pixel window smooths over several GSD anyway.
         dem_cell_m=2.0 * world.camera.gsd_m(scenario.balloon.float_height_m),
         map_crs=world.frame.crs,
         map_spill_dir=spill,

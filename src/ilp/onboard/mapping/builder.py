@@ -56,11 +56,17 @@ def sparse_height_range(heights: NDArray[np.float64], z_cam: float) -> tuple[flo
 
     They sample the whole overlap on the tracker's grid: their second lowest and second
     highest, widened by half that spread and 5 % of the height, are far tighter than a fixed
-    relief margin, so fewer false matches and a narrower band at the overlap's edge where the
-    search segment leaves frame 2. The margin is wide because the grid misses the extremes: a
-    crater floor between the grid's points, cut off by a search clipped to the points' 1–99 %
-    heights, matched as a coherent false surface (seed 2, frames 55–56: 17 m co-registered RMSE
-    against 3.6 m). ``None`` with fewer than 50 heights or ground not below the camera.
+    relief margin (fewer false matches). The margin is generous because the grid misses the
+    extremes of the relief between its points. Measured on the default flight, seed 2, with
+    the real-time poses, against the former rule (the points' 1–99 % heights widened by a
+    quarter of the spread and 2 %): co-registered RMSE equal (within 0.01 m) or lower on each
+    of 14 pairs spread along the flight, and on frames 55–56 it removes a coherent false match
+    200 m across and 250 m too low (co-registered RMSE 17 m → 2.9 m). Such a patch depends on
+    the exact range (it came back at 14 m with the second-extremes rule and the former
+    margins, not with a narrower one): the range is not a cure for it, only the rule that
+    measured best. The edge test no longer pays for a wide range
+    (:func:`ilp.onboard.vision.stereo.disparity_envelope`); SGBM's time does. ``None`` with
+    fewer than 50 heights or ground not below the camera.
     """
     z = np.asarray(heights, dtype=np.float64)
     z = z[np.isfinite(z)]
@@ -120,8 +126,8 @@ class DemBuilder:
     camera : CameraModel
         The calibrated camera.
     cell_m : float
-        Cell size of the DEM and ortho mosaics, metres (twice the GSD suits the stereo
-        matcher's 5-pixel window).
+        Cell size of the DEM and ortho mosaics, metres (twice the GSD: the stereo matcher's
+        9-pixel window smooths the heights over several GSD anyway).
     crs : rasterio or pyproj CRS, optional
         The flight-plane CRS the poses are expressed in.
     spill_dir : str or Path, optional

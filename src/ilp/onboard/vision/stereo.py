@@ -11,7 +11,11 @@ about 30 % of the footprint (B/H ≈ 0.4). The pair is
    12-bit frames (a 0.5–99.5 % stretch of each frame), over the disparity range the expected
    ground heights give, with the uniqueness test, speckle filtering and OpenCV's left–right
    consistency check (``disp12MaxDiff``). The images are cropped and padded so that the whole
-   overlap is matched, not only the part beyond ``minDisparity + numDisparities``.
+   overlap is matched, not only the part beyond ``minDisparity + numDisparities``. Along the
+   overlap's edge a match is kept only where the segment its true match can lie on stays
+   inside frame 2: the whole search range, or the per-pixel envelope sparse 3-D points of the
+   pair give (:func:`disparity_envelope`; on pairs of the default flight 5 to 15
+   points more of the overlap matched).
 3. **triangulated** (:func:`triangulate`) back to the world frame, each point with a height
    uncertainty ``σz = (Z² / (f B)) σd`` (= (H/B) · GSD · σd for a nadir pair) along the ray of
    frame 1, projected on the vertical.
@@ -63,7 +67,11 @@ class StereoConfig:
     ----------
     block_size : int
         SGBM matching window, odd, pixels. 7 rather than 5: on the default flight's pairs
-        (true poses) it matches 1–4 % more of the overlap and cuts the blunders.
+        (true poses) it matches 1–4 % more of the overlap and cuts the blunders; 9 rather
+        than 7, measured on eight pairs of the default flight, seed 2 (adjusted poses): more
+        of the overlap matched on seven (up to +4.5 points; 11 adds more, but one of the
+        pairs' RMSE rises by 7 %) and a lower co-registered RMSE on seven (4.87 → 4.57 m,
+        5.04 → 4.59 m on the hardest; the eighth 1.90 → 1.97 m).
     p1_factor, p2_factor : float
         Smoothness penalties ``P1 = p1_factor · block_size²`` and ``P2 = p2_factor ·
         block_size²`` (OpenCV's recommended 8 and 32 for one channel).
@@ -97,7 +105,7 @@ class StereoConfig:
         Pairs with a smaller B/H are refused (the heights would be meaningless).
     """
 
-    block_size: int = 7
+    block_size: int = 9
     p1_factor: float = 8.0
     p2_factor: float = 32.0
     uniqueness_ratio: int = 10
