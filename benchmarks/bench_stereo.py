@@ -38,6 +38,7 @@ from ilp.onboard.vision.stereo import (  # noqa: E402
     StereoConfig,
     StereoPoints,
     compute_disparity,
+    disparity_envelope,
     rectify_pair,
     triangulate,
 )
@@ -67,8 +68,12 @@ def chain(
     cfg: StereoConfig,
     matcher: Callable[[], object] | None,
     heights: tuple[float, float] | None = None,
+    sparse: np.ndarray | None = None,
 ) -> tuple[DemTile, StereoPoints, dict[str, float]]:
-    """Rectify, match, triangulate and grid at 2 × GSD; returns the tile and step times."""
+    """Rectify, match, triangulate and grid at 2 × GSD; returns the tile and step times.
+
+    ``sparse`` (the pair's triangulated tracks) sets the edge test's disparity envelope, as
+    in flight; its time is part of the match step."""
     t0 = time.perf_counter()
     rect = rectify_pair(
         a1.frame,
@@ -80,7 +85,8 @@ def chain(
     )
     t1 = time.perf_counter()
     m = matcher() if matcher is not None else None
-    disp = compute_disparity(rect, cfg, m)  # type: ignore[arg-type]
+    env = None if sparse is None else disparity_envelope(rect, sparse, cfg.disparity_margin_px)
+    disp = compute_disparity(rect, cfg, m, env)  # type: ignore[arg-type]
     t2 = time.perf_counter()
     pts = triangulate(rect, disp, cfg.sigma_disparity_px, cfg.block_size)
     t3 = time.perf_counter()
@@ -148,23 +154,24 @@ def main() -> None:
     sparse = tri.points_world[(tri.flags == 0) & (tri.reprojection_error_px < 2.0)]
     flight = sparse_height_range(sparse[:, 2], pose1.p_cam_in_world[2])
     print(f"search heights: altimeter ± margin by default, {flight} from {k} tracked points")
-    cases: list[tuple[str, StereoConfig, Callable[[], object] | None, Any]] = [
-        ("SGBM, altimeter range", StereoConfig(), None, None),
-        ("SGBM (5-path, ours)", StereoConfig(), None, flight),
-        ("StereoBM 15x15", StereoConfig(block_size=15), bm, flight),
-        ("SGBM full DP (HH)", StereoConfig(mode="hh"), None, flight),
+    # The flight's chain: the tracks' heights bound the search and set the edge envelope.
+    cases: list[tuple[str, StereoConfig, Callable[[], object] | None, Any, Any]] = [
+        ("SGBM, altimeter range", StereoConfig(), None, None, None),
+        ("SGBM (5-path, ours)", StereoConfig(), None, flight, sparse),
+        ("StereoBM 15x15", StereoConfig(block_size=15), bm, flight, sparse),
+        ("SGBM full DP (HH)", StereoConfig(mode="hh"), None, flight, sparse),
     ]
     # Warm every case up first: the first chain run in a process pays fresh memory pages,
     # which would be charged to whichever case came first.
-    for _, cfg, matcher, heights in cases:
-        chain(a1, a2, cfg, matcher, heights)
+    for _, cfg, matcher, heights, known in cases:
+        chain(a1, a2, cfg, matcher, heights, known)
     results = []
-    for name, cfg, matcher, heights in cases:
+    for name, cfg, matcher, heights, known in cases:
         # Only the last run's products are kept: holding every run's points would charge
         # fresh memory pages to the first case measured.
         times = []
         for _ in range(args.runs):
-            tile, pts, t = chain(a1, a2, cfg, matcher, heights)
+            tile, pts, t = chain(a1, a2, cfg, matcher, heights, known)
             times.append(t)
         med = {k: float(np.median([t[k] for t in times])) for k in times[0]}
         rmse, complete = score(tile, a1, a2)

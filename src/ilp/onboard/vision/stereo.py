@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import cv2
+import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -40,6 +41,7 @@ from ilp.onboard.sensors import Frame
 from ilp.onboard.vision.track import to_8bit
 
 __all__ = [
+    "DisparityEnvelope",
     "RectifiedPair",
     "StereoConfig",
     "StereoPoints",
@@ -455,6 +457,23 @@ def make_matcher(rect: RectifiedPair, config: StereoConfig | None = None) -> cv2
     )
 
 
+@dataclass(frozen=True)
+class DisparityEnvelope:
+    """Per-cell bounds of the true disparity over the rectified frame 1 (see
+    :func:`disparity_envelope`): ``low`` and ``high`` on a grid of ``cell_px`` pixels."""
+
+    low: NDArray[np.float32]
+    high: NDArray[np.float32]
+    cell_px: int
+
+    def at(
+        self, rows: NDArray[np.integer], cols: NDArray[np.integer]
+    ) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+        """The bounds at rectified pixels (row, col), pixels of disparity."""
+        r, c = rows // self.cell_px, cols // self.cell_px
+        return self.low[r, c], self.high[r, c]
+
+
 def disparity_envelope(
     rect: RectifiedPair,
     points_world: ArrayLike,
@@ -462,7 +481,7 @@ def disparity_envelope(
     cell_px: int = 32,
     radius_cells: int = 2,
     margin_frac: float = 0.5,
-) -> tuple[NDArray[np.float32], NDArray[np.float32]] | None:
+) -> DisparityEnvelope | None:
     """Where each pixel's true disparity can lie, from sparse 3-D points of the pair.
 
     The points (the tracked interest points, triangulated) are projected into the rectified
@@ -476,8 +495,7 @@ def disparity_envelope(
     range (a third of the overlap when the range spans a crater), but the local segment does
     so only where the ground's own match does.
 
-    Returns ``(low, high)`` arrays of the rectified shape, pixels; ``None`` with no point
-    inside the rectified frame.
+    Returns ``None`` with no point inside the rectified frame.
     """
     x = np.asarray(points_world, dtype=np.float64).reshape(-1, 3)
     q = (x - rect.p_cam1_in_world) @ rect.R_world_from_rect
@@ -511,19 +529,14 @@ def disparity_envelope(
     margin += np.float32(margin_px)
     hi = np.where(known, np.minimum(hi + margin, d_hi), d_hi).astype(np.float32)
     lo = np.where(known, np.maximum(lo - margin, d_lo), d_lo).astype(np.float32)
-
-    def up(a: NDArray[np.float32]) -> NDArray[np.float32]:
-        big = np.repeat(np.repeat(a, cell_px, axis=0), cell_px, axis=1)
-        return np.ascontiguousarray(big[:rows, :cols])
-
-    return up(lo), up(hi)
+    return DisparityEnvelope(lo, hi, int(cell_px))
 
 
 def compute_disparity(
     rect: RectifiedPair,
     config: StereoConfig | None = None,
     matcher: cv2.StereoMatcher | None = None,
-    envelope: tuple[NDArray[np.float32], NDArray[np.float32]] | None = None,
+    envelope: DisparityEnvelope | None = None,
 ) -> NDArray[np.float32]:
     """Dense disparity of frame 1's rectified pixels.
 
@@ -539,7 +552,7 @@ def compute_disparity(
         Parameters of the default SGBM matcher.
     matcher : cv2.StereoMatcher, optional
         Another matcher (e.g. :class:`cv2.StereoBM`); its disparity range is set here.
-    envelope : tuple of ndarray, optional
+    envelope : DisparityEnvelope, optional
         Per-pixel bounds of the true disparity (:func:`disparity_envelope`) for the edge
         test; by default the whole search range.
 
@@ -580,26 +593,83 @@ def compute_disparity(
     ys, xs = np.nonzero(np.isfinite(out))
     d = out[ys, xs]
 
-    def seen(*shifts: Any) -> NDArray[np.bool_]:
-        """Matches whose pixels at these disparities all fall inside frame 2's mask."""
-        ok = np.ones(xs.size, bool)
+    def seen(y: NDArray[np.intp], x: NDArray[np.intp], *shifts: Any) -> NDArray[np.bool_]:
+        """Pixels (y, x) whose matches at these disparities all fall inside frame 2's mask."""
+        ok = np.ones(x.size, bool)
         for shift in shifts:
-            x2 = np.rint(xs - shift).astype(np.int64)
+            x2 = np.rint(x - shift).astype(np.int64)
             inside = (x2 >= 0) & (x2 < cols)
             ok &= inside
-            ok[inside] &= right_ok[ys[inside], x2[inside]]
+            ok[inside] &= right_ok[y[inside], x2[inside]]
         return ok
 
-    safe = seen(rect.min_disparity, rect.min_disparity + num - 1)
+    ok = seen(ys, xs, d) & seen(ys, xs, rect.min_disparity, rect.min_disparity + num - 1)
     if envelope is not None:
-        lo, hi = envelope[0][ys, xs], envelope[1][ys, xs]
-        safe |= (d >= lo) & (d <= hi) & seen(lo, hi)
-    ok = seen(d) & safe
+        # Matches the whole range does not clear (the band along the edge): their envelope.
+        band = np.flatnonzero(~ok & seen(ys, xs, d))
+        yb, xb, db = ys[band], xs[band], d[band]
+        lo, hi = envelope.at(yb, xb)
+        ok[band] = seen(yb, xb, lo, hi) & (db >= lo) & (db <= hi)
     out[ys[~ok], xs[~ok]] = np.nan
     return out
 
 
 # ------------------------------------------------------------------------------ triangulation
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _triangulate_kernel(
+    disparity: NDArray[np.float32],
+    f: float,
+    b: float,
+    cx: float,
+    cy: float,
+    r_wr: NDArray[np.float64],
+    p1: NDArray[np.float64],
+    sd_map: NDArray[np.float32],
+    map_u: NDArray[np.float32],
+    map_v: NDArray[np.float32],
+    left_intensity: NDArray[np.float32],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float32], NDArray[np.float32], Any]:
+    """Points, σz, frame-1 pixels, intensities and rectified depths of the matched pixels,
+    in row-major order (one pass; numpy's version made six 1-M-point temporaries)."""
+    rows, cols = disparity.shape
+    n = 0
+    for y in range(rows):
+        for x in range(cols):
+            dv = disparity[y, x]
+            if dv > 0.0 and np.isfinite(dv):
+                n += 1
+    points = np.empty((n, 3))
+    sigma_z = np.empty(n)
+    uv1 = np.empty((n, 2), np.float32)
+    intensity = np.empty(n, np.float32)
+    z_rect = np.empty(n)
+    per_pixel = sd_map.shape[0] > 1
+    k = 0
+    for y in range(rows):
+        ry = (y - cy) / f
+        for x in range(cols):
+            dv = disparity[y, x]
+            if not (dv > 0.0 and np.isfinite(dv)):
+                continue
+            z = f * b / dv
+            rx = (x - cx) / f
+            wx = r_wr[0, 0] * rx + r_wr[0, 1] * ry + r_wr[0, 2]
+            wy = r_wr[1, 0] * rx + r_wr[1, 1] * ry + r_wr[1, 2]
+            wz = r_wr[2, 0] * rx + r_wr[2, 1] * ry + r_wr[2, 2]
+            points[k, 0] = p1[0] + z * wx
+            points[k, 1] = p1[1] + z * wy
+            points[k, 2] = p1[2] + z * wz
+            sd = sd_map[y, x] if per_pixel else sd_map[0, 0]
+            # dZ/dd = -Z²/(f B); the point slides along frame 1's ray.
+            sigma_z[k] = abs(wz) * z * z / (f * b) * sd
+            uv1[k, 0] = map_u[y, x]
+            uv1[k, 1] = map_v[y, x]
+            intensity[k] = left_intensity[y, x]
+            z_rect[k] = z
+            k += 1
+    return points, sigma_z, uv1, intensity, z_rect
 
 
 def triangulate(
@@ -627,27 +697,32 @@ def triangulate(
     """
     if disparity.shape != rect.shape:
         raise InputError(f"disparity shape {disparity.shape}, the pair is {rect.shape}")
-    ys, xs = np.nonzero(np.isfinite(disparity) & (disparity > 0.0))
-    d = disparity[ys, xs].astype(np.float64)
+    sd = np.asarray(sigma_disparity_px, dtype=np.float32)
+    if sd.ndim == 2 and sd.shape != rect.shape:
+        raise InputError(f"sigma_disparity_px shape {sd.shape}, the pair is {rect.shape}")
+    if sd.ndim not in (0, 2):
+        raise InputError("sigma_disparity_px must be a number or a (rows, cols) array")
+    sd_map = sd if sd.ndim == 2 else np.full((1, 1), float(sd), np.float32)
+    points, sigma_z, uv1, intensity, z_rect = _triangulate_kernel(
+        np.ascontiguousarray(disparity, dtype=np.float32),
+        float(rect.f_px),
+        float(rect.baseline_m),
+        float(rect.cx),
+        float(rect.cy),
+        np.ascontiguousarray(rect.R_world_from_rect, dtype=np.float64),
+        np.ascontiguousarray(rect.p_cam1_in_world, dtype=np.float64),
+        np.ascontiguousarray(sd_map, dtype=np.float32),
+        rect.map_u,
+        rect.map_v,
+        rect.left_intensity,
+    )
     f, b = rect.f_px, rect.baseline_m
-    z_rect = f * b / d
-    rays = np.empty((d.size, 3))
-    rays[:, 0] = (xs - rect.cx) / f
-    rays[:, 1] = (ys - rect.cy) / f
-    rays[:, 2] = 1.0
-    rays_w = rays @ rect.R_world_from_rect.T
-    points = rect.p_cam1_in_world[None, :] + z_rect[:, None] * rays_w
-    sd = np.asarray(sigma_disparity_px, dtype=np.float64)
-    sd = sd[ys, xs] if sd.ndim == 2 else np.broadcast_to(sd, d.shape)
-    # dZ/dd = -Z²/(f B); the point slides along frame 1's ray.
-    sigma_z = np.abs(rays_w[:, 2]) * z_rect * z_rect / (f * b) * sd
-    uv1 = np.stack([rect.map_u[ys, xs], rect.map_v[ys, xs]], axis=1)
-    depth = float(np.mean(z_rect)) if d.size else float("nan")
+    depth = float(np.mean(z_rect)) if z_rect.size else float("nan")
     return StereoPoints(
         points=points,
         sigma_z=sigma_z,
-        uv1=uv1.astype(np.float32),
-        intensity=rect.left_intensity[ys, xs],
+        uv1=uv1,
+        intensity=intensity,
         baseline_m=b,
         height_m=depth,
         gsd_m=depth / f,
