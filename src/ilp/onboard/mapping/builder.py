@@ -4,10 +4,10 @@ Each new frame that has a pose is paired with the last frame before it that has 
 waits ``lag`` localised frames before it is built, so that its two poses are the ones the
 navigator's windowed bundle adjustment left after the next frames joined the window (a
 fixed-lag smoother): the stereo geometry comes from those adjusted poses. Measured on the
-default flight, seed 2, over 13 pairs spread along 120 frames: co-registered RMSE 2.89 m mean
+default flight, seed 2, over 12 pairs spread along 120 frames: co-registered RMSE 2.89 m mean
 and 4.82 m worst with the poses adjusted 2 frames on, 3.05 and 4.87 m with the real-time
-poses, 3.79 and 8.49 m with the pair's own relative orientation from the tracks scaled by one
-altimeter range (the way before the adjustment existed), 2.85 and 4.87 m with the true poses.
+poses, 3.59 and 8.49 m with the pair's own relative orientation from the tracks scaled by one
+altimeter range (the former way), 2.85 and 4.87 m with the true poses.
 The matches tracked between the two frames, triangulated with those poses, bound the
 disparity search (:func:`sparse_height_range`).
 The pair is rectified, matched densely and triangulated
