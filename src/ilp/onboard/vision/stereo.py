@@ -630,7 +630,13 @@ def _triangulate_kernel(
     map_u: NDArray[np.float32],
     map_v: NDArray[np.float32],
     left_intensity: NDArray[np.float32],
-) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float32], NDArray[np.float32], Any]:
+) -> tuple[
+    NDArray[np.float64],
+    NDArray[np.float64],
+    NDArray[np.float32],
+    NDArray[np.float32],
+    NDArray[np.float64],
+]:
     """Points, σz, frame-1 pixels, intensities and rectified depths of the matched pixels,
     in row-major order (one pass; numpy's version made six 1-M-point temporaries)."""
     rows, cols = disparity.shape
