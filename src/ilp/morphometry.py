@@ -1,0 +1,655 @@
+"""Morphometry of a DEM: local quadratic fits, slope, aspect, curvatures and terrain features.
+
+A drop-in for GRASS GIS ``r.param.scale`` (Wood 1996): over an N×N window (N odd, ≥ 3) about
+each cell, the quadratic
+
+    z = a x² + b y² + c xy + d x + e y + f
+
+is fitted by weighted least squares, x growing east and y growing *south* (down the rows, as in
+``r.param.scale``), both in CRS units from the cell centre. The weight of a cell i columns and
+j rows away is ``1 / (sqrt(i² + j²) + 1) ** exponent`` (distances in cells). The fit is linear
+in the heights, so each coefficient is one fixed correlation kernel: the six maps are computed
+as image correlations, not per-cell solves. ``zscale`` multiplies a…e (not f) before any
+variable is formed.
+
+Variables (names as ``r.param.scale``'s ``method``): ``elev`` (f, the fitted height),
+``slope`` (degrees), ``aspect`` (degrees, the downslope direction counted from west: 0 west,
++90 north, ±180 east, −90 south), ``profc``, ``planc``, ``longc``, ``crosc``, ``maxic`` and
+``minic`` (curvatures in 1/CRS unit, convex positive; see docs/morphometry.md for the
+formulas). Feature classes use ``r.param.scale``'s codes: 1 planar, 2 pit, 3 channel, 4 pass,
+5 ridge, 6 peak; 0 marks no data.
+
+Edges and no data as ``r.param.scale`` (GRASS 8.2): the outer ``(N - 1) / 2`` rows and columns
+and every cell whose window holds an invalid height are no data (NaN, class 0).
+
+Beyond GRASS: :func:`noise_thresholds` gives the slope and curvature tolerances that height
+noise of a given σ alone exceeds with a given probability (the coefficients' covariance is
+exactly ``σ² K Kᵀ`` for the kernel matrix K), and ``auto_fraction`` in :func:`features` picks
+the curvature tolerance that leaves a wanted share of non-planar cells.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal, get_args
+
+import cv2
+import numba
+import numpy as np
+from numpy.typing import NDArray
+from scipy import optimize, special
+
+from ilp.dem import Dem
+from ilp.errors import InputError
+
+__all__ = [
+    "CHANNEL",
+    "FEATURE_COLOURS",
+    "FEATURE_NAMES",
+    "FEATURE_NODATA",
+    "PASS",
+    "PEAK",
+    "PIT",
+    "PLANAR",
+    "RIDGE",
+    "VARIABLES",
+    "FeatureMap",
+    "NoiseThresholds",
+    "Quadratic",
+    "Variable",
+    "cell_size",
+    "feature_rgb",
+    "features",
+    "fit_kernels",
+    "fit_quadratic",
+    "morphometry",
+    "noise_thresholds",
+    "variable",
+]
+
+FEATURE_NODATA = 0
+PLANAR = 1
+PIT = 2
+CHANNEL = 3
+PASS = 4
+RIDGE = 5
+PEAK = 6
+FEATURE_NAMES = {
+    PLANAR: "planar",
+    PIT: "pit",
+    CHANNEL: "channel",
+    PASS: "pass",
+    RIDGE: "ridge",
+    PEAK: "peak",
+}
+# The paper's colours: peak red, ridge magenta, pass green, plane yellow, channel blue, pit
+# black; no data white.
+FEATURE_COLOURS = {
+    FEATURE_NODATA: (255, 255, 255),
+    PLANAR: (255, 255, 0),
+    PIT: (0, 0, 0),
+    CHANNEL: (0, 0, 255),
+    PASS: (0, 255, 0),
+    RIDGE: (255, 0, 255),
+    PEAK: (255, 0, 0),
+}
+
+Variable = Literal["elev", "slope", "aspect", "profc", "planc", "longc", "crosc", "maxic", "minic"]
+VARIABLES: tuple[str, ...] = get_args(Variable)
+
+_MAX_SIZE = 499  # r.param.scale's limit
+
+
+@dataclass(frozen=True)
+class Quadratic:
+    """The six coefficient maps of the local quadratic fit.
+
+    Parameters
+    ----------
+    coeffs : ndarray of shape (6, rows, cols)
+        a, b, c (height unit per CRS unit²), d, e (height per CRS unit, e along +rows, i.e.
+        south) and f (height unit), zscale applied to a…e. NaN where the window is not whole.
+    zscale : float
+        The vertical factor a…e were multiplied by.
+    """
+
+    coeffs: NDArray[np.float64]
+    zscale: float
+
+    @property
+    def valid(self) -> NDArray[np.bool_]:
+        """(rows, cols) True where the fit exists."""
+        return np.isfinite(self.coeffs[0])
+
+
+@dataclass(frozen=True)
+class FeatureMap:
+    """Terrain feature classes and the tolerances that made them.
+
+    Parameters
+    ----------
+    classes : ndarray of shape (rows, cols), uint8
+        1 planar, 2 pit, 3 channel, 4 pass, 5 ridge, 6 peak; 0 no data.
+    slope_tolerance : float
+        Slope (degrees) at or below which a cell counts as level.
+    curvature_tolerance : float
+        Curvature (1/CRS unit) within ± of which a cell counts as planar.
+    feature_fraction : float
+        Share of the valid cells that are not planar (NaN when no cell is valid).
+    """
+
+    classes: NDArray[np.uint8]
+    slope_tolerance: float
+    curvature_tolerance: float
+    feature_fraction: float
+
+
+@dataclass(frozen=True)
+class NoiseThresholds:
+    """Tolerances that white height noise alone exceeds with a given probability.
+
+    Parameters
+    ----------
+    slope_tolerance : float
+        Degrees; a level noisy surface has a larger fitted slope with probability
+        ``false_alarm``.
+    curvature_tolerance : float
+        1/CRS unit; the larger of the level and the sloping cases below.
+    curvature_level : float
+        Tolerance that a level planar cell exceeds (max |maxic|, |minic|) with probability
+        ``false_alarm``.
+    curvature_sloping : float
+        Tolerance that |crosc| of a sloping planar cell exceeds with probability
+        ``false_alarm``, for the worst gradient direction.
+    sigma_gradient : float
+        Standard deviation of d (and of e), height unit per CRS unit.
+    false_alarm : float
+        The probability the tolerances are set for.
+    """
+
+    slope_tolerance: float
+    curvature_tolerance: float
+    curvature_level: float
+    curvature_sloping: float
+    sigma_gradient: float
+    false_alarm: float
+
+
+# ------------------------------------------------------------------------------------------
+# Checks
+# ------------------------------------------------------------------------------------------
+
+
+def _check_size(size: int) -> int:
+    if isinstance(size, bool) or not isinstance(size, int | np.integer):
+        raise InputError(f"size must be an odd integer >= 3, got {size!r}")
+    if size < 3 or size % 2 == 0 or size > _MAX_SIZE:
+        raise InputError(f"size must be an odd integer in [3, {_MAX_SIZE}], got {size}")
+    return int(size)
+
+
+def _check_exponent(exponent: float) -> float:
+    # r.param.scale silently takes 0 outside [0, 4]; a wrong value is an error here.
+    if not (math.isfinite(exponent) and 0.0 <= exponent <= 4.0):
+        raise InputError(f"exponent must be in [0, 4], got {exponent}")
+    return float(exponent)
+
+
+def _check_zscale(zscale: float) -> float:
+    # r.param.scale silently takes 1 for 0; a wrong value is an error here.
+    if not math.isfinite(zscale) or zscale == 0.0:
+        raise InputError(f"zscale must be finite and non-zero, got {zscale}")
+    return float(zscale)
+
+
+def _check_tolerance(name: str, value: float) -> float:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise InputError(f"{name} must be finite and >= 0, got {value}")
+    return float(value)
+
+
+# ------------------------------------------------------------------------------------------
+# The fit
+# ------------------------------------------------------------------------------------------
+
+
+def cell_size(dem: Dem) -> float:
+    """The cell size the fit uses, as ``r.param.scale``: the N–S size, or the mean of both.
+
+    When the E–W and N–S sizes differ by 1 % or more, GRASS takes their mean (and warns);
+    otherwise the N–S size.
+    """
+    ew, ns = dem.resolution
+    if ew / ns >= 1.01 or ns / ew >= 1.01:
+        return (ew + ns) / 2.0
+    return ns
+
+
+def fit_kernels(
+    size: int, cell: float, exponent: float = 0.0, constrained: bool = False
+) -> NDArray[np.float64]:
+    """The least-squares correlation kernels of the six quadratic coefficients.
+
+    Parameters
+    ----------
+    size : int
+        Window side N (odd, ≥ 3).
+    cell : float
+        Cell size in CRS units.
+    exponent : float
+        Distance-weighting exponent in [0, 4].
+    constrained : bool
+        Fit through the centre cell's height (``r.param.scale -c``): f is that height and
+        a…e fit the heights relative to it.
+
+    Returns
+    -------
+    ndarray of shape (6, size, size)
+        ``coeff_k = Σ kernel[k] * window`` for a, b, c, d, e, f; window rows run south.
+    """
+    size = _check_size(size)
+    exponent = _check_exponent(exponent)
+    if not (math.isfinite(cell) and cell > 0.0):
+        raise InputError(f"cell size must be finite and > 0, got {cell}")
+    h = (size - 1) // 2
+    rows, cols = np.mgrid[-h : h + 1, -h : h + 1].astype(np.float64)
+    weight = 1.0 / (np.hypot(rows, cols) + 1.0) ** exponent
+    x = (cols * cell).ravel()
+    y = (rows * cell).ravel()
+    design = np.stack([x * x, y * y, x * y, x, y, np.ones_like(x)], axis=1)
+    w = weight.ravel()
+    m = 5 if constrained else 6
+    xd = design[:, :m]
+    normal = xd.T @ (w[:, None] * xd)
+    k = np.linalg.solve(normal, xd.T * w[None, :])  # (m, N²)
+    out = np.zeros((6, size * size))
+    out[:m] = k
+    centre = (size * size) // 2
+    if constrained:
+        # The fit was to z - z_centre: fold the centre's subtraction into each kernel.
+        out[:5, centre] -= k.sum(axis=1)
+        out[5, centre] = 1.0
+    return out.reshape(6, size, size)
+
+
+def fit_quadratic(
+    dem: Dem,
+    size: int = 3,
+    exponent: float = 0.0,
+    zscale: float = 1.0,
+    constrained: bool = False,
+    coefficients: str = "abcdef",
+) -> Quadratic:
+    """Fit the local quadratic about every cell of a DEM.
+
+    Parameters
+    ----------
+    dem : Dem
+        Heights; cells that are nodata or NaN are invalid.
+    size, exponent, constrained
+        As :func:`fit_kernels`; the cell size comes from :func:`cell_size`.
+    zscale : float
+        Multiplies a…e (``r.param.scale``'s zscale); f stays in the DEM's height units.
+    coefficients : str
+        Which of ``"abcdef"`` to compute; the others stay NaN (f is needed only for ``elev``).
+
+    Returns
+    -------
+    Quadratic
+        Coefficient maps of shape (6, rows, cols); NaN in the outer ``(size - 1) / 2`` cells
+        and wherever the window holds an invalid height.
+    """
+    size = _check_size(size)
+    zscale = _check_zscale(zscale)
+    kernels = fit_kernels(size, cell_size(dem), exponent, constrained)
+    rows, cols = dem.shape
+    h = (size - 1) // 2
+    out = np.full((6, rows, cols), np.nan)
+    if rows < size or cols < size:
+        return Quadratic(out, zscale)
+    valid = dem.valid_mask()
+    z = dem.array.astype(np.float64)
+    # Heights relative to a reference keep the zero-sum kernels of a…e free of cancellation;
+    # invalid cells are zero-filled (a NaN would spread over the whole window, and over the
+    # whole map through cv2's DFT path for large kernels) and masked afterwards.
+    ref = float(np.median(z[valid])) if valid.any() else 0.0
+    z = np.where(valid, z - ref, 0.0)
+    bad = (~valid).astype(np.uint8)
+    if bad.any():
+        grown = cv2.dilate(bad, np.ones((size, size), np.uint8), borderType=cv2.BORDER_CONSTANT)
+        bad = np.asarray(grown, dtype=np.uint8)
+    bad[:h, :] = 1
+    bad[-h:, :] = 1
+    bad[:, :h] = 1
+    bad[:, -h:] = 1
+    mask = bad.astype(bool)
+    for k, name in enumerate("abcdef"):
+        if name not in coefficients:
+            continue
+        m = np.asarray(
+            cv2.filter2D(z, cv2.CV_64F, kernels[k], borderType=cv2.BORDER_CONSTANT),
+            dtype=np.float64,
+        )
+        if k < 5:
+            m *= zscale
+        else:
+            m += ref
+        m[mask] = np.nan
+        out[k] = m
+    return Quadratic(out, zscale)
+
+
+# ------------------------------------------------------------------------------------------
+# Variables
+# ------------------------------------------------------------------------------------------
+
+
+def variable(q: Quadratic, name: str) -> NDArray[np.float64]:
+    """One morphometric variable from the coefficient maps.
+
+    Parameters
+    ----------
+    q : Quadratic
+        The fit.
+    name : str
+        One of :data:`VARIABLES`.
+
+    Returns
+    -------
+    ndarray of shape (rows, cols)
+        ``elev`` in height units; ``slope`` and ``aspect`` in degrees; curvatures in 1/CRS
+        unit (height and CRS units alike, or scaled by zscale). NaN where there is no fit.
+        Where the gradient is exactly zero, profc, planc, longc and crosc are 0 (as GRASS).
+    """
+    if name not in VARIABLES:
+        raise InputError(f"variable must be one of {', '.join(VARIABLES)}, got {name!r}")
+    a, b, c, d, e, f = q.coeffs
+    if name == "elev":
+        return f.copy()
+    if name == "slope":
+        return np.degrees(np.arctan(np.hypot(d, e)))
+    if name == "aspect":
+        return np.degrees(np.arctan2(e, d))
+    if name in ("maxic", "minic"):
+        root = np.sqrt((a - b) ** 2 + c * c)
+        return -a - b + root if name == "maxic" else -a - b - root
+    g2 = d * d + e * e
+    level = g2 == 0.0
+    g2s = np.where(level, 1.0, g2)
+    along = a * d * d + b * e * e + c * d * e  # curvature term along the gradient
+    across = b * d * d + a * e * e - c * d * e  # ... and along the contour
+    if name == "profc":
+        out = -2.0 * along / (g2s * (1.0 + g2s) ** 1.5)
+    elif name == "planc":
+        out = 2.0 * across / g2s**1.5
+    elif name == "longc":
+        out = -2.0 * along / g2s
+    else:  # crosc
+        out = -2.0 * across / g2s
+    out[level] = 0.0
+    return out
+
+
+def morphometry(
+    dem: Dem,
+    name: str,
+    size: int = 3,
+    exponent: float = 0.0,
+    zscale: float = 1.0,
+    constrained: bool = False,
+) -> NDArray[np.float64]:
+    """``r.param.scale method=name``: one variable of a DEM (see :func:`variable`).
+
+    Returns
+    -------
+    ndarray of shape (rows, cols)
+        The variable, NaN at the edges and around invalid cells.
+    """
+    if name not in VARIABLES:
+        raise InputError(f"variable must be one of {', '.join(VARIABLES)}, got {name!r}")
+    need = {"elev": "f", "slope": "de", "aspect": "de", "maxic": "abc", "minic": "abc"}
+    q = fit_quadratic(dem, size, exponent, zscale, constrained, need.get(name, "abcde"))
+    return variable(q, name)
+
+
+# ------------------------------------------------------------------------------------------
+# Features
+# ------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _classify(coeffs: NDArray[np.float64], slope_tol: float, curv_tol: float) -> NDArray[np.uint8]:
+    """The six-class rule per cell (slope in degrees, tolerances as given)."""
+    _, rows, cols = coeffs.shape
+    out = np.zeros((rows, cols), dtype=np.uint8)
+    to_deg = 180.0 / math.pi
+    for i in range(rows):
+        for j in range(cols):
+            a = coeffs[0, i, j]
+            b = coeffs[1, i, j]
+            c = coeffs[2, i, j]
+            d = coeffs[3, i, j]
+            e = coeffs[4, i, j]
+            if not (a == a and b == b and c == c and d == d and e == e):
+                continue  # no fit: no data
+            g2 = d * d + e * e
+            if math.atan(math.sqrt(g2)) * to_deg > slope_tol:
+                # Sloping: only the curvature across the slope tells ridge from channel.
+                crosc = -2.0 * (b * d * d + a * e * e - c * d * e) / g2
+                if crosc > curv_tol:
+                    out[i, j] = 5
+                elif crosc < -curv_tol:
+                    out[i, j] = 3
+                else:
+                    out[i, j] = 1
+                continue
+            root = math.sqrt((a - b) * (a - b) + c * c)
+            maxic = -a - b + root
+            minic = -a - b - root
+            if maxic > curv_tol:
+                if minic > curv_tol:
+                    out[i, j] = 6
+                elif minic < -curv_tol:
+                    out[i, j] = 4
+                else:
+                    out[i, j] = 5
+            elif maxic < -curv_tol:
+                out[i, j] = 2  # minic <= maxic < -tol
+            elif minic < -curv_tol:
+                out[i, j] = 3
+            else:
+                out[i, j] = 1
+    return out
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _critical_curvature(coeffs: NDArray[np.float64], slope_tol: float) -> NDArray[np.float64]:
+    """Per cell, the curvature tolerance below which the cell stops being planar.
+
+    A sloping cell is not planar iff |crosc| > tol; a level one iff |a + b| + sqrt((a - b)² +
+    c²) > tol (maxic > tol or minic < -tol). NaN where there is no fit.
+    """
+    _, rows, cols = coeffs.shape
+    out = np.full((rows, cols), np.nan)
+    to_deg = 180.0 / math.pi
+    for i in range(rows):
+        for j in range(cols):
+            a = coeffs[0, i, j]
+            b = coeffs[1, i, j]
+            c = coeffs[2, i, j]
+            d = coeffs[3, i, j]
+            e = coeffs[4, i, j]
+            if not (a == a and b == b and c == c and d == d and e == e):
+                continue
+            g2 = d * d + e * e
+            if math.atan(math.sqrt(g2)) * to_deg > slope_tol:
+                out[i, j] = abs(2.0 * (b * d * d + a * e * e - c * d * e) / g2)
+            else:
+                out[i, j] = abs(a + b) + math.sqrt((a - b) * (a - b) + c * c)
+    return out
+
+
+def _fraction(classes: NDArray[np.uint8]) -> float:
+    valid = int(np.count_nonzero(classes))
+    if valid == 0:
+        return float("nan")
+    return float(np.count_nonzero(classes > PLANAR)) / valid
+
+
+def features(
+    dem: Dem,
+    size: int = 3,
+    slope_tolerance: float = 1.0,
+    curvature_tolerance: float = 0.0001,
+    exponent: float = 0.0,
+    zscale: float = 1.0,
+    constrained: bool = False,
+    auto_fraction: float | None = None,
+) -> FeatureMap:
+    """``r.param.scale method=feature``: six terrain classes per cell.
+
+    Parameters
+    ----------
+    dem : Dem
+        Heights.
+    size, exponent, zscale, constrained
+        As :func:`fit_quadratic`.
+    slope_tolerance : float
+        Degrees. A cell whose slope exceeds it is sloping: ridge if crosc > tol, channel if
+        crosc < −tol, else planar. A level cell is classed by maxic and minic against ±tol:
+        peak (both > tol), pass (maxic > tol > −tol > minic), ridge (maxic > tol, |minic| ≤
+        tol), pit (both < −tol), channel (|maxic| ≤ tol, minic < −tol), else planar.
+    curvature_tolerance : float
+        1/CRS unit (the ``tol`` above); ignored when ``auto_fraction`` is given.
+    auto_fraction : float, optional
+        In (0, 1): choose the curvature tolerance so that this share of the valid cells is
+        not planar (the slope tolerance stays as given). The share is met to within the ties
+        of the cells' critical curvatures (one cell in practice).
+
+    Returns
+    -------
+    FeatureMap
+        The classes (0 at the edges and around invalid cells) and the tolerances used.
+    """
+    slope_tolerance = _check_tolerance("slope_tolerance", slope_tolerance)
+    curvature_tolerance = _check_tolerance("curvature_tolerance", curvature_tolerance)
+    if auto_fraction is not None and not (0.0 < auto_fraction < 1.0):
+        raise InputError(f"auto_fraction must be in (0, 1), got {auto_fraction}")
+    q = fit_quadratic(dem, size, exponent, zscale, constrained, "abcde")
+    coeffs = q.coeffs[:5]
+    if auto_fraction is not None:
+        crit = _critical_curvature(coeffs, slope_tolerance)
+        values = crit[np.isfinite(crit)]
+        if values.size:
+            # A cell is a feature iff its critical curvature exceeds the tolerance, so the
+            # tolerance is the k-th smallest of them: exactly n - k - 1 = floor(fraction n)
+            # cells lie above it (fewer only where several cells share that value).
+            k = math.ceil((1.0 - auto_fraction) * values.size) - 1
+            curvature_tolerance = 0.0 if k < 0 else float(np.partition(values, k)[k])
+    classes = _classify(coeffs, slope_tolerance, curvature_tolerance)
+    return FeatureMap(classes, slope_tolerance, curvature_tolerance, _fraction(classes))
+
+
+def feature_rgb(classes: NDArray[np.integer]) -> NDArray[np.uint8]:
+    """The paper's colour rendering of a class map.
+
+    Parameters
+    ----------
+    classes : ndarray of shape (rows, cols)
+        Class codes 0…6.
+
+    Returns
+    -------
+    ndarray of shape (rows, cols, 3), uint8
+        Peak red, ridge magenta, pass green, planar yellow, channel blue, pit black, no data
+        white.
+    """
+    lut = np.full((256, 3), 255, dtype=np.uint8)
+    for code, rgb in FEATURE_COLOURS.items():
+        lut[code] = rgb
+    return lut[np.asarray(classes).astype(np.uint8)]
+
+
+# ------------------------------------------------------------------------------------------
+# Thresholds from the DEM's noise
+# ------------------------------------------------------------------------------------------
+
+
+def _level_exceedance(t: float, su: float, r: NDArray[np.float64], w: NDArray[np.float64]) -> float:
+    """P(|u| + r > t) for u ~ N(0, su²) and r given by quadrature nodes and weights."""
+    inside = r < t
+    p_ok = np.sum(w[inside] * special.erf((t - r[inside]) / (su * math.sqrt(2.0))))
+    return 1.0 - float(p_ok)
+
+
+def noise_thresholds(
+    sigma: float,
+    size: int = 3,
+    cell: float = 1.0,
+    exponent: float = 0.0,
+    zscale: float = 1.0,
+    false_alarm: float = 0.01,
+    constrained: bool = False,
+) -> NoiseThresholds:
+    """Tolerances that white Gaussian height noise of σ alone exceeds with ``false_alarm``.
+
+    The fit is linear, so for independent height errors of σ the coefficients (a…e) have the
+    exact covariance ``(zscale σ)² K Kᵀ`` (K the kernels of :func:`fit_kernels`). By the
+    window's symmetry d and e are independent with one σ_g, so a level surface's fitted
+    tan(slope) is Rayleigh: P(tan slope > s) = exp(−s² / 2σ_g²). For the curvature, a level
+    planar cell is a feature iff |a + b| + sqrt((a − b)² + c²) > tol, with a + b, a − b and c
+    independent normals (integrated numerically); a sloping one iff |crosc| > tol, crosc
+    normal for a given gradient direction (the worst direction is taken).
+
+    Parameters
+    ----------
+    sigma : float
+        Height noise standard deviation, DEM height units (> 0).
+    size, cell, exponent, constrained
+        The fit, as :func:`fit_kernels` (cell from :func:`cell_size` of the DEM).
+    zscale : float
+        As in the fit.
+    false_alarm : float
+        Wanted probability in (0, 1) that noise alone exceeds each tolerance.
+
+    Returns
+    -------
+    NoiseThresholds
+    """
+    if not (math.isfinite(sigma) and sigma > 0.0):
+        raise InputError(f"sigma must be finite and > 0, got {sigma}")
+    if not (0.0 < false_alarm < 1.0):
+        raise InputError(f"false_alarm must be in (0, 1), got {false_alarm}")
+    zscale = _check_zscale(zscale)
+    k = fit_kernels(size, cell, exponent, constrained).reshape(6, -1)
+    cov = (zscale * sigma) ** 2 * (k[:5] @ k[:5].T)
+    sg = math.sqrt(cov[3, 3])
+    slope_tol = math.degrees(math.atan(sg * math.sqrt(-2.0 * math.log(false_alarm))))
+
+    var_u = cov[0, 0] + cov[1, 1] + 2.0 * cov[0, 1]
+    var_v = cov[0, 0] + cov[1, 1] - 2.0 * cov[0, 1]
+    var_c = cov[2, 2]
+    su, sv, sc = math.sqrt(var_u), math.sqrt(var_v), math.sqrt(var_c)
+    # r = sqrt(v² + c²) on a product Gauss–Hermite grid (v, c standardised).
+    nodes, weights = np.polynomial.hermite_e.hermegauss(96)
+    weights = weights / weights.sum()
+    vv, cc = np.meshgrid(nodes * sv, nodes * sc)
+    r = np.hypot(vv, cc).ravel()
+    w = np.outer(weights, weights).ravel()
+    hi = 10.0 * (su + math.hypot(sv, sc))
+    level = optimize.brentq(lambda t: _level_exceedance(t, su, r, w) - false_alarm, 0.0, hi)
+
+    theta = np.linspace(0.0, math.pi, 721)
+    s, co = np.sin(theta), np.cos(theta)
+    q = np.stack([s * s, co * co, -s * co])  # crosc = -2 (a s² + b c² - c s c)
+    var_cros = 4.0 * np.einsum("it,ij,jt->t", q, cov[:3, :3], q)
+    sloping = math.sqrt(float(var_cros.max())) * float(special.ndtri(1.0 - false_alarm / 2.0))
+    return NoiseThresholds(
+        slope_tolerance=slope_tol,
+        curvature_tolerance=max(level, sloping),
+        curvature_level=float(level),
+        curvature_sloping=sloping,
+        sigma_gradient=sg,
+        false_alarm=false_alarm,
+    )
