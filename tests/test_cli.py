@@ -86,3 +86,104 @@ def test_run_folder_that_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture
     errtext = capsys.readouterr().err
     assert "is a file, not a folder" in errtext
     assert target.read_text() == "not a folder"
+
+
+# ------------------------------------------------------------------------------------------
+# ilp terrain
+# ------------------------------------------------------------------------------------------
+
+ROUGH = ROOT / "tests" / "data" / "grass" / "rough.tif"
+
+
+def _flat(text: str) -> str:
+    """Text without whitespace: rich wraps long messages anywhere, even inside a word."""
+    return "".join(text.split())
+
+
+def test_terrain_features_writes_classes_and_png(tmp_path: Path) -> None:
+    import numpy as np
+    import rasterio
+    from PIL import Image
+
+    from ilp.dem import read_dem
+    from ilp.morphometry import feature_rgb, features
+
+    out, png = tmp_path / "f.tif", tmp_path / "f.png"
+    args = ["terrain", "features", str(ROUGH), str(out), "--size", "5", "--exponent", "1"]
+    assert main([*args, "--png", str(png)]) == 0
+    with rasterio.open(out) as dst, rasterio.open(ROUGH) as src:
+        classes = dst.read(1)
+        assert dst.dtypes[0] == "uint8" and dst.nodata == 0
+        assert dst.transform == src.transform and dst.crs == src.crs
+        assert dst.shape == src.shape
+    expected = features(read_dem(ROUGH), size=5, exponent=1.0).classes
+    assert np.array_equal(classes, expected)
+    assert np.array_equal(np.asarray(Image.open(png).convert("RGB")), feature_rgb(expected))
+
+
+def test_terrain_features_auto_fraction_and_noise(tmp_path: Path) -> None:
+    import numpy as np
+    import rasterio
+
+    out = tmp_path / "f.tif"
+    assert main(["terrain", "features", str(ROUGH), str(out), "--auto-fraction", "0.25"]) == 0
+    with rasterio.open(out) as dst:
+        classes = dst.read(1)
+    share = np.count_nonzero(classes > 1) / np.count_nonzero(classes)
+    assert share == pytest.approx(0.25, abs=1e-3)
+    assert main(["terrain", "features", str(ROUGH), str(out), "--noise-sigma", "0.3"]) == 0
+
+
+def test_terrain_morphometry_writes_the_variable(tmp_path: Path) -> None:
+    import numpy as np
+    import rasterio
+
+    from ilp.dem import read_dem
+    from ilp.morphometry import morphometry
+
+    out = tmp_path / "slope.tif"
+    args = ["terrain", "morphometry", str(ROUGH), str(out), "--variable", "slope"]
+    assert main([*args, "--size", "7", "--zscale", "2"]) == 0
+    with rasterio.open(out) as dst:
+        got = dst.read(1)
+        assert dst.dtypes[0] == "float32"
+    expected = morphometry(read_dem(ROUGH), "slope", 7, zscale=2.0).astype(np.float32)
+    assert np.array_equal(got, expected, equal_nan=True)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--size", "4"], "size must be an odd integer in [3, 499], got 4"),
+        (["--size", "1"], "got 1"),
+        (["--slope-tolerance", "-1"], "slope_tolerance must be finite and >= 0, got -1.0"),
+        (["--curvature-tolerance", "-0.1"], "curvature_tolerance must be finite and >= 0"),
+        (["--exponent", "7"], "exponent must be in [0, 4], got 7.0"),
+        (["--auto-fraction", "1.5"], "auto_fraction must be in (0, 1), got 1.5"),
+    ],
+)
+def test_terrain_bad_options_are_one_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], extra: list[str], message: str
+) -> None:
+    code = main(["terrain", "features", str(ROUGH), str(tmp_path / "f.tif"), *extra])
+    assert code == 2
+    errtext = capsys.readouterr().err
+    assert _flat(message) in _flat(errtext)
+    assert "Traceback" not in errtext
+    assert not (tmp_path / "f.tif").exists()
+
+
+def test_terrain_bad_files_are_one_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    text = tmp_path / "notes.tif"
+    text.write_text("not a raster")
+    out = str(tmp_path / "o.tif")
+    assert main(["terrain", "features", str(tmp_path / "none.tif"), out]) == 2
+    assert main(["terrain", "morphometry", str(text), out, "--variable", "slope"]) == 2
+    assert main(["terrain", "morphometry", str(ROUGH), out, "--variable", "curv"]) == 2
+    errtext = _flat(capsys.readouterr().err)
+    assert _flat("none.tif: no such file") in errtext
+    assert _flat("notes.tif: not a raster GDAL can read") in errtext
+    assert _flat("variable must be one of") in errtext and _flat("got 'curv'") in errtext
+    assert "Traceback" not in errtext

@@ -31,6 +31,10 @@ app = typer.Typer(
 )
 scenario_app = typer.Typer(help="Scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
+terrain_app = typer.Typer(
+    help="Terrain morphometry of a DEM (GRASS r.param.scale's methods).", no_args_is_help=True
+)
+app.add_typer(terrain_app, name="terrain")
 
 err = Console(stderr=True)
 out = Console()
@@ -156,6 +160,126 @@ def scenario_check(
 
     sc = load_scenario(scenario, list(set_ or []))
     out.print(yaml.safe_dump(sc.model_dump(mode="json"), sort_keys=False), end="")
+
+
+_SIZE = typer.Option("--size", help="Window side in cells (odd, >= 3).")
+_EXPONENT = typer.Option("--exponent", help="Distance-weighting exponent, 0 to 4.")
+_ZSCALE = typer.Option("--zscale", help="Factor on the heights (not on elev).")
+
+
+@terrain_app.command("features")
+def terrain_features(
+    dem_path: Annotated[Path, typer.Argument(metavar="DEM", help="Input DEM (any GDAL raster).")],
+    out_path: Annotated[Path, typer.Argument(metavar="OUT.tif", help="Class GeoTIFF to write.")],
+    size: Annotated[int, _SIZE] = 3,
+    slope_tolerance: Annotated[
+        float, typer.Option("--slope-tolerance", help="Slope (deg) up to which a cell is level.")
+    ] = 1.0,
+    curvature_tolerance: Annotated[
+        float,
+        typer.Option(
+            "--curvature-tolerance", help="Curvature (1/map unit) within +- of which planar."
+        ),
+    ] = 0.0001,
+    exponent: Annotated[float, _EXPONENT] = 0.0,
+    zscale: Annotated[float, _ZSCALE] = 1.0,
+    constrained: Annotated[
+        bool, typer.Option("--constrained", help="Fit through the centre cell (GRASS -c).")
+    ] = False,
+    auto_fraction: Annotated[
+        float | None,
+        typer.Option(
+            "--auto-fraction", help="Pick the curvature tolerance leaving this share of features."
+        ),
+    ] = None,
+    noise_sigma: Annotated[
+        float | None,
+        typer.Option(
+            "--noise-sigma",
+            help="Height noise sigma: derive both tolerances from it (see --false-alarm).",
+        ),
+    ] = None,
+    false_alarm: Annotated[
+        float,
+        typer.Option("--false-alarm", help="Chance that noise alone exceeds a derived tolerance."),
+    ] = 0.01,
+    png: Annotated[
+        Path | None, typer.Option("--png", help="Also write the map in the paper's colours.")
+    ] = None,
+) -> None:
+    """Classify every cell as planar, pit, channel, pass, ridge or peak (GRASS's codes 1-6).
+
+    The GeoTIFF is uint8 on the DEM's grid and CRS; 0 (its nodata) marks the edge band and the
+    cells whose window holds no data.
+    """
+    from ilp import morphometry as mo
+    from ilp.dem import Dem, read_dem, write_dem
+
+    dem = read_dem(dem_path)
+    if noise_sigma is not None:
+        nt = mo.noise_thresholds(
+            noise_sigma, size, mo.cell_size(dem), exponent, zscale, false_alarm, constrained
+        )
+        slope_tolerance, curvature_tolerance = nt.slope_tolerance, nt.curvature_tolerance
+    fm = mo.features(
+        dem,
+        size=size,
+        slope_tolerance=slope_tolerance,
+        curvature_tolerance=curvature_tolerance,
+        exponent=exponent,
+        zscale=zscale,
+        constrained=constrained,
+        auto_fraction=auto_fraction,
+    )
+    write_dem(out_path, Dem(fm.classes, dem.transform, dem.crs, float(mo.FEATURE_NODATA)))
+    out.print(f"wrote {out_path}")
+    if png is not None:
+        from ilp.ground.terrain import write_feature_png
+
+        write_feature_png(png, fm.classes)
+        out.print(f"wrote {png}")
+    t = Table(title="Terrain features", show_header=False)
+    t.add_row("slope tolerance", f"{fm.slope_tolerance:.4g} deg")
+    t.add_row("curvature tolerance", f"{fm.curvature_tolerance:.4g}")
+    valid = max(int((fm.classes > 0).sum()), 1)
+    for code, name in mo.FEATURE_NAMES.items():
+        t.add_row(name, f"{100.0 * (fm.classes == code).sum() / valid:.1f} %")
+    out.print(t)
+
+
+@terrain_app.command("morphometry")
+def terrain_morphometry(
+    dem_path: Annotated[Path, typer.Argument(metavar="DEM", help="Input DEM (any GDAL raster).")],
+    out_path: Annotated[Path, typer.Argument(metavar="OUT.tif", help="GeoTIFF to write.")],
+    variable: Annotated[
+        str,
+        typer.Option(
+            "--variable", help="elev, slope, aspect, profc, planc, longc, crosc, maxic or minic."
+        ),
+    ],
+    size: Annotated[int, _SIZE] = 3,
+    exponent: Annotated[float, _EXPONENT] = 0.0,
+    zscale: Annotated[float, _ZSCALE] = 1.0,
+    constrained: Annotated[
+        bool, typer.Option("--constrained", help="Fit through the centre cell (GRASS -c).")
+    ] = False,
+) -> None:
+    """One morphometric variable of a DEM as a float32 GeoTIFF (nodata NaN).
+
+    Slope and aspect in degrees (aspect: downslope direction, 0 west, 90 north, +-180 east);
+    curvatures in 1/map unit, convex positive.
+    """
+    import numpy as np
+
+    from ilp import morphometry as mo
+    from ilp.dem import Dem, read_dem, write_dem
+
+    dem = read_dem(dem_path)
+    values = mo.morphometry(dem, variable, size, exponent, zscale, constrained)
+    write_dem(out_path, Dem(values, dem.transform, dem.crs, float("nan")), dtype="float32")
+    finite = values[np.isfinite(values)]
+    span = f"{finite.min():.4g} to {finite.max():.4g}" if finite.size else "no valid cell"
+    out.print(f"wrote {out_path} ({variable}: {span})")
 
 
 def main(argv: list[str] | None = None) -> int:
