@@ -143,6 +143,21 @@ def test_kernels_reproduce_quadratics_and_constrained_fit_passes_the_centre():
     assert f == pytest.approx(noisy[h, h])
 
 
+@pytest.mark.parametrize("exponent", [0.0, 0.7])
+@pytest.mark.parametrize("constrained", [False, True])
+def test_coefficient_maps_are_the_kernels_applied_to_each_window(exponent, constrained):
+    # Exponent 0 takes the separable box-moment scan, others the 2-D correlations: both must
+    # be the plain least-squares kernels applied window by window.
+    z = np.random.default_rng(5).normal(0.0, 30.0, (23, 19)) + 2000.0
+    dem = Dem(z, Affine(3.0, 0, 0, 0, -3.0, 0))
+    q = mo.fit_quadratic(dem, 5, exponent, 1.5, constrained)
+    k = mo.fit_kernels(5, 3.0, exponent, constrained)
+    for r, c in [(2, 2), (10, 7), (20, 16), (11, 2)]:
+        direct = np.tensordot(k, z[r - 2 : r + 3, c - 2 : c + 3], axes=2)
+        direct[:5] *= 1.5
+        assert np.allclose(q.coeffs[:, r, c], direct, rtol=1e-9, atol=1e-9)
+
+
 def test_cell_size_follows_grass():
     z = np.zeros((5, 5))
     assert mo.cell_size(Dem(z, Affine(10.0, 0, 0, 0, -10.05, 0))) == 10.05
@@ -266,14 +281,15 @@ def test_noise_thresholds_scale_with_sigma_and_zscale():
     assert b.sigma_gradient == pytest.approx(2 * a.sigma_gradient)
 
 
+@pytest.mark.parametrize("exponent", [0.0, 1.0])
 @pytest.mark.parametrize("fraction", [0.05, 0.3, 0.8])
-def test_auto_fraction_reaches_the_wanted_share(fraction):
+def test_auto_fraction_reaches_the_wanted_share(fraction, exponent):
     dem = read_dem(GRASS / "rough.tif")
-    fm = mo.features(dem, size=5, auto_fraction=fraction)
+    fm = mo.features(dem, size=5, exponent=exponent, auto_fraction=fraction)
     valid = int(np.count_nonzero(fm.classes))
     assert fraction - 2.0 / valid <= fm.feature_fraction <= fraction + 1e-12
     # The tolerance it reports gives back the same map.
-    again = mo.features(dem, size=5, curvature_tolerance=fm.curvature_tolerance)
+    again = mo.features(dem, size=5, exponent=exponent, curvature_tolerance=fm.curvature_tolerance)
     assert np.array_equal(again.classes, fm.classes)
 
 

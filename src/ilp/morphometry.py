@@ -292,7 +292,7 @@ def fit_quadratic(
     zscale : float
         Multiplies a…e (``r.param.scale``'s zscale); f stays in the DEM's height units.
     coefficients : str
-        Which of ``"abcdef"`` to compute; the others stay NaN (f is needed only for ``elev``).
+        Which of ``"abcdef"`` are needed; the others may be left NaN (f serves only ``elev``).
 
     Returns
     -------
@@ -302,27 +302,21 @@ def fit_quadratic(
     """
     size = _check_size(size)
     zscale = _check_zscale(zscale)
+    exponent = _check_exponent(exponent)
     kernels = fit_kernels(size, cell_size(dem), exponent, constrained)
     rows, cols = dem.shape
     h = (size - 1) // 2
     out = np.full((6, rows, cols), np.nan)
     if rows < size or cols < size:
         return Quadratic(out, zscale)
-    valid = dem.valid_mask()
-    z = dem.array.astype(np.float64)
-    # Heights relative to a reference keep the zero-sum kernels of a…e free of cancellation;
-    # invalid cells are zero-filled (a NaN would spread over the whole window, and over the
-    # whole map through cv2's DFT path for large kernels) and masked afterwards.
-    ref = float(np.median(z[valid])) if valid.any() else 0.0
-    z = np.where(valid, z - ref, 0.0)
-    bad = (~valid).astype(np.uint8)
-    if bad.any():
-        grown = cv2.dilate(bad, np.ones((size, size), np.uint8), borderType=cv2.BORDER_CONSTANT)
-        bad = np.asarray(grown, dtype=np.uint8)
-    bad[:h, :] = 1
-    bad[-h:, :] = 1
-    bad[:, :h] = 1
-    bad[:, -h:] = 1
+    z, bad, ref = _prepare(dem, size)
+    if exponent == 0.0:
+        # Unweighted: every kernel is a combination of the six separable box moments
+        # Σ jᵖ iᵠ z (and, constrained, the centre height), so one fused pass of 1-D sums
+        # replaces six 2-D correlations.
+        op, bias = _box_operator(kernels)
+        _box_scan(z, bad, h, op, bias, zscale, ref, _COEFFS, 0.0, 0.0, out, _NO_U8, _NO_F8)
+        return Quadratic(out, zscale)
     mask = bad.astype(bool)
     for k, name in enumerate("abcdef"):
         if name not in coefficients:
@@ -338,6 +332,198 @@ def fit_quadratic(
         m[mask] = np.nan
         out[k] = m
     return Quadratic(out, zscale)
+
+
+def _prepare(dem: Dem, size: int) -> tuple[NDArray[np.float64], NDArray[np.uint8], float]:
+    """Heights for the fit: (z - ref, zero where invalid), the no-fit mask and ref.
+
+    Heights relative to a reference keep the zero-sum kernels of a…e free of cancellation;
+    invalid cells are zero-filled (a NaN would spread over the whole window, and over the
+    whole map through cv2's DFT path for large kernels) and the cells whose window touches
+    one, like the edge band, are marked in the mask.
+    """
+    h = (size - 1) // 2
+    valid = dem.valid_mask()
+    z = dem.array.astype(np.float64)
+    ref = float(np.mean(z, where=valid)) if valid.any() else 0.0
+    z -= ref
+    z[~valid] = 0.0
+    bad = (~valid).astype(np.uint8)
+    if not valid.all():
+        grown = cv2.dilate(bad, np.ones((size, size), np.uint8), borderType=cv2.BORDER_CONSTANT)
+        bad = np.asarray(grown, dtype=np.uint8)
+    bad[:h, :] = 1
+    bad[-h:, :] = 1
+    bad[:, :h] = 1
+    bad[:, -h:] = 1
+    return z, bad, ref
+
+
+def _box_operator(kernels: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Unweighted kernels as ``op @ moments + bias * z_centre``.
+
+    The moments are Σ j² z, Σ i² z, Σ ij z, Σ j z, Σ i z, Σ z over the window (j columns east,
+    i rows south, in cells). Solved by least squares on the kernels themselves, so the two
+    paths share one definition of the fit; the residual is checked to be rounding only.
+    """
+    size = kernels.shape[1]
+    h = (size - 1) // 2
+    i, j = np.mgrid[-h : h + 1, -h : h + 1].astype(np.float64)
+    centre = np.zeros((size, size))
+    centre[h, h] = 1.0
+    basis = np.stack([j * j, i * i, i * j, j, i, np.ones_like(i), centre]).reshape(7, -1)
+    sol, *_ = np.linalg.lstsq(basis.T, kernels.reshape(6, -1).T, rcond=None)
+    resid = basis.T @ sol - kernels.reshape(6, -1).T
+    scale = np.abs(kernels).max()
+    if np.abs(resid).max() > 1e-9 * scale:  # pragma: no cover - a broken derivation
+        raise AssertionError("unweighted kernels are not box-moment combinations")
+    return np.ascontiguousarray(sol[:6].T), np.ascontiguousarray(sol[6])
+
+
+_COEFFS, _CLASSES, _CRITICAL = 0, 1, 2  # what a box scan writes
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _combine(
+    op: NDArray[np.float64],
+    bias: NDArray[np.float64],
+    n: int,
+    zc: float,
+    m0: float,
+    m1: float,
+    m2: float,
+    m3: float,
+    m4: float,
+    m5: float,
+) -> float:
+    """Coefficient n from the six box moments and the centre height."""
+    return (
+        bias[n] * zc
+        + op[n, 0] * m0
+        + op[n, 1] * m1
+        + op[n, 2] * m2
+        + op[n, 3] * m3
+        + op[n, 4] * m4
+        + op[n, 5] * m5
+    )
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _row_sums(
+    z: NDArray[np.float64],
+    r: int,
+    h: int,
+    s0: NDArray[np.float64],
+    s1: NDArray[np.float64],
+    s2: NDArray[np.float64],
+) -> None:
+    """Σ z, Σ j z, Σ j² z over the window row (j = -h…h columns) of every cell of row r."""
+    cols = z.shape[1]
+    # Cell by cell with the sums in registers: fewer memory operations than sweeping the
+    # three arrays once per window column.
+    for c in range(h, cols - h):
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        for j in range(-h, h + 1):
+            v = z[r, c + j]
+            fj = float(j)
+            a0 += v
+            a1 += fj * v
+            a2 += fj * fj * v
+        s0[c] = a0
+        s1[c] = a1
+        s2[c] = a2
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _box_scan(
+    z: NDArray[np.float64],
+    bad: NDArray[np.uint8],
+    h: int,
+    op: NDArray[np.float64],
+    bias: NDArray[np.float64],
+    zscale: float,
+    ref: float,
+    mode: int,
+    slope_tol: float,
+    curv_tol: float,
+    coeffs: NDArray[np.float64],
+    classes: NDArray[np.uint8],
+    critical: NDArray[np.float64],
+) -> None:
+    """One pass of the unweighted fit over the grid, row by row, where ``bad`` is 0.
+
+    Writes, per ``mode``, the coefficients into ``coeffs`` (6, rows, cols), the classes into
+    ``classes`` or the critical curvatures into ``critical`` (rows, cols); the other outputs
+    are not touched. Row sums live in a ring of ``2h + 1`` rows: memory stays O(cols).
+    """
+    rows, cols = z.shape
+    size = 2 * h + 1
+    ring0 = np.zeros((size, cols))
+    ring1 = np.zeros((size, cols))
+    ring2 = np.zeros((size, cols))
+    m0 = np.zeros(cols)
+    m1 = np.zeros(cols)
+    m2 = np.zeros(cols)
+    m3 = np.zeros(cols)
+    m4 = np.zeros(cols)
+    m5 = np.zeros(cols)
+    slot = np.zeros(size, dtype=np.int64)
+    tan2 = _tan2(slope_tol)
+    for r in range(size - 1):
+        _row_sums(z, r, h, ring0[r], ring1[r], ring2[r])
+    for r in range(h, rows - h):
+        k = (r + h) % size
+        _row_sums(z, r + h, h, ring0[k], ring1[k], ring2[k])
+        for i in range(size):
+            slot[i] = (r - h + i) % size
+        for c in range(h, cols - h):
+            # The six moments of this cell from the ring's row sums, in registers.
+            b0 = 0.0
+            b1 = 0.0
+            b2 = 0.0
+            b3 = 0.0
+            b4 = 0.0
+            b5 = 0.0
+            for i in range(-h, h + 1):
+                k = slot[i + h]
+                t0 = ring0[k, c]
+                t1 = ring1[k, c]
+                fi = float(i)
+                b0 += ring2[k, c]
+                b1 += fi * fi * t0
+                b2 += fi * t1
+                b3 += t1
+                b4 += fi * t0
+                b5 += t0
+            m0[c] = b0
+            m1[c] = b1
+            m2[c] = b2
+            m3[c] = b3
+            m4[c] = b4
+            m5[c] = b5
+        for c in range(h, cols - h):
+            if bad[r, c]:
+                continue
+            zc = z[r, c]
+            q0 = _combine(op, bias, 0, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
+            q1 = _combine(op, bias, 1, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
+            q2 = _combine(op, bias, 2, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
+            q3 = _combine(op, bias, 3, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
+            q4 = _combine(op, bias, 4, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
+            if mode == 0:
+                coeffs[0, r, c] = q0
+                coeffs[1, r, c] = q1
+                coeffs[2, r, c] = q2
+                coeffs[3, r, c] = q3
+                coeffs[4, r, c] = q4
+                f = _combine(op, bias, 5, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c])
+                coeffs[5, r, c] = f + ref
+            elif mode == 1:
+                classes[r, c] = _class_of(q0, q1, q2, q3, q4, slope_tol, tan2, curv_tol)
+            else:
+                critical[r, c] = _critical_of(q0, q1, q2, q3, q4, slope_tol, tan2)
 
 
 # ------------------------------------------------------------------------------------------
@@ -418,12 +604,88 @@ def morphometry(
 # ------------------------------------------------------------------------------------------
 
 
+_NO_U8 = np.zeros((1, 1), dtype=np.uint8)  # placeholders for a scan's unused outputs
+_NO_F8 = np.zeros((1, 1))
+_NO_C8 = np.zeros((1, 1, 1))
+_DEG = 180.0 / math.pi
+
+
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _classify(coeffs: NDArray[np.float64], slope_tol: float, curv_tol: float) -> NDArray[np.uint8]:
-    """The six-class rule per cell (slope in degrees, tolerances as given)."""
+def _tan2(slope_tol: float) -> float:
+    """tan² of the slope tolerance (inf from 90°: no slope exceeds it)."""
+    if slope_tol >= 90.0:
+        return math.inf
+    t = math.tan(slope_tol / _DEG)
+    return t * t
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _sloping(g2: float, slope_tol: float, tan2: float) -> bool:
+    """GRASS's ``atan(sqrt(d² + e²)) in degrees > slope_tol``, the atan only near the edge."""
+    if g2 > tan2 * (1.0 + 1e-9):
+        return True
+    if g2 < tan2 * (1.0 - 1e-9):
+        return False
+    return math.atan(math.sqrt(g2)) * _DEG > slope_tol
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _class_of(
+    a: float, b: float, c: float, d: float, e: float, slope_tol: float, tan2: float, tol: float
+) -> int:
+    """The six-class rule of one cell (coefficients zscaled)."""
+    g2 = d * d + e * e
+    if _sloping(g2, slope_tol, tan2):
+        # Sloping: only the curvature across the slope tells ridge from channel.
+        crosc = -2.0 * (b * d * d + a * e * e - c * d * e) / g2
+        if crosc > tol:
+            return RIDGE
+        if crosc < -tol:
+            return CHANNEL
+        return PLANAR
+    root = math.sqrt((a - b) * (a - b) + c * c)
+    maxic = -a - b + root
+    minic = -a - b - root
+    if maxic > tol:
+        if minic > tol:
+            return PEAK
+        if minic < -tol:
+            return PASS
+        return RIDGE
+    if maxic < -tol:
+        return PIT  # minic <= maxic < -tol
+    if minic < -tol:
+        return CHANNEL
+    return PLANAR
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _critical_of(
+    a: float, b: float, c: float, d: float, e: float, slope_tol: float, tan2: float
+) -> float:
+    """The curvature tolerance below which the cell stops being planar.
+
+    A sloping cell is not planar iff |crosc| > tol; a level one iff |a + b| + sqrt((a - b)² +
+    c²) > tol (maxic > tol or minic < -tol).
+    """
+    g2 = d * d + e * e
+    if _sloping(g2, slope_tol, tan2):
+        return abs(2.0 * (b * d * d + a * e * e - c * d * e) / g2)
+    return abs(a + b) + math.sqrt((a - b) * (a - b) + c * c)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _map_cells(
+    coeffs: NDArray[np.float64],
+    mode: int,
+    slope_tol: float,
+    curv_tol: float,
+    classes: NDArray[np.uint8],
+    critical: NDArray[np.float64],
+) -> None:
+    """Classes (mode 1) or critical curvatures (mode 2) from coefficient maps; NaN: skipped."""
     _, rows, cols = coeffs.shape
-    out = np.zeros((rows, cols), dtype=np.uint8)
-    to_deg = 180.0 / math.pi
+    tan2 = _tan2(slope_tol)
     for i in range(rows):
         for j in range(cols):
             a = coeffs[0, i, j]
@@ -433,61 +695,10 @@ def _classify(coeffs: NDArray[np.float64], slope_tol: float, curv_tol: float) ->
             e = coeffs[4, i, j]
             if not (a == a and b == b and c == c and d == d and e == e):
                 continue  # no fit: no data
-            g2 = d * d + e * e
-            if math.atan(math.sqrt(g2)) * to_deg > slope_tol:
-                # Sloping: only the curvature across the slope tells ridge from channel.
-                crosc = -2.0 * (b * d * d + a * e * e - c * d * e) / g2
-                if crosc > curv_tol:
-                    out[i, j] = 5
-                elif crosc < -curv_tol:
-                    out[i, j] = 3
-                else:
-                    out[i, j] = 1
-                continue
-            root = math.sqrt((a - b) * (a - b) + c * c)
-            maxic = -a - b + root
-            minic = -a - b - root
-            if maxic > curv_tol:
-                if minic > curv_tol:
-                    out[i, j] = 6
-                elif minic < -curv_tol:
-                    out[i, j] = 4
-                else:
-                    out[i, j] = 5
-            elif maxic < -curv_tol:
-                out[i, j] = 2  # minic <= maxic < -tol
-            elif minic < -curv_tol:
-                out[i, j] = 3
+            if mode == 1:
+                classes[i, j] = _class_of(a, b, c, d, e, slope_tol, tan2, curv_tol)
             else:
-                out[i, j] = 1
-    return out
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _critical_curvature(coeffs: NDArray[np.float64], slope_tol: float) -> NDArray[np.float64]:
-    """Per cell, the curvature tolerance below which the cell stops being planar.
-
-    A sloping cell is not planar iff |crosc| > tol; a level one iff |a + b| + sqrt((a - b)² +
-    c²) > tol (maxic > tol or minic < -tol). NaN where there is no fit.
-    """
-    _, rows, cols = coeffs.shape
-    out = np.full((rows, cols), np.nan)
-    to_deg = 180.0 / math.pi
-    for i in range(rows):
-        for j in range(cols):
-            a = coeffs[0, i, j]
-            b = coeffs[1, i, j]
-            c = coeffs[2, i, j]
-            d = coeffs[3, i, j]
-            e = coeffs[4, i, j]
-            if not (a == a and b == b and c == c and d == d and e == e):
-                continue
-            g2 = d * d + e * e
-            if math.atan(math.sqrt(g2)) * to_deg > slope_tol:
-                out[i, j] = abs(2.0 * (b * d * d + a * e * e - c * d * e) / g2)
-            else:
-                out[i, j] = abs(a + b) + math.sqrt((a - b) * (a - b) + c * c)
-    return out
+                critical[i, j] = _critical_of(a, b, c, d, e, slope_tol, tan2)
 
 
 def _fraction(classes: NDArray[np.uint8]) -> float:
@@ -536,10 +747,33 @@ def features(
     curvature_tolerance = _check_tolerance("curvature_tolerance", curvature_tolerance)
     if auto_fraction is not None and not (0.0 < auto_fraction < 1.0):
         raise InputError(f"auto_fraction must be in (0, 1), got {auto_fraction}")
-    q = fit_quadratic(dem, size, exponent, zscale, constrained, "abcde")
-    coeffs = q.coeffs[:5]
+    size = _check_size(size)
+    zscale = _check_zscale(zscale)
+    exponent = _check_exponent(exponent)
+    rows, cols = dem.shape
+    classes = np.zeros((rows, cols), dtype=np.uint8)
+    if rows < size or cols < size:
+        return FeatureMap(classes, slope_tolerance, curvature_tolerance, float("nan"))
+    if exponent == 0.0:
+        # The unweighted fit classifies in one row-by-row scan, no coefficient maps.
+        z, bad, ref = _prepare(dem, size)
+        op, bias = _box_operator(fit_kernels(size, cell_size(dem), 0.0, constrained))
+        h = (size - 1) // 2
+
+        def scan(mode: int, tol: float, cls: NDArray[np.uint8], crit: NDArray[np.float64]) -> None:
+            _box_scan(
+                z, bad, h, op, bias, zscale, ref, mode, slope_tolerance, tol, _NO_C8, cls, crit
+            )
+
+    else:
+        coeffs = fit_quadratic(dem, size, exponent, zscale, constrained, "abcde").coeffs[:5]
+
+        def scan(mode: int, tol: float, cls: NDArray[np.uint8], crit: NDArray[np.float64]) -> None:
+            _map_cells(coeffs, mode, slope_tolerance, tol, cls, crit)
+
     if auto_fraction is not None:
-        crit = _critical_curvature(coeffs, slope_tolerance)
+        crit = np.full((rows, cols), np.nan)
+        scan(_CRITICAL, 0.0, _NO_U8, crit)
         values = crit[np.isfinite(crit)]
         if values.size:
             # A cell is a feature iff its critical curvature exceeds the tolerance, so the
@@ -547,7 +781,7 @@ def features(
             # cells lie above it (fewer only where several cells share that value).
             k = math.ceil((1.0 - auto_fraction) * values.size) - 1
             curvature_tolerance = 0.0 if k < 0 else float(np.partition(values, k)[k])
-    classes = _classify(coeffs, slope_tolerance, curvature_tolerance)
+    scan(_CLASSES, curvature_tolerance, classes, _NO_F8)
     return FeatureMap(classes, slope_tolerance, curvature_tolerance, _fraction(classes))
 
 
