@@ -123,6 +123,12 @@ def main() -> None:
             t0 = time.perf_counter()
             ours = features(dem, size=SIZE)
             compute.append(time.perf_counter() - t0)
+        weighted = []  # exponent != 0 takes the 2-D correlation path
+        features(dem, size=SIZE, exponent=1.0)
+        for _ in range(max(1, args.runs // 2)):
+            t0 = time.perf_counter()
+            features(dem, size=SIZE, exponent=1.0)
+            weighted.append(time.perf_counter() - t0)
         with_io = []
         for _ in range(max(1, args.runs // 2)):
             t0 = time.perf_counter()
@@ -145,6 +151,8 @@ def main() -> None:
     print(f"  ILP features, one core, in memory: {ms:8.1f} ms median of {args.runs} "
           f"(min {1e3 * min(compute):.1f}; warm-up {1e3 * warm:.0f} ms)")  # fmt: skip
     print(f"  ILP features with GeoTIFF read + write: {1e3 * statistics.median(with_io):.1f} ms")
+    print(f"  ILP features, distance weighting exponent=1 (2-D correlations), in memory: "
+          f"{1e3 * statistics.median(weighted):.1f} ms")  # fmt: skip
     valid = ours.classes > 0
     shares = ", ".join(
         f"{name} {100.0 * np.mean(ours.classes[valid] == code):.1f} %"
