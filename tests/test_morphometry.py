@@ -272,6 +272,26 @@ def test_noise_thresholds_hold_their_false_alarm_rate(size, exponent, p):
     assert mo.features(dem, size=size, exponent=exponent).feature_fraction > 0.9
 
 
+@pytest.mark.parametrize(("size", "exponent"), [(5, 0.0), (7, 1.0)])
+def test_noise_threshold_of_sloping_cells_holds_its_rate(size, exponent):
+    # A steep plane rising east (every cell sloping, its gradient along x: the worst
+    # direction) plus noise: |crosc| exceeds the sloping tolerance with the stated rate.
+    p, sigma, cell = 0.05, 0.5, 2.0
+    n = 400
+    z = 0.5 * cell * np.arange(n) + np.random.default_rng(size).normal(0.0, sigma, (n, n))
+    dem = Dem(z, Affine(cell, 0, 0, 0, -cell, 0))
+    nt = mo.noise_thresholds(sigma, size, cell, exponent, false_alarm=p)
+    fm = mo.features(
+        dem,
+        size=size,
+        exponent=exponent,
+        slope_tolerance=nt.slope_tolerance,
+        curvature_tolerance=nt.curvature_sloping,
+    )
+    assert fm.feature_fraction == pytest.approx(p, rel=0.15)
+    assert nt.curvature_tolerance == max(nt.curvature_sloping, nt.curvature_level)
+
+
 def test_noise_thresholds_scale_with_sigma_and_zscale():
     a = mo.noise_thresholds(0.1, 5, 1.0)
     b = mo.noise_thresholds(0.2, 5, 1.0)
