@@ -196,7 +196,7 @@ def terrain_features(
         float | None,
         typer.Option(
             "--noise-sigma",
-            help="Height noise sigma: derive both tolerances from it (see --false-alarm).",
+            help="Height noise sigma: derive both tolerances from it (replaces the two above).",
         ),
     ] = None,
     false_alarm: Annotated[
@@ -209,8 +209,7 @@ def terrain_features(
 ) -> None:
     """Classify every cell as planar, pit, channel, pass, ridge or peak (GRASS's codes 1-6).
 
-    The GeoTIFF is uint8 on the DEM's grid and CRS; 0 (its nodata) marks the edge band and the
-    cells whose window holds no data.
+    Writes a uint8 GeoTIFF on the DEM's grid and CRS, nodata 0 (edges, windows with no data).
     """
     from ilp import morphometry as mo
     from ilp.dem import Dem, read_dem, write_dem
@@ -266,8 +265,9 @@ def terrain_morphometry(
 ) -> None:
     """One morphometric variable of a DEM as a float32 GeoTIFF (nodata NaN).
 
-    Slope and aspect in degrees (aspect: downslope direction, 0 west, 90 north, +-180 east);
-    curvatures in 1/map unit, convex positive.
+    Degrees for slope and aspect (downslope: 0 west, 90 north, +-180 east).
+
+    Curvatures in 1/map unit, convex positive.
     """
     import numpy as np
 
