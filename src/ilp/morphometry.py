@@ -8,9 +8,11 @@ each cell, the quadratic
 is fitted by weighted least squares, x growing east and y growing *south* (down the rows, as in
 ``r.param.scale``), both in CRS units from the cell centre. The weight of a cell i columns and
 j rows away is ``1 / (sqrt(i² + j²) + 1) ** exponent`` (distances in cells). The fit is linear
-in the heights, so each coefficient is one fixed correlation kernel: the six maps are computed
-as image correlations, not per-cell solves. ``zscale`` multiplies a…e (not f) before any
-variable is formed.
+in the heights, so each coefficient is one fixed correlation kernel (:func:`fit_kernels`), not
+a per-cell solve. Unweighted (exponent 0, the default) the kernels are combinations of six
+separable box moments and the map is one row-by-row numba scan of 1-D sums; weighted, the
+kernels are applied as 2-D correlations (OpenCV, float64). ``zscale`` multiplies a…e (not f)
+before any variable is formed.
 
 Variables (names as ``r.param.scale``'s ``method``): ``elev`` (f, the fitted height),
 ``slope`` (degrees), ``aspect`` (degrees, the downslope direction counted from west: 0 west,
