@@ -1,0 +1,126 @@
+"""Fusion of a drifting relative chain with absolute fixes: synthetic flights, known truth."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from _synthetic_flight import STEP_M, chain, fix, horizontal_m, truth
+from ilp.errors import InputError
+from ilp.onboard.nav.fusion import FusionConfig, PoseFusion, PositionFix
+from ilp.onboard.nav.pose import Pose
+
+FIX_SIGMA_M = 100.0  # a fix to a fifth of a MOLA cell
+
+
+def _fly(
+    n: int = 251, every: int = 12, seed: int = 1
+) -> tuple[list[Pose], list[Pose], PoseFusion, list[float], list[float], list[float]]:
+    rng = np.random.default_rng(seed)
+    true = truth(n)
+    nav = chain(true, rng, FusionConfig())
+    fusion = PoseFusion(true[0])
+    fused_err, sigma, nav_err = [], [], []
+    for k in range(n):
+        measured = fix(true[k], rng, FIX_SIGMA_M) if k > 0 and k % every == 0 else None
+        est = fusion.add_frame(k, nav[k], fix=measured)
+        assert est is not None
+        fused_err.append(horizontal_m(est.pose, true[k]))
+        sigma.append(float(np.hypot(*est.sigma_position_m[:2])))
+        nav_err.append(horizontal_m(nav[k], true[k]))
+    return true, nav, fusion, fused_err, sigma, nav_err
+
+
+@pytest.fixture(scope="module")
+def flight() -> tuple[list[Pose], list[Pose], PoseFusion, list[float], list[float], list[float]]:
+    return _fly()
+
+
+def test_fixes_bound_the_error_while_the_chain_drifts(
+    flight: tuple[list[Pose], list[Pose], PoseFusion, list[float], list[float], list[float]],
+) -> None:
+    true, _, _, fused_err, _, nav_err = flight
+    travelled = STEP_M * (len(true) - 1)
+    assert travelled >= 200e3
+    # The issue's bound: one MOLA cell (463 m) everywhere, online (no later frame used).
+    assert max(fused_err) <= 463.0, max(fused_err)
+    # The chain alone drifts past it, and keeps drifting.
+    assert nav_err[-1] > 463.0 and nav_err[-1] > 2.0 * max(fused_err[-50:])
+    assert np.mean(nav_err[-50:]) > 3.0 * np.mean(nav_err[:50])
+
+
+def test_the_fused_sigma_is_honest(
+    flight: tuple[list[Pose], list[Pose], PoseFusion, list[float], list[float], list[float]],
+) -> None:
+    # Over several flights the squared horizontal error averages to the variance the fusion
+    # states (σx² + σy²): within a factor of two either way (the frames of one flight are
+    # strongly correlated, so a single flight says little).
+    ratios = []
+    for seed in range(2, 8):
+        _, _, _, err, sig, _ = _fly(seed=seed)
+        ratios.append(np.mean((np.array(err[1:]) / np.array(sig[1:])) ** 2))
+    assert 0.5 <= float(np.mean(ratios)) <= 2.0, ratios
+    assert flight[2].estimate(100).fixes == 250 // 12  # every fix of the flight so far
+
+
+def test_isam2_agrees_with_a_batch_solve_from_the_chain(
+    flight: tuple[list[Pose], list[Pose], PoseFusion, list[float], list[float], list[float]],
+) -> None:
+    # An independent optimiser (batch Levenberg–Marquardt over the same factors, started from
+    # the drifting chain, not from iSAM2's answer) reaches the same smoothed trajectory.
+    _, nav, fusion, *_ = flight
+    graph = fusion.graph()
+    start = gtsam.Values()
+    for k, pose in zip(fusion.frames, nav, strict=True):
+        start.insert(
+            gtsam.symbol("x", k),
+            gtsam.Pose3(gtsam.Rot3(pose.R_world_from_cam), pose.p_cam_in_world),
+        )
+    batch = gtsam.LevenbergMarquardtOptimizer(graph, start).optimize()
+    ours = gtsam.Values()
+    for k, p in zip(fusion.frames, fusion.trajectory(), strict=True):
+        ours.insert(
+            gtsam.symbol("x", k), gtsam.Pose3(gtsam.Rot3(p.R_world_from_cam), p.p_cam_in_world)
+        )
+    # The same cost at both (the optimum is flat along directions a fix of σ 100 m leaves
+    # loose), and the same track to a tenth of each frame's σ.
+    assert graph.error(ours) == pytest.approx(graph.error(batch), rel=1e-6)
+    for k in fusion.frames[::10]:
+        gap = np.linalg.norm(
+            ours.atPose3(gtsam.symbol("x", k)).translation()
+            - batch.atPose3(gtsam.symbol("x", k)).translation()
+        )
+        assert gap <= 0.1 * float(np.hypot(*fusion.estimate(k).sigma_position_m[:2]))
+
+
+def test_a_lost_frame_gets_no_node_and_the_chain_goes_on() -> None:
+    true = truth(6)
+    fusion = PoseFusion(true[0])
+    for k in (0, 1):
+        fusion.add_frame(k, true[k])
+    assert fusion.add_frame(2, None) is None
+    est = fusion.add_frame(3, true[3], predicted=True)
+    assert est is not None and fusion.frames == [0, 1, 3]
+    assert horizontal_m(est.pose, true[3]) < 1e-6  # exact steps stay exact
+    # A motion-model step (σ 5 % of its 1.6 km) is weighted far more loosely than a measured
+    # one (0.2 % of 800 m on top of the 10 m prior).
+    assert est.sigma_position_m[0] > 5.0 * fusion.estimate(1).sigma_position_m[0]
+
+
+def test_bad_input_is_refused() -> None:
+    true = truth(3)
+    fusion = PoseFusion(true[0])
+    fusion.add_frame(0, true[0])
+    with pytest.raises(InputError, match="increase"):
+        fusion.add_frame(0, true[0])
+    with pytest.raises(InputError, match="no pose"):
+        fusion.add_frame(1, None, fix=fix(true[1], np.random.default_rng(0), FIX_SIGMA_M))
+    with pytest.raises(InputError, match="not in the fusion graph"):
+        fusion.estimate(7)
+    with pytest.raises(InputError, match="positive definite"):
+        PositionFix((0.0, 0.0), ((1.0, 2.0), (2.0, 1.0)))
+    with pytest.raises(InputError, match="come together"):
+        PositionFix((0.0, 0.0), ((1.0, 0.0), (0.0, 1.0)), z_m=3.0)
+    with pytest.raises(InputError, match="drift_frac"):
+        FusionConfig(drift_frac=0.0)
