@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 
 import pytest
@@ -86,3 +87,107 @@ def test_run_folder_that_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture
     errtext = capsys.readouterr().err
     assert "is a file, not a folder" in errtext
     assert target.read_text() == "not a folder"
+
+
+# --------------------------------------------------------------------------------------------
+# ilp terrain locate
+# --------------------------------------------------------------------------------------------
+
+#: The correction the command must find (flight-plane metres), about 3.1 and 2.3 MOLA cells.
+LOCATE_SHIFT = (1234.5, -876.3)
+
+
+@pytest.fixture(scope="module")
+def locate_files(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A MOLA-like reference (geographic) and a shifted, offset strip of the truth (plane)."""
+    import numpy as np
+    from rasterio.crs import CRS
+    from rasterio.transform import Affine
+
+    from ilp.dem import Dem, write_dem
+    from ilp.mars import FlightFrame
+    from ilp.scenario import ReferenceProductSpec, TerrainSpec
+    from ilp.sim.reference import make_reference
+    from ilp.sim.terrain import SyntheticTerrain
+
+    folder = tmp_path_factory.mktemp("locate")
+    frame = FlightFrame(32.0, 20.0)
+    terrain = SyntheticTerrain(TerrainSpec(rms_slope_deg=5.0, tile_cells=256), 10.0, 1)
+    spec = ReferenceProductSpec(pixels_per_degree=128.0, noise_m=3.0)
+    ref = make_reference(terrain, frame, spec, (-9000, -9000, 9000, 9000), np.random.default_rng(1))
+    w = terrain.window(-5500.0, -1500.0, 5500.0, 1500.0, level=1).heights
+    z = w.array.astype(np.float32) + 55.0
+    t = w.transform
+    moved = Affine(t.a, 0, t.c - LOCATE_SHIFT[0], 0, t.e, t.f - LOCATE_SHIFT[1])
+    crs = CRS.from_wkt(frame.crs.to_wkt())
+    local = write_dem(folder / "local.tif", Dem(z, moved, crs, None))
+    return local, write_dem(folder / "mola.tif", ref)
+
+
+def test_terrain_locate_json(
+    locate_files: tuple[Path, Path], capsys: pytest.CaptureFixture[str]
+) -> None:
+    local, ref = locate_files
+    assert (
+        main(["terrain", "locate", str(local), str(ref), "--search-radius", "5000", "--json"]) == 0
+    )
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["found"] is True and "reason" not in doc
+    dx, dy = doc["shift_m"]
+    cell = doc["cell_m"]
+    assert math.hypot(dx - LOCATE_SHIFT[0], dy - LOCATE_SHIFT[1]) < 0.25 * cell
+    assert 0.0 < doc["sigma_m"] < 0.25 * cell and 0.0 < doc["confidence"] <= 1.0
+    # The strip's true centre is the plane's origin + (0, 0): lat/lon of the origin, and the
+    # centre in the reference's (geographic) units is the same point.
+    assert doc["lat_deg"] == pytest.approx(32.0, abs=0.002)
+    assert doc["lon_deg"] == pytest.approx(20.0, abs=0.002)
+    assert doc["center"] == pytest.approx([doc["lon_deg"], doc["lat_deg"]])
+
+
+def test_terrain_locate_table_and_refusal(
+    locate_files: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    local, ref = locate_files
+    assert main(["terrain", "locate", str(local), str(ref), "--search-radius", "5000"]) == 0
+    text = capsys.readouterr().out
+    assert "shift to add" in text and "confidence" in text
+    # Flat ground: a valid answer (exit 0), not found, with the reason.
+    import numpy as np
+
+    from ilp.dem import Dem, read_dem, write_dem
+
+    dem = read_dem(local)
+    flat = write_dem(tmp_path / "flat.tif", Dem(np.zeros(dem.shape, np.float32) - 1500.0,
+                                                dem.transform, dem.crs, None))  # fmt: skip
+    assert main(["terrain", "locate", str(flat), str(ref), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["found"] is False and "relief" in doc["reason"] and doc["shift_m"] is None
+
+
+def test_terrain_locate_bad_inputs_are_clean_errors(
+    locate_files: tuple[Path, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    local, ref = locate_files
+    text_file = tmp_path / "notes.txt"
+    text_file.write_text("not a raster")
+    cases = [
+        ([str(tmp_path / "none.tif"), str(ref)], "no such file"),
+        ([str(text_file), str(ref)], "not a raster"),
+        ([str(local), str(ref), "--search-radius", "-5"], "--search-radius"),
+    ]
+    for args, message in cases:
+        assert main(["terrain", "locate", *args]) == 2, args
+        errtext = capsys.readouterr().err
+        assert message in errtext and "Traceback" not in errtext
+    # A reference somewhere else entirely: no overlap.
+    from rasterio.transform import Affine
+
+    from ilp.dem import Dem, read_dem, write_dem
+
+    dem = read_dem(ref)
+    t = dem.transform
+    away = Affine(t.a, 0, t.c + 90.0, 0, t.e, t.f)
+    far = write_dem(tmp_path / "far.tif", Dem(dem.array, away, dem.crs, dem.nodata))
+    assert main(["terrain", "locate", str(local), str(far), "--search-radius", "5000"]) == 2
+    errtext = capsys.readouterr().err
+    assert "no overlap" in errtext and "Traceback" not in errtext

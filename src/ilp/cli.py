@@ -31,6 +31,10 @@ app = typer.Typer(
 )
 scenario_app = typer.Typer(help="Scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
+terrain_app = typer.Typer(
+    help="Terrain: features, morphometry and absolute localisation.", no_args_is_help=True
+)
+app.add_typer(terrain_app, name="terrain")
 
 err = Console(stderr=True)
 out = Console()
@@ -156,6 +160,105 @@ def scenario_check(
 
     sc = load_scenario(scenario, list(set_ or []))
     out.print(yaml.safe_dump(sc.model_dump(mode="json"), sort_keys=False), end="")
+
+
+@terrain_app.command("locate")
+def terrain_locate(
+    local: Annotated[Path, typer.Argument(help="The balloon's DEM (e.g. a run's dem.tif).")],
+    reference: Annotated[Path, typer.Argument(help="Orbital reference DEM (MOLA, HRSC...).")],
+    search_radius: Annotated[
+        float, typer.Option("--search-radius", help="Search radius about LOCAL's prior (m).")
+    ] = 50_000.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Locate LOCAL on REFERENCE: the shift to add to LOCAL's georeference, or a refusal."""
+    import json
+    import math
+
+    from ilp.dem import read_dem
+    from ilp.errors import InputError
+    from ilp.onboard.nav.absolute import LocateConfig, locate
+
+    if not (math.isfinite(search_radius) and search_radius > 0):
+        raise InputError(
+            f"--search-radius must be a positive number of metres, got {search_radius}"
+        )
+    local_dem = read_dem(local)
+    ref_dem = read_dem(reference)
+    try:
+        result = locate(local_dem, ref_dem, LocateConfig(search_radius_m=search_radius))
+    except InputError as exc:
+        raise InputError(f"{local} on {reference}: {exc}") from exc
+    doc = _locate_document(local_dem, ref_dem, result)
+    if as_json:
+        typer.echo(json.dumps(doc))
+        return
+    t = Table(title=f"Absolute fix of {local.name} on {reference.name}", show_header=False)
+    t.add_row("found", "yes" if doc["found"] else f"no: {doc['reason']}")
+    if doc["found"]:
+        dx, dy = doc["shift_m"]
+        t.add_row("shift to add", f"dx {dx:.1f}, dy {dy:.1f} (LOCAL's CRS units)")
+        t.add_row("sigma", f"{doc['sigma_m']:.1f}")
+        cx, cy = doc["center"]
+        t.add_row("corrected centre", f"{cx:.6f}, {cy:.6f} (REFERENCE's CRS units)")
+        if doc.get("lat_deg") is not None:
+            t.add_row("lat, lon", f"{doc['lat_deg']:.6f}°, {doc['lon_deg']:.6f}°")
+
+    def fmt(v: float | None, spec: str) -> str:
+        return "–" if v is None else format(v, spec)
+
+    t.add_row("confidence", f"{doc['confidence']:.2f}")
+    t.add_row("peak / secondary", f"{fmt(doc['peak'], '.3f')} / {fmt(doc['secondary'], '.3f')}")
+    t.add_row("reference cell", fmt(doc["cell_m"], ".1f"))
+    out.print(t)
+
+
+def _locate_document(local: Any, reference: Any, result: Any) -> dict[str, Any]:
+    """The JSON object of ``ilp terrain locate`` (NaN as null)."""
+    import math
+
+    from pyproj import CRS as ProjCRS
+    from pyproj import Transformer
+
+    def num(v: float) -> float | None:
+        return float(v) if math.isfinite(v) else None
+
+    doc: dict[str, Any] = {
+        "found": bool(result.found),
+        "shift_m": None,
+        "center": None,
+        "sigma_m": num(result.sigma_m),
+        "confidence": float(result.confidence),
+        "lat_deg": None,
+        "lon_deg": None,
+    }
+    if result.found:
+        x0, y0, x1, y1 = local.bounds
+        cx = 0.5 * (x0 + x1) + result.shift_m[0]
+        cy = 0.5 * (y0 + y1) + result.shift_m[1]
+        doc["shift_m"] = [float(result.shift_m[0]), float(result.shift_m[1])]
+        doc["covariance_m2"] = [[float(v) for v in row] for row in result.covariance_m2]
+        center = (cx, cy)
+        if local.crs is not None and reference.crs is not None:
+            lcrs = ProjCRS.from_wkt(local.crs.to_wkt())
+            rcrs = ProjCRS.from_wkt(reference.crs.to_wkt())
+            center = Transformer.from_crs(lcrs, rcrs, always_xy=True).transform(cx, cy)
+            geo = lcrs.geodetic_crs
+            if geo is not None:
+                lon, lat = Transformer.from_crs(lcrs, geo, always_xy=True).transform(cx, cy)
+                doc["lat_deg"], doc["lon_deg"] = num(lat), num(lon)
+        doc["center"] = [float(center[0]), float(center[1])]
+    else:
+        doc["reason"] = result.reason
+    doc.update(
+        peak=num(result.peak),
+        secondary=num(result.secondary),
+        overlap=num(result.overlap),
+        height_offset_m=num(result.height_offset_m),
+        cell_m=num(result.cell_m),
+        search_cell_m=num(result.search_cell_m),
+    )
+    return doc
 
 
 def main(argv: list[str] | None = None) -> int:

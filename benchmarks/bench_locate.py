@@ -1,0 +1,219 @@
+"""Benchmark: absolute localisation of a local DEM strip against MOLA-like and HRSC-like DEMs.
+
+The issue's targets: one fix <= 1 s over a 50 km search radius on ONE core; against MOLA-like
+data success >= 95 % with error <= 0.5 reference cell once the mosaic covers >= 10 km of
+track (median <= 0.2 cell); against HRSC-like data error <= 1 cell; false fixes (error > 3
+cells accepted) <= 1 %. Run::
+
+    .venv/bin/python benchmarks/bench_locate.py [--trials 20] [--radius 50000]
+
+The truth is the default scenario's terrain (rugged, cratered). Each trial cuts a track-like
+strip (``--track-km`` long, 2.8 km wide, heading 70-110 deg, 5.5 m cells) from the truth at a
+random place, adds white noise (2.5 m, the mosaic's ~0.8 GSD), a vertical offset
+(N(0, 100 m)), a tilt (N(0, 0.1 deg) each axis), holes (3 % of the cells and a few blobs) and
+moves its georeference by a random prior error (uniform in a disc of 0.9 x the search radius);
+then locates it against both products over ``--radius``. Errors are in reference cells (the
+matching grid's cell: the product's finer side in the flight plane, 393 m for the MOLA-like
+grid at 32 deg N, 50 m for the HRSC-like one). The same number of strips cut from ground
+outside the search region (80-120 km away) measures false fixes there. The peer for the time
+is ``cv2.matchTemplate`` (TM_CCOEFF_NORMED, no mask, holes filled with the mean) on the same
+coarse grids; its integer peak's error is printed too.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402 - the thread pins must precede the numeric imports
+import math  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+from rasterio.crs import CRS  # noqa: E402
+from rasterio.transform import Affine  # noqa: E402
+from rasterio.warp import Resampling, reproject  # noqa: E402
+from scipy import ndimage  # noqa: E402
+
+from ilp.dem import Dem  # noqa: E402
+from ilp.mars import FlightFrame  # noqa: E402
+from ilp.onboard.nav.absolute import LocateConfig, LocateResult, locate  # noqa: E402
+from ilp.scenario import load_scenario  # noqa: E402
+from ilp.sim.reference import make_reference  # noqa: E402
+from ilp.sim.terrain import make_terrain  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+WIDTH_M = 2800.0
+LEVEL = 2  # truth level of the strips: 4 x 1.37 m = 5.5 m, the mosaic's cell
+
+
+def strip(
+    terrain: object,
+    crs: CRS,
+    center: tuple[float, float],
+    length_m: float,
+    rng: np.random.Generator,
+    prior_m: tuple[float, float],
+) -> Dem:
+    """A track-like strip of the truth with noise, offset, tilt, holes and a prior error."""
+    heading = math.radians(rng.uniform(70.0, 110.0))  # clockwise from north
+    ux, uy = math.sin(heading), math.cos(heading)
+    hx = 0.5 * (abs(ux) * length_m + abs(uy) * WIDTH_M)
+    hy = 0.5 * (abs(uy) * length_m + abs(ux) * WIDTH_M)
+    cx, cy = center
+    win = terrain.window(cx - hx, cy - hy, cx + hx, cy + hy, level=LEVEL)  # type: ignore[attr-defined]
+    z = win.heights.array.astype(np.float64)
+    t = win.heights.transform
+    rows, cols = z.shape
+    xs = t.c + (np.arange(cols) + 0.5) * t.a - cx
+    ys = t.f + (np.arange(rows) + 0.5) * t.e - cy
+    gx, gy = np.meshgrid(xs, ys)
+    along = gx * ux + gy * uy
+    across = -gx * uy + gy * ux
+    inside = (np.abs(along) <= length_m / 2) & (np.abs(across) <= WIDTH_M / 2)
+    tilt = np.radians(rng.normal(0.0, 0.1, 2))
+    z = z + rng.normal(0.0, 100.0) + np.tan(tilt[0]) * gx + np.tan(tilt[1]) * gy
+    z += rng.normal(0.0, 2.5, z.shape)
+    holes = rng.random(z.shape) < 0.03
+    blobs = np.zeros(z.shape, bool)
+    for _ in range(4):
+        blobs[rng.integers(rows), rng.integers(cols)] = True
+    holes |= ndimage.binary_dilation(blobs, iterations=int(rng.integers(10, 40)))
+    z[~inside | holes] = np.nan
+    shifted = Affine(t.a, 0.0, t.c - prior_m[0], 0.0, t.e, t.f - prior_m[1])
+    return Dem(z.astype(np.float32), shifted, crs, float("nan"))
+
+
+def peer_time(
+    local: Dem, reference: Dem, result: LocateResult, radius: float, prior: tuple[float, float]
+) -> tuple[float, float]:
+    """cv2.matchTemplate on the search level's grids: (seconds, error in search cells)."""
+    cell = result.search_cell_m
+    x0, y0, x1, y1 = local.bounds
+    rad = math.ceil(radius / cell)
+    lt = Affine(cell, 0, math.floor(x0 / cell) * cell, 0, -cell, math.ceil(y1 / cell) * cell)
+    lrows = math.ceil((lt.f - y0) / cell)
+    lcols = math.ceil((x1 - lt.c) / cell)
+    st = Affine(cell, 0, lt.c - rad * cell, 0, -cell, lt.f + rad * cell)
+    loc = np.full((lrows, lcols), np.nan, np.float32)
+    ref = np.full((lrows + 2 * rad, lcols + 2 * rad), np.nan, np.float32)
+    t0 = time.perf_counter()
+    reproject(local.array, loc, src_transform=local.transform, src_crs=local.crs,
+              dst_transform=lt, dst_crs=local.crs, src_nodata=np.nan, dst_nodata=np.nan,
+              resampling=Resampling.average, num_threads=1)  # fmt: skip
+    src = reference.as_float().astype(np.float32)
+    reproject(src, ref, src_transform=reference.transform, src_crs=reference.crs,
+              dst_transform=st, dst_crs=local.crs, src_nodata=np.nan, dst_nodata=np.nan,
+              resampling=Resampling.average, num_threads=1)  # fmt: skip
+    loc = np.where(np.isfinite(loc), loc, np.nanmean(loc)).astype(np.float32)
+    ref = np.where(np.isfinite(ref), ref, np.nanmean(ref)).astype(np.float32)
+    score = cv2.matchTemplate(ref, loc, cv2.TM_CCOEFF_NORMED)
+    _, _, _, (c, r) = cv2.minMaxLoc(score)
+    dt = time.perf_counter() - t0
+    return dt, float(math.hypot(c - rad - prior[0] / cell, r - rad + prior[1] / cell))
+
+
+def run(args: argparse.Namespace) -> None:
+    cv2.setNumThreads(1)
+    sc = load_scenario(ROOT / "scenarios" / "mars-default.yaml")
+    frame = FlightFrame(sc.location.lat_deg, sc.location.lon_deg)
+    terrain = make_terrain(sc.terrain, 1.37, sc.seed, frame)
+    crs = CRS.from_wkt(frame.crs.to_wkt())
+    length = args.track_km * 1000.0
+    radius = args.radius
+    half = 0.5 * args.area_km * 1000.0
+    span = half + radius + length / 2 + 5000.0
+    bounds = (-span, -span, span, span)
+    refs: dict[str, Dem] = {}
+    for name in args.refs:
+        t0 = time.perf_counter()
+        spec = getattr(sc.reference, name)
+        refs[name] = make_reference(terrain, frame, spec, bounds, np.random.default_rng(7))
+        print(f"{name}: {refs[name].shape} cells made in {time.perf_counter() - t0:.1f} s")
+    rng = np.random.default_rng(args.seed)
+    cfg = LocateConfig(search_radius_m=radius)
+    rows: dict[str, list[tuple[float, ...]]] = {n: [] for n in refs}
+    outside: dict[str, list[bool]] = {n: [] for n in refs}
+    peers: dict[str, list[tuple[float, float]]] = {n: [] for n in refs}
+    for k in range(args.trials):
+        center = (float(rng.uniform(-half, half)), float(rng.uniform(-half, half)))
+        rho, phi = 0.9 * radius * math.sqrt(rng.random()), rng.uniform(0, 2 * math.pi)
+        prior = (rho * math.cos(phi), rho * math.sin(phi))
+        local = strip(terrain, crs, center, length, rng, prior)
+        # The same kind of strip from ground 80-120 km away, placed where the prior says.
+        far_d, far_phi = rng.uniform(80e3, 120e3), rng.uniform(0, 2 * math.pi)
+        far_c = (center[0] + far_d * math.cos(far_phi), center[1] + far_d * math.sin(far_phi))
+        far = strip(terrain, crs, far_c, length, rng, (far_c[0] - center[0], far_c[1] - center[1]))
+        for name, ref in refs.items():
+            t0 = time.perf_counter()
+            res = locate(local, ref, cfg)
+            dt = time.perf_counter() - t0
+            err = math.hypot(res.shift_m[0] - prior[0], res.shift_m[1] - prior[1]) / res.cell_m
+            rows[name].append((dt, err, float(res.found), res.confidence, res.sigma_m / res.cell_m))
+            bad = res.found and err > 3
+            res_far = locate(far, ref, cfg)
+            outside[name].append(res_far.found)
+            peers[name].append(peer_time(local, ref, res, radius, prior))
+            print(
+                f"  {k:3d} {name}: {'fix ' if res.found else 'none'} err {err:6.3f} cells "
+                f"sigma {res.sigma_m / res.cell_m:5.3f} conf {res.confidence:.2f} "
+                f"{dt * 1000:6.0f} ms{' FALSE FIX' if bad else ''}"
+                f"{'' if res.found else ' (' + str(res.reason) + ')'}; outside: "
+                f"{'FIX' if res_far.found else 'refused'}"
+            )
+    print()
+    for name in refs:
+        a = np.array(rows[name])
+        dt, err, found, conf, sig = a.T
+        ok = found > 0
+        good = ok & (err <= 0.5)
+        false = ok & (err > 3)
+        pt = np.array(peers[name])
+        print(f"{name} (cell {locate_cell(refs[name], frame):.0f} m), {len(a)} strips of "
+              f"{args.track_km:g} km, search radius {radius / 1000:g} km:")  # fmt: skip
+        print(f"  time per fix: median {np.median(dt) * 1000:.0f} ms, max {dt.max() * 1000:.0f} ms")
+        print(
+            f"  peer cv2.matchTemplate (same level's grids, resampling included): median "
+            f"{np.median(pt[:, 0]) * 1000:.0f} ms, ratio ours/peer "
+            f"{np.median(dt) / np.median(pt[:, 0]):.2f}; its integer peak within 1 search "
+            f"cell in {np.mean(pt[:, 1] <= 1.0) * 100:.0f} %"
+        )
+        print(f"  accepted {ok.sum()} / {len(a)}; success (accepted, error <= 0.5 cell) "
+              f"{good.mean() * 100:.1f} %")  # fmt: skip
+        if ok.any():
+            e = err[ok]
+            z = err[ok] / np.maximum(sig[ok], 1e-9)
+            print(f"  error of accepted fixes: median {np.median(e):.3f} cells, p95 "
+                  f"{np.percentile(e, 95):.3f}, max {e.max():.3f}; error / sigma median "
+                  f"{np.median(z):.2f} (1.18 expected for a 2-D Gaussian)")  # fmt: skip
+            print(f"  confidence of accepted fixes: median {np.median(conf[ok]):.2f}")
+        print(f"  false fixes (accepted, error > 3 cells): {false.sum()} / {len(a)}")
+        far = np.array(outside[name])
+        print(f"  strips from outside the search region accepted: {far.sum()} / {len(far)}")
+
+
+def locate_cell(ref: Dem, frame: FlightFrame) -> float:
+    """The product's finer cell side in the flight plane near the origin (m)."""
+    if ref.crs is not None and ref.crs.is_geographic:
+        ppd = 1.0 / ref.resolution[1]
+        return math.radians(1 / ppd) * 3396190.0 * math.cos(math.radians(frame.lat0_deg))
+    return min(ref.resolution)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--trials", type=int, default=20, help="strips per product")
+    parser.add_argument("--radius", type=float, default=50_000.0, help="search radius (m)")
+    parser.add_argument("--track-km", type=float, default=12.0, help="strip length (km)")
+    parser.add_argument("--area-km", type=float, default=30.0, help="side of the strips' area")
+    parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--refs", nargs="+", default=["mola", "hrsc"], choices=["mola", "hrsc"])
+    run(parser.parse_args())
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,211 @@
+"""Absolute localisation: a local DEM located on MOLA-like and HRSC-like references."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from rasterio.crs import CRS
+from rasterio.transform import Affine
+from scipy import ndimage
+
+from ilp.dem import Dem
+from ilp.errors import InputError
+from ilp.mars import FlightFrame
+from ilp.onboard.nav.absolute import LocateConfig, locate, masked_ncc
+from ilp.scenario import ReferenceProductSpec, TerrainSpec
+from ilp.sim.reference import make_reference
+from ilp.sim.terrain import SyntheticTerrain
+
+LAT0, LON0 = 32.0, 20.0
+#: Area the references cover (flight-plane metres).
+HALF = 16_000.0
+
+
+@pytest.fixture(scope="module")
+def frame() -> FlightFrame:
+    return FlightFrame(LAT0, LON0)
+
+
+@pytest.fixture(scope="module")
+def crs(frame: FlightFrame) -> CRS:
+    return CRS.from_wkt(frame.crs.to_wkt())
+
+
+@pytest.fixture(scope="module")
+def terrain() -> SyntheticTerrain:
+    # The default scenario's rugged, cratered relief, on a 10 m truth grid (fast to make).
+    spec = TerrainSpec(mean_height_m=-1500.0, hurst=0.8, rms_slope_deg=5.0, tile_cells=256)
+    return SyntheticTerrain(spec, 10.0, 1)
+
+
+@pytest.fixture(scope="module")
+def mola(terrain: SyntheticTerrain, frame: FlightFrame) -> Dem:
+    spec = ReferenceProductSpec(pixels_per_degree=128.0, noise_m=3.0, track_offset_m=5.0)
+    return make_reference(
+        terrain, frame, spec, (-HALF, -HALF, HALF, HALF), np.random.default_rng(2)
+    )
+
+
+@pytest.fixture(scope="module")
+def hrsc(terrain: SyntheticTerrain, frame: FlightFrame) -> Dem:
+    spec = ReferenceProductSpec(resolution_m=100.0, noise_m=5.0)
+    b = (-0.6 * HALF, -0.6 * HALF, 0.6 * HALF, 0.6 * HALF)
+    return make_reference(terrain, frame, spec, b, np.random.default_rng(3))
+
+
+def strip(
+    terrain: SyntheticTerrain,
+    crs: CRS,
+    center: tuple[float, float],
+    shift: tuple[float, float],
+    rng: np.random.Generator,
+    length: float = 11_000.0,
+    width: float = 3_000.0,
+    noise: float = 2.0,
+    holes: float = 0.0,
+) -> Dem:
+    """A strip of the truth at 20 m with noise, offset, tilt, optional holes, and its
+    georeference moved by -shift (so the correction to find is +shift)."""
+    cx, cy = center
+    w = terrain.window(cx - length / 2, cy - width / 2, cx + length / 2, cy + width / 2, level=1)
+    z = w.heights.array.astype(np.float64)
+    rows, cols = z.shape
+    rr, cc = np.mgrid[0:rows, 0:cols]
+    cell = w.heights.transform.a
+    z = z + 73.0 + 0.0015 * (cc - cols / 2) * cell - 0.001 * (rr - rows / 2) * cell
+    z += rng.normal(0.0, noise, z.shape)
+    if holes > 0:
+        seeds = rng.random(z.shape) < holes / 85.0
+        z[ndimage.binary_dilation(seeds, iterations=6)] = np.nan
+    t = w.heights.transform
+    moved = Affine(t.a, 0.0, t.c - shift[0], 0.0, t.e, t.f - shift[1])
+    return Dem(z.astype(np.float32), moved, crs, float("nan"))
+
+
+def error_cells(result, shift: tuple[float, float]) -> float:
+    return math.hypot(result.shift_m[0] - shift[0], result.shift_m[1] - shift[1]) / result.cell_m
+
+
+def test_masked_ncc_matches_the_direct_sum() -> None:
+    rng = np.random.default_rng(0)
+    image = rng.normal(size=(2, 23, 19))
+    template = rng.normal(size=(2, 7, 5))
+    image[:, rng.random((23, 19)) < 0.2] = np.nan
+    template[:, 3, 2] = np.nan
+    ncc, overlap = masked_ncc(template, image, min_overlap=0.5)
+    mt = np.all(np.isfinite(template), axis=0)
+    for k, ll in [(0, 0), (5, 7), (16, 14), (9, 3)]:
+        sub = image[:, k : k + 7, ll : ll + 5]
+        both = mt & np.all(np.isfinite(sub), axis=0)
+        a = np.concatenate([t[both] - t[both].mean() for t in template])
+        b = np.concatenate([s[both] - s[both].mean() for s in sub])
+        want = a @ b / math.sqrt((a @ a) * (b @ b))
+        assert ncc[k, ll] == pytest.approx(want, abs=1e-9)
+        assert overlap[k, ll] == pytest.approx(both.sum() / mt.sum())
+
+
+def test_locates_a_flight_plane_strip_on_the_geographic_mola_like_grid(
+    terrain: SyntheticTerrain, crs: CRS, mola: Dem
+) -> None:
+    # Shift of non-integer reference cells (~393 m cells), offset 73 m and a tilt.
+    shift = (1234.5, -876.3)
+    local = strip(terrain, crs, (-2000.0, 1500.0), shift, np.random.default_rng(1))
+    res = locate(local, mola, LocateConfig(search_radius_m=6000.0))
+    assert res.found, res.reason
+    assert 380 < res.cell_m < 400  # 1/128 deg of longitude at 32 deg N
+    assert error_cells(res, shift) < 0.25
+    assert res.confidence > 0.5 and res.overlap > 0.9
+    # The height offset is recovered to the reference's noise and striping.
+    assert res.height_offset_m == pytest.approx(-73.0, abs=8.0)
+
+
+def test_locates_a_cropped_resampled_part_of_an_hrsc_like_reference(crs: CRS, hrsc: Dem) -> None:
+    """A crop of the reference itself, resampled 4x finer, noisy, shifted, offset, tilted."""
+    rng = np.random.default_rng(4)
+    errors, sigmas = [], []
+    for _ in range(4):
+        r0, c0 = rng.integers(10, 40, 2)
+        crop = hrsc.as_float()[r0 : r0 + 40, c0 : c0 + 70]
+        fine = ndimage.zoom(crop, 4, order=3, grid_mode=True, mode="nearest")[4:-4, 4:-4]
+        rows, cols = fine.shape
+        rr, cc = np.mgrid[0:rows, 0:cols]
+        fine = fine - 40.0 + 0.002 * cc * 25.0 + 0.001 * rr * 25.0
+        fine += rng.normal(0.0, 2.0, fine.shape)
+        shift = tuple(rng.uniform(-1500.0, 1500.0, 2))
+        t = hrsc.transform
+        x0 = t.c + c0 * t.a + 4 * 25.0
+        y0 = t.f + r0 * t.e - 4 * 25.0
+        local = Dem(
+            fine.astype(np.float32),
+            Affine(25.0, 0.0, x0 - shift[0], 0.0, -25.0, y0 - shift[1]),
+            crs,
+            float("nan"),
+        )
+        res = locate(local, hrsc, LocateConfig(search_radius_m=2500.0))
+        assert res.found, res.reason
+        errors.append(error_cells(res, shift))
+        sigmas.append(res.sigma_m / res.cell_m)
+    errors_a, sigmas_a = np.array(errors), np.array(sigmas)
+    assert np.all(errors_a < 0.2)
+    # The sigma is neither wildly optimistic nor uselessly loose.
+    assert np.all(errors_a < 4.0 * sigmas_a + 0.02)
+    assert np.all(sigmas_a < 0.2)
+
+
+def test_flat_ground_is_refused(crs: CRS, mola: Dem) -> None:
+    rng = np.random.default_rng(5)
+    z = -1500.0 + rng.normal(0.0, 1.0, (150, 550))
+    local = Dem(z.astype(np.float32), Affine(20.0, 0, -5000.0, 0, -20.0, 1500.0), crs, None)
+    res = locate(local, mola, LocateConfig(search_radius_m=6000.0))
+    assert not res.found
+    assert "relief" in str(res.reason)
+    # Noise alone, made rough enough to pass the relief test, does not correlate either.
+    rough = -1500.0 + ndimage.gaussian_filter(rng.normal(0.0, 400.0, (150, 550)), 6.0)
+    local = Dem(rough.astype(np.float32), local.transform, crs, None)
+    res = locate(local, mola, LocateConfig(search_radius_m=6000.0))
+    assert not res.found, res
+
+
+def test_a_strip_from_outside_the_search_region_is_refused(
+    terrain: SyntheticTerrain, crs: CRS, mola: Dem
+) -> None:
+    rng = np.random.default_rng(6)
+    for k in range(4):
+        far = (40_000.0 + 9000.0 * k, -30_000.0 + 15_000.0 * k)
+        # Content from far away, georeferenced near the origin where the reference lies.
+        local = strip(terrain, crs, far, (far[0] - 1000.0 * k, far[1]), rng)
+        res = locate(local, mola, LocateConfig(search_radius_m=6000.0))
+        assert not res.found, (k, res)
+        assert res.reason
+
+
+def test_holes_in_both_dems_are_handled(terrain: SyntheticTerrain, crs: CRS, mola: Dem) -> None:
+    shift = (-1650.0, 2210.0)
+    local = strip(terrain, crs, (3000.0, -2500.0), shift, np.random.default_rng(7), holes=0.25)
+    assert 0.1 < np.mean(~local.valid_mask()) < 0.5
+    holed = mola.array.copy()
+    holed[20:30, 25:40] = int(mola.nodata)
+    ref = Dem(holed, mola.transform, mola.crs, mola.nodata)
+    res = locate(local, ref, LocateConfig(search_radius_m=6000.0))
+    assert res.found, res.reason
+    assert error_cells(res, shift) < 0.3
+
+
+def test_bad_inputs_are_input_errors(crs: CRS, mola: Dem) -> None:
+    z = np.zeros((50, 50), np.float32)
+    bare = Dem(z, Affine(20.0, 0, 0, 0, -20.0, 0), None, None)
+    with pytest.raises(InputError, match="no CRS"):
+        locate(bare, mola)
+    geo = Dem(z, Affine(0.001, 0, 20, 0, -0.001, 32), mola.crs, None)
+    with pytest.raises(InputError, match="projected CRS"):
+        locate(geo, mola)
+    far = Dem(z + 1.0, Affine(20.0, 0, 900_000.0, 0, -20.0, 900_000.0), crs, None)
+    with pytest.raises(InputError, match="no overlap"):
+        locate(far, mola, LocateConfig(search_radius_m=5000.0))
+    with pytest.raises(InputError, match="search_radius_m"):
+        LocateConfig(search_radius_m=-1.0)
+    empty = Dem(np.full((5, 5), np.nan, np.float32), Affine(20.0, 0, 0, 0, -20.0, 0), crs, None)
+    with pytest.raises(InputError, match="no valid cell"):
+        locate(empty, mola)
