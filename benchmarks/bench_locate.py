@@ -39,7 +39,7 @@ from rasterio.transform import Affine  # noqa: E402
 from rasterio.warp import Resampling, reproject  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
-from ilp.dem import Dem  # noqa: E402
+from ilp.dem import Dem, read_dem, write_dem  # noqa: E402
 from ilp.mars import FlightFrame  # noqa: E402
 from ilp.onboard.nav.absolute import LocateConfig, LocateResult, locate  # noqa: E402
 from ilp.scenario import load_scenario  # noqa: E402
@@ -132,12 +132,19 @@ def run(args: argparse.Namespace) -> None:
     for name in args.refs:
         t0 = time.perf_counter()
         spec = getattr(sc.reference, name)
-        refs[name] = make_reference(terrain, frame, spec, bounds, np.random.default_rng(7))
+        cached = None if args.cache is None else args.cache / f"{name}-{span:.0f}.tif"
+        if cached is not None and cached.is_file():
+            refs[name] = read_dem(cached)
+        else:
+            refs[name] = make_reference(terrain, frame, spec, bounds, np.random.default_rng(7))
+            if cached is not None:
+                write_dem(cached, refs[name])
         print(f"{name}: {refs[name].shape} cells made in {time.perf_counter() - t0:.1f} s")
     rng = np.random.default_rng(args.seed)
     cfg = LocateConfig(search_radius_m=radius)
     rows: dict[str, list[tuple[float, ...]]] = {n: [] for n in refs}
-    outside: dict[str, list[bool]] = {n: [] for n in refs}
+    outside: dict[str, list[tuple[bool, float, float]]] = {n: [] for n in refs}
+    margins: dict[str, list[tuple[float, float]]] = {n: [] for n in refs}
     peers: dict[str, list[tuple[float, float]]] = {n: [] for n in refs}
     for k in range(args.trials):
         center = (float(rng.uniform(-half, half)), float(rng.uniform(-half, half)))
@@ -156,7 +163,8 @@ def run(args: argparse.Namespace) -> None:
             rows[name].append((dt, err, float(res.found), res.confidence, res.sigma_m / res.cell_m))
             bad = res.found and err > 3
             res_far = locate(far, ref, cfg)
-            outside[name].append(res_far.found)
+            outside[name].append((res_far.found, res_far.peak, res_far.secondary / res_far.peak))
+            margins[name].append((res.peak, res.secondary / res.peak))
             peers[name].append(peer_time(local, ref, res, radius, prior))
             print(
                 f"  {k:3d} {name}: {'fix ' if res.found else 'none'} err {err:6.3f} cells "
@@ -192,8 +200,57 @@ def run(args: argparse.Namespace) -> None:
                   f"{np.median(z):.2f} (1.18 expected for a 2-D Gaussian)")  # fmt: skip
             print(f"  confidence of accepted fixes: median {np.median(conf[ok]):.2f}")
         print(f"  false fixes (accepted, error > 3 cells): {false.sum()} / {len(a)}")
-        far = np.array(outside[name])
-        print(f"  strips from outside the search region accepted: {far.sum()} / {len(far)}")
+        far = np.array(outside[name], dtype=float)
+        mg = np.array(margins[name])
+        print(
+            f"  strips from outside the search region accepted: {int(far[:, 0].sum())} / "
+            f"{len(far)}; their best peak {np.nanmax(far[:, 1]):.3f}, least secondary/peak "
+            f"{np.nanmin(far[:, 2]):.3f} (refused above {LocateConfig().max_secondary_ratio})"
+        )
+        print(f"  genuine strips: least peak {np.nanmin(mg[:, 0]):.3f}, largest secondary/peak "
+              f"{np.nanmax(mg[:, 1]):.3f}")  # fmt: skip
+
+
+def run_folder(run: Path, length_m: float, radius: float) -> None:
+    """Locate consecutive windows of a flight's own mosaic (``dem.tif``) on its references.
+
+    The truth of each window's correction is the mean of (true - estimated) horizontal
+    position over the frames whose estimated position lies in the window: the mosaic is built
+    with the estimated poses, so its ground is off by about the navigation error there (the
+    attitude errors add a little that this truth does not hold).
+    """
+    import csv
+
+    with open(run / "trajectory.csv", newline="") as fh:
+        traj = [r for r in csv.DictReader(fh) if r["est_x_m"] not in ("", "nan")]
+    est = np.array([[float(r["est_x_m"]), float(r["est_y_m"])] for r in traj])
+    true = np.array([[float(r["true_x_m"]), float(r["true_y_m"])] for r in traj])
+    dem = read_dem(run / "dem.tif")
+    x0, _, x1, _ = dem.bounds
+    cfg = LocateConfig(search_radius_m=radius)
+    refs = {n: read_dem(run / "reference" / f"{n}.tif") for n in ("mola", "hrsc")}
+    print(f"flight mosaic {run / 'dem.tif'}: {dem.shape} cells, windows of {length_m / 1e3:g} km")
+    t = dem.transform
+    start = x0
+    while start + length_m <= x1:
+        sel = (est[:, 0] >= start + 0.2 * length_m) & (est[:, 0] < start + 0.8 * length_m)
+        c0 = int((start - t.c) / t.a)
+        c1 = int((start + length_m - t.c) / t.a)
+        win = Dem(dem.array[:, c0:c1], t @ Affine.translation(c0, 0), dem.crs, dem.nodata)
+        start += length_m
+        if sel.sum() < 2:
+            continue
+        want = (true[sel] - est[sel]).mean(axis=0)
+        line = f"  x {win.bounds[0] / 1e3:6.1f} km, truth ({want[0]:6.1f}, {want[1]:6.1f}) m:"
+        for name, ref in refs.items():
+            t0 = time.perf_counter()
+            res = locate(win, ref, cfg)
+            dt = time.perf_counter() - t0
+            err = math.hypot(res.shift_m[0] - want[0], res.shift_m[1] - want[1])
+            state = "fix " if res.found else "none"
+            line += (f"  {name} {state} err {err:6.1f} m = {err / res.cell_m:5.3f} cells "
+                     f"sigma {res.sigma_m:5.1f} m {dt * 1e3:4.0f} ms;")  # fmt: skip
+        print(line)
 
 
 def locate_cell(ref: Dem, frame: FlightFrame) -> float:
@@ -211,8 +268,14 @@ def main() -> None:
     parser.add_argument("--track-km", type=float, default=12.0, help="strip length (km)")
     parser.add_argument("--area-km", type=float, default=30.0, help="side of the strips' area")
     parser.add_argument("--seed", type=int, default=3)
+    parser.add_argument("--cache", type=Path, help="folder to keep the products in")
     parser.add_argument("--refs", nargs="+", default=["mola", "hrsc"], choices=["mola", "hrsc"])
-    run(parser.parse_args())
+    parser.add_argument("--run", type=Path, help="also locate windows of this run's dem.tif")
+    args = parser.parse_args()
+    if args.run is not None:
+        run_folder(args.run, args.track_km * 1000.0, args.radius)
+    if args.trials > 0:
+        run(args)
 
 
 if __name__ == "__main__":

@@ -116,12 +116,15 @@ class LocateConfig:
         Largest 1-sigma (major axis) of the refined shift, in grid cells.
     max_refine_cells : float
         Largest move of the least-squares refinement from the correlation peak, grid cells.
+    refine_fraction : float
+        Least measured fraction of a grid cell for it to enter the refinement (the search
+        takes cells at least half measured).
     features : FeatureFn
         The feature maps that are correlated (default :func:`gradient_features`).
     """
 
     search_radius_m: float = 50_000.0
-    max_search_cells: int = 256
+    max_search_cells: int = 512
     min_cells: int = 40
     min_relief_m: float = 2.0
     min_peak: float = 0.5
@@ -129,6 +132,7 @@ class LocateConfig:
     min_overlap: float = 0.8
     max_sigma_cells: float = 0.5
     max_refine_cells: float = 1.5
+    refine_fraction: float = 0.9
     features: FeatureFn = field(default=gradient_features)
 
     def __post_init__(self) -> None:
@@ -146,6 +150,7 @@ class LocateConfig:
             "min_peak": self.min_peak,
             "max_secondary_ratio": self.max_secondary_ratio,
             "min_overlap": self.min_overlap,
+            "refine_fraction": self.refine_fraction,
         }.items():
             if not (0.0 <= value <= 1.0):
                 raise InputError(f"LocateConfig.{name} must be within [0, 1], got {value!r}")
@@ -231,10 +236,39 @@ def _float_heights(dem: Dem) -> NDArray[np.float32]:
     return dem.as_float().astype(np.float32)
 
 
+def _window_for(dem: Dem, src_crs: CRS, grid: _Grid, dst_crs: CRS) -> Dem:
+    """The part of ``dem`` (plus two cells) that covers ``grid``: a global product is not
+    warped whole."""
+    t = np.linspace(0.0, 1.0, 17)
+    x0, y1 = grid.x0, grid.y0
+    x1, y0 = x0 + grid.cols * grid.cell, y1 - grid.rows * grid.cell
+    bx = np.concatenate([x0 + (x1 - x0) * t, np.full(17, x1), x0 + (x1 - x0) * t, np.full(17, x0)])
+    by = np.concatenate([np.full(17, y0), y0 + (y1 - y0) * t, np.full(17, y1), y0 + (y1 - y0) * t])
+    if src_crs != dst_crs:
+        bx, by = _transformer(dst_crs.to_wkt(), src_crs.to_wkt()).transform(bx, by)
+        ok = np.isfinite(bx) & np.isfinite(by)
+        if not ok.all():
+            return dem
+        bx, by = np.asarray(bx), np.asarray(by)
+    tr = dem.transform
+    cols = (bx - tr.c) / tr.a
+    rows = (by - tr.f) / tr.e
+    r0 = max(0, math.floor(rows.min()) - 2)
+    r1 = min(dem.shape[0], math.ceil(rows.max()) + 2)
+    c0 = max(0, math.floor(cols.min()) - 2)
+    c1 = min(dem.shape[1], math.ceil(cols.max()) + 2)
+    if r1 <= r0 or c1 <= c0:
+        return dem  # no intersection: the warp finds no data and says so
+    if (r0, c0, r1, c1) == (0, 0, *dem.shape):
+        return dem
+    return Dem(dem.array[r0:r1, c0:c1], tr @ Affine.translation(c0, r0), dem.crs, dem.nodata)
+
+
 def _warp(
     dem: Dem, src_crs: CRS, grid: _Grid, dst_crs: CRS, resampling: Resampling
 ) -> NDArray[np.float64]:
     """The DEM on ``grid`` (NaN where no data)."""
+    dem = _window_for(dem, src_crs, grid, dst_crs)
     dst = np.full((grid.rows, grid.cols), np.nan, np.float32)
     reproject(
         source=_float_heights(dem),
@@ -251,8 +285,9 @@ def _warp(
     return dst.astype(np.float64)
 
 
-def _warp_local(dem: Dem, crs: CRS, grid: _Grid) -> NDArray[np.float64]:
-    """Area means of the local DEM on ``grid``; cells less than half measured are NaN.
+def _warp_local(dem: Dem, crs: CRS, grid: _Grid) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Area means of the local DEM on ``grid`` (NaN where nothing is measured) and the
+    measured fraction of each cell.
 
     Heights times the valid mask and the mask itself are averaged in one warp (no no-data
     value), so their ratio is the mean over the measured part of each cell.
@@ -272,9 +307,9 @@ def _warp_local(dem: Dem, crs: CRS, grid: _Grid) -> NDArray[np.float64]:
     )
     frac = dst[1].astype(np.float64)
     mean = np.full(frac.shape, np.nan)
-    keep = frac >= 0.5
+    keep = frac > 1e-3
     mean[keep] = dst[0][keep] / frac[keep]
-    return mean
+    return mean, frac
 
 
 @lru_cache(maxsize=16)
@@ -294,6 +329,18 @@ def _valid_bounds(dem: Dem) -> tuple[float, float, float, float]:
     y1 = t.f + rows[0] * t.e
     y0 = t.f + (rows[-1] + 1) * t.e
     return float(x0), float(y0), float(x1), float(y1)
+
+
+def _crop(dem: Dem, bounds: tuple[float, float, float, float]) -> Dem:
+    """The DEM cut to whole cells covering ``bounds`` (a mosaic is mostly empty)."""
+    t = dem.transform
+    c0 = max(0, math.floor((bounds[0] - t.c) / t.a + 1e-9))
+    c1 = min(dem.shape[1], math.ceil((bounds[2] - t.c) / t.a - 1e-9))
+    r0 = max(0, math.floor((bounds[3] - t.f) / t.e + 1e-9))
+    r1 = min(dem.shape[0], math.ceil((bounds[1] - t.f) / t.e - 1e-9))
+    if (r0, c0, r1, c1) == (0, 0, *dem.shape):
+        return dem
+    return Dem(dem.array[r0:r1, c0:c1], t @ Affine.translation(c0, r0), dem.crs, dem.nodata)
 
 
 def _reference_cell(
@@ -464,9 +511,18 @@ def _refine(
     ``local`` (m, n) and ``ref`` (M, N) are on the same lattice; ``start`` is the (row, col)
     placement of the local's cell (0, 0) in ``ref`` cells.
     """
-    rows, cols = np.nonzero(np.isfinite(local))
+    # The Jacobian takes the local DEM's gradient, not the reference's: the local heights are
+    # area means of many measurements, the reference's cells carry its full noise, and a
+    # noisy gradient would bias the shift and shrink its covariance (errors in variables).
+    g_row, g_col = _gradient(local)
+    rows, cols = np.nonzero(np.isfinite(local) & np.isfinite(g_row) & np.isfinite(g_col))
     h = local[rows, cols]
+    g_row, g_col = g_row[rows, cols], g_col[rows, cols]
     ref_ok = np.isfinite(ref)
+    if rows.size < 10 or not ref_ok.any():
+        return _Refined(
+            start.astype(np.float64), np.full((2, 2), np.nan), 0.0, (0.0, 0.0), 0, False
+        )
     coeffs = ndimage.spline_filter(np.where(ref_ok, ref, np.nanmean(ref)), order=3)
     bad = ndimage.binary_dilation(~ref_ok, iterations=2)
     rc = rows - rows.mean()
@@ -489,17 +545,9 @@ def _refine(
             break
         pts = np.stack([pr[inside], pc[inside]])
         z = ndimage.map_coordinates(coeffs, pts, order=3, prefilter=False)
-        d = 0.25
-        e_r = np.array([[d], [0.0]])
-        e_c = np.array([[0.0], [d]])
-        gr = (
-            ndimage.map_coordinates(coeffs, pts + e_r, order=3, prefilter=False)
-            - ndimage.map_coordinates(coeffs, pts - e_r, order=3, prefilter=False)
-        ) / (2 * d)
-        gc = (
-            ndimage.map_coordinates(coeffs, pts + e_c, order=3, prefilter=False)
-            - ndimage.map_coordinates(coeffs, pts - e_c, order=3, prefilter=False)
-        ) / (2 * d)
+        # At the solution ref(p + s) = local(p) - tilt, so its gradient is local's less the tilt.
+        gr = g_row[inside] - c
+        gc = g_col[inside] - b
         ri, ci = rc[inside], cc[inside]
         r = h[inside] - (z + a + b * ci + c * ri)
         jac = np.stack([gr, gc, np.ones_like(z), ci, ri], axis=1)
@@ -531,6 +579,25 @@ def _refine(
             cov = sigma2 * inv[:2, :2] * _correlation_inflation(res_grid)
             break
     return _Refined(s, cov, a, (b, c), used, converged)
+
+
+def _gradient(z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per-cell gradient along rows and columns: central differences, one-sided next to an
+    edge or a hole, NaN where a cell has no valid neighbour on the axis."""
+    out = []
+    for axis in (0, 1):
+        fwd = np.full(z.shape, np.nan)
+        bwd = np.full(z.shape, np.nan)
+        if axis == 0:
+            fwd[:-1] = z[1:] - z[:-1]
+            bwd[1:] = z[1:] - z[:-1]
+        else:
+            fwd[:, :-1] = z[:, 1:] - z[:, :-1]
+            bwd[:, 1:] = z[:, 1:] - z[:, :-1]
+        g = 0.5 * (fwd + bwd)
+        g = np.where(np.isfinite(g), g, np.where(np.isfinite(fwd), fwd, bwd))
+        out.append(g)
+    return out[0], out[1]
 
 
 def _lag1(res: NDArray[np.float64], axis: int) -> float:
@@ -636,6 +703,7 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
     cfg = config or LocateConfig()
     local_crs, ref_crs = _crs_pair(local, reference)
     lx0, ly0, lx1, ly1 = _valid_bounds(local)
+    local = _crop(local, (lx0, ly0, lx1, ly1))
     center = (0.5 * (lx0 + lx1), 0.5 * (ly0 + ly1))
     cell = _reference_cell(reference, ref_crs, local_crs, center)
     if cell < min(local.resolution):
@@ -667,8 +735,11 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
     fgrid = _Grid(lgrid.x0, lgrid.y0, cell, lgrid.rows * factor, lgrid.cols * factor)
     if fgrid.rows * fgrid.cols > 16_000_000:
         raise InputError(f"LOCAL spans {fgrid.rows} x {fgrid.cols} reference cells: too large")
-    loc_f = _warp_local(local, local_crs, fgrid)
-    loc_c = _block_mean(loc_f, factor)
+    loc_mean, loc_frac = _warp_local(local, local_crs, fgrid)
+    # Search on cells at least half measured; refine on nearly whole ones only (the mean of
+    # a partly measured cell is not at its centre).
+    loc_c = _block_mean(np.where(loc_frac >= 0.5, loc_mean, np.nan), factor)
+    loc_f = np.where(loc_frac >= cfg.refine_fraction, loc_mean, np.nan)
     rad = math.ceil(cfg.search_radius_m / coarse)
     sgrid = _Grid(
         lgrid.x0 - rad * coarse, lgrid.y0 + rad * coarse, coarse,
@@ -681,7 +752,7 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
             "REFERENCE does not cover the search region around LOCAL (no overlap): "
             f"LOCAL spans x {lx0:.1f}..{lx1:.1f}, y {ly0:.1f}..{ly1:.1f} in its CRS"
         )
-    relief = _plane_rms(loc_f)
+    relief = _plane_rms(np.where(loc_frac >= 0.5, loc_mean, np.nan))
     ft = cfg.features(loc_c, coarse)
     fi = cfg.features(ref_c, coarse)
     n_valid = int(np.all(np.isfinite(ft), axis=0).sum())
@@ -742,7 +813,8 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
     )  # fmt: skip
     ref_f = _warp(reference, ref_crs, rgrid, local_crs, Resampling.bilinear)
     if factor > 1:
-        ncc_f, _ = masked_ncc(cfg.features(loc_f, cell), cfg.features(ref_f, cell), cfg.min_overlap)
+        loc_s = np.where(loc_frac >= 0.5, loc_mean, np.nan)
+        ncc_f, _ = masked_ncc(cfg.features(loc_s, cell), cfg.features(ref_f, cell), cfg.min_overlap)
         rf, cf, top_f, _ = _peak(ncc_f, np.ones(ncc_f.shape, bool))
         if not math.isfinite(top_f):
             return _refused("the fine level found no placement with enough overlap", **stats)
