@@ -140,6 +140,9 @@ def run(args: argparse.Namespace) -> None:
             if cached is not None:
                 write_dem(cached, refs[name])
         print(f"{name}: {refs[name].shape} cells made in {time.perf_counter() - t0:.1f} s")
+    if args.outside > 0:
+        outside_only(args, terrain, crs, refs)
+        return
     rng = np.random.default_rng(args.seed)
     cfg = LocateConfig(search_radius_m=radius)
     rows: dict[str, list[tuple[float, ...]]] = {n: [] for n in refs}
@@ -211,6 +214,34 @@ def run(args: argparse.Namespace) -> None:
               f"{np.nanmax(mg[:, 1]):.3f}")  # fmt: skip
 
 
+def outside_only(args: argparse.Namespace, terrain: object, crs: CRS, refs: dict[str, Dem]) -> None:
+    """Only strips from ground outside the search region: the false-accept rate."""
+    rng = np.random.default_rng(args.seed + 1000)
+    cfg = LocateConfig(search_radius_m=args.radius)
+    half = 0.5 * args.area_km * 1000.0
+    found = {n: 0 for n in refs}
+    pairs: dict[str, list[tuple[float, float]]] = {n: [] for n in refs}
+    for _ in range(args.outside):
+        center = (float(rng.uniform(-half, half)), float(rng.uniform(-half, half)))
+        d, phi = rng.uniform(80e3, 120e3), rng.uniform(0, 2 * math.pi)
+        far_c = (center[0] + d * math.cos(phi), center[1] + d * math.sin(phi))
+        prior = (far_c[0] - center[0], far_c[1] - center[1])
+        far = strip(terrain, crs, far_c, args.track_km * 1000.0, rng, prior)
+        for name, ref in refs.items():
+            res = locate(far, ref, cfg)
+            found[name] += int(res.found)
+            if math.isfinite(res.peak):
+                pairs[name].append((res.peak, res.secondary / res.peak))
+    for name in refs:
+        p = np.array(pairs[name]).reshape(-1, 2)
+        distinct = p[:, 1] <= cfg.max_secondary_ratio
+        print(f"{name}: strips from outside the search region accepted {found[name]} / "
+              f"{args.outside}; best peak {p[:, 0].max():.3f}, least secondary/peak "
+              f"{p[:, 1].min():.3f}; best peak of those distinct enough "
+              f"{p[distinct, 0].max() if distinct.any() else float('nan'):.3f} "
+              f"(refused below {cfg.min_peak})")  # fmt: skip
+
+
 def run_folder(run: Path, length_m: float, radius: float) -> None:
     """Locate consecutive windows of a flight's own mosaic (``dem.tif``) on its references.
 
@@ -270,6 +301,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--cache", type=Path, help="folder to keep the products in")
     parser.add_argument("--refs", nargs="+", default=["mola", "hrsc"], choices=["mola", "hrsc"])
+    parser.add_argument(
+        "--outside", type=int, default=0, help="only N strips from outside the search region"
+    )
     parser.add_argument("--run", type=Path, help="also locate windows of this run's dem.tif")
     args = parser.parse_args()
     if args.run is not None:

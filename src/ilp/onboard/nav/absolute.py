@@ -127,7 +127,7 @@ class LocateConfig:
     max_search_cells: int = 512
     min_cells: int = 40
     min_relief_m: float = 2.0
-    min_peak: float = 0.5
+    min_peak: float = 0.7
     max_secondary_ratio: float = 0.8
     min_overlap: float = 0.8
     max_sigma_cells: float = 0.5
