@@ -209,3 +209,18 @@ def test_bad_inputs_are_input_errors(crs: CRS, mola: Dem) -> None:
     empty = Dem(np.full((5, 5), np.nan, np.float32), Affine(20.0, 0, 0, 0, -20.0, 0), crs, None)
     with pytest.raises(InputError, match="no valid cell"):
         locate(empty, mola)
+
+
+def test_a_patch_too_small_for_the_reference_is_refused(
+    terrain: SyntheticTerrain, crs: CRS, mola: Dem, hrsc: Dem
+) -> None:
+    # 2 km x 1.2 km: a handful of 393 m cells, however rugged.
+    local = strip(terrain, crs, (0.0, 0.0), (300.0, 200.0), np.random.default_rng(8),
+                  length=2000.0, width=1200.0)  # fmt: skip
+    res = locate(local, mola, LocateConfig(search_radius_m=6000.0))
+    assert not res.found
+    assert "too little overlap" in str(res.reason)
+    # The same patch has enough cells of the HRSC-like grid (100 m).
+    res = locate(local, hrsc, LocateConfig(search_radius_m=2000.0))
+    assert res.found, res.reason
+    assert error_cells(res, (300.0, 200.0)) < 0.2
