@@ -18,6 +18,10 @@ grid at 32 deg N, 50 m for the HRSC-like one). The same number of strips cut fro
 outside the search region (80-120 km away) measures false fixes there. The peer for the time
 is ``cv2.matchTemplate`` (TM_CCOEFF_NORMED, no mask, holes filled with the mean) on the same
 coarse grids; its integer peak's error is printed too.
+
+``--outside N`` runs only N strips from outside the search region (the false-accept rate);
+``--run DIR`` first locates consecutive windows of a flight's own mosaic ``DIR/dem.tif`` on
+``DIR/reference/``; ``--cache DIR`` keeps the products (the HRSC-like one takes ~75 s).
 """
 
 from __future__ import annotations
@@ -135,10 +139,11 @@ def run(args: argparse.Namespace) -> None:
         cached = None if args.cache is None else args.cache / f"{name}-{span:.0f}.tif"
         if cached is not None and cached.is_file():
             refs[name] = read_dem(cached)
-        else:
-            refs[name] = make_reference(terrain, frame, spec, bounds, np.random.default_rng(7))
-            if cached is not None:
-                write_dem(cached, refs[name])
+            print(f"{name}: {refs[name].shape} cells read from {cached}")
+            continue
+        refs[name] = make_reference(terrain, frame, spec, bounds, np.random.default_rng(7))
+        if cached is not None:
+            write_dem(cached, refs[name])
         print(f"{name}: {refs[name].shape} cells made in {time.perf_counter() - t0:.1f} s")
     if args.outside > 0:
         outside_only(args, terrain, crs, refs)

@@ -1,6 +1,7 @@
 """On-board navigation: pose from tracked points (resection, relative orientation, bundle
-adjustment)."""
+adjustment) and absolute fixes of the DEM on an orbital reference."""
 
+from ilp.onboard.nav.absolute import LocateConfig, LocateResult, locate
 from ilp.onboard.nav.bundle import AltimeterModel, BundleConfig, BundleResult, bundle_adjust
 from ilp.onboard.nav.pose import (
     Pose,
@@ -18,6 +19,8 @@ __all__ = [
     "AltimeterModel",
     "BundleConfig",
     "BundleResult",
+    "LocateConfig",
+    "LocateResult",
     "NavStep",
     "Pose",
     "RelativeNavigator",
@@ -25,6 +28,7 @@ __all__ = [
     "ResectionResult",
     "Triangulation",
     "bundle_adjust",
+    "locate",
     "relative_orientation",
     "resect",
     "scale_from_altimeter",
