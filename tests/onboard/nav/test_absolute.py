@@ -224,3 +224,14 @@ def test_a_patch_too_small_for_the_reference_is_refused(
     res = locate(local, hrsc, LocateConfig(search_radius_m=2000.0))
     assert res.found, res.reason
     assert error_cells(res, (300.0, 200.0)) < 0.2
+
+
+def test_two_grids_without_a_crs_share_units(hrsc: Dem) -> None:
+    bare_ref = Dem(hrsc.array, hrsc.transform, None, hrsc.nodata)
+    crop = hrsc.as_float()[30:70, 20:100] + 12.0
+    t = hrsc.transform
+    shift = (-437.0, 264.0)
+    moved = Affine(t.a, 0.0, t.c + 20 * t.a - shift[0], 0.0, t.e, t.f + 30 * t.e - shift[1])
+    res = locate(Dem(crop, moved, None, None), bare_ref, LocateConfig(search_radius_m=1500.0))
+    assert res.found, res.reason
+    assert error_cells(res, shift) < 0.05
