@@ -66,3 +66,24 @@ def test_off_lattice_and_wrong_cell_rejected() -> None:
         DemMosaic(5.0).add(_tile((0.0, 0.0, 300.0, 300.0), 3)[0])
     with pytest.raises(InputError, match="empty"):
         DemMosaic(CELL).to_dem()
+
+
+def test_a_window_is_the_mosaic_cut_to_it(tmp_path: Path) -> None:
+    crs = flight_plane_crs(32.0, 20.0)
+    mosaic = DemMosaic(CELL, crs, chunk_cells=16, max_chunks=2, spill_dir=tmp_path / "spill")
+    for k, bounds in enumerate([(0.0, 0.0, 600.0, 400.0), (300.0, -200.0, 900.0, 200.0)]):
+        mosaic.add(*_tile(bounds, k))
+    whole = mosaic.to_dem().dem
+    # Spanning several chunks (some spilled), off the lattice, reaching past the data.
+    win = mosaic.window((155.0, -95.0, 1234.0, 333.0))
+    assert win.crs is not None and win.resolution == (CELL, CELL)
+    x0, y0, x1, y1 = win.bounds
+    assert (x0, y0, x1, y1) == (150.0, -100.0, 1240.0, 340.0)
+    col = round((x0 - whole.bounds[0]) / CELL)
+    row = round((whole.bounds[3] - y1) / CELL)
+    inside = whole.as_float()[row : row + win.shape[0], col : col + win.shape[1]]
+    part = win.as_float()[: inside.shape[0], : inside.shape[1]]
+    assert np.array_equal(part, inside, equal_nan=True) and np.isfinite(part).any()
+    assert np.isnan(win.as_float()[:, inside.shape[1] :]).all()  # east of every chunk
+    with pytest.raises(InputError, match="bounds"):
+        mosaic.window((5.0, 0.0, 5.0, 10.0))

@@ -94,6 +94,27 @@ def test_isam2_agrees_with_a_batch_solve_from_the_chain(
         assert gap <= 0.1 * float(np.hypot(*fusion.estimate(k).sigma_position_m[:2]))
 
 
+def test_a_late_fix_of_an_earlier_frame_equals_one_given_on_time() -> None:
+    # A fix of a mosaic window arrives frames after the window's centre frame: added then, it
+    # gives the same smoothed track as the same fix given with its frame.
+    rng = np.random.default_rng(4)
+    true = truth(60)
+    nav = chain(true, rng, FusionConfig())
+    fixes = {k: fix(true[k], rng, FIX_SIGMA_M) for k in (12, 24, 36, 48)}
+    on_time, late = PoseFusion(true[0]), PoseFusion(true[0])
+    for k in range(60):
+        on_time.add_frame(k, nav[k], fix=fixes.get(k))
+        late.add_frame(k, nav[k])
+        if k - 6 in fixes:
+            newest = late.add_fix(k - 6, fixes[k - 6])
+            assert newest.index == k and newest.fixes == len([j for j in fixes if j <= k - 6])
+    for a, b in zip(on_time.trajectory(), late.trajectory(), strict=True):
+        assert horizontal_m(a, b) < 0.5
+    assert horizontal_m(late.estimate(59).pose, true[59]) < 463.0
+    with pytest.raises(InputError, match="not in the fusion graph"):
+        late.add_fix(99, fixes[12])
+
+
 def test_a_lost_frame_gets_no_node_and_the_chain_goes_on() -> None:
     true = truth(6)
     fusion = PoseFusion(true[0])

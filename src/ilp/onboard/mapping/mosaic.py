@@ -326,6 +326,45 @@ class DemMosaic:
             )
             yield Dem(fused["dem"], transform, self.crs, float("nan")), fused
 
+    def window(self, bounds: tuple[float, float, float, float]) -> Dem:
+        """The fused heights over a rectangle (e.g. the last kilometres of track, for an
+        absolute fix), without assembling the whole mosaic.
+
+        Parameters
+        ----------
+        bounds : (x_min, y_min, x_max, y_max)
+            The rectangle, CRS units; the window is the smallest block of mosaic cells that
+            covers it. Cells no pair measured (and chunks never made) are NaN.
+
+        Raises
+        ------
+        InputError
+            If the rectangle is empty or not finite.
+        """
+        x0, y0, x1, y1 = (float(v) for v in bounds)
+        if not (np.all(np.isfinite([x0, y0, x1, y1])) and x1 > x0 and y1 > y0):
+            raise InputError(f"bounds must be finite with x_max > x_min, y_max > y_min: {bounds}")
+        cell, c = self.cell_m, self.chunk_cells
+        col0, col1 = math.floor(x0 / cell), math.ceil(x1 / cell)
+        row0, row1 = math.floor(y0 / cell), math.ceil(y1 / cell)  # cell rows counted up in y
+        out = np.full((row1 - row0, col1 - col0), np.nan, np.float32)
+        for kx in range(col0 // c, (col1 - 1) // c + 1):
+            for ky in range(row0 // c, (row1 - 1) // c + 1):
+                # Read-only: a spilled chunk is read back without entering the memory set.
+                chunk = self._chunks.get((kx, ky))
+                if chunk is None and (kx, ky) in self._spilled:
+                    chunk = self._load((kx, ky))
+                if chunk is None:
+                    continue
+                heights = self._fused(chunk)["dem"]  # north-up: row 0 is the chunk's top
+                a, b = max(col0, kx * c), min(col1, (kx + 1) * c)
+                lo, hi = max(row0, ky * c), min(row1, (ky + 1) * c)
+                out[row1 - hi : row1 - lo, a - col0 : b - col0] = heights[
+                    (ky + 1) * c - hi : (ky + 1) * c - lo, a - kx * c : b - kx * c
+                ]
+        transform = Affine(cell, 0.0, col0 * cell, 0.0, -cell, row1 * cell)
+        return Dem(out, transform, self.crs, float("nan"))
+
     def _offset(self, dem: Dem, kx0: int, ky1: int) -> tuple[int, int]:
         """Row and column of a chunk's first cell in the grid over every chunk."""
         c = self.chunk_cells

@@ -203,6 +203,7 @@ class PoseFusion:
         self._last: tuple[int, Pose] | None = None
         self._fixes = 0
         self._indices: list[int] = []
+        self._members: set[int] = set()
 
     @property
     def frames(self) -> list[int]:
@@ -281,7 +282,33 @@ class PoseFusion:
             self._isam.update()
         self._last = (index, nav_pose)
         self._indices.append(index)
+        self._members.add(index)
         return self.estimate(index)
+
+    def add_fix(self, index: int, fix: PositionFix) -> FusedPose:
+        """Add an absolute fix of a frame already in the graph (a fix of a mosaic window comes
+        after the frames it covers); the newest frame's estimate moves with it.
+
+        Returns
+        -------
+        FusedPose
+            The newest frame's fused estimate after the fix.
+
+        Raises
+        ------
+        InputError
+            If the frame is not in the graph.
+        """
+        if index not in self._members:
+            raise InputError(f"frame {index} is not in the fusion graph")
+        key = _key(index)
+        z = float(self._isam.calculateEstimatePose3(key).translation()[2])
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(self._fix_factor(key, fix, z))
+        self._isam.update(graph, gtsam.Values())
+        self._isam.update()
+        self._fixes += 1
+        return self.estimate(self._indices[-1])
 
     def _fix_factor(self, key: int, fix: PositionFix, z_guess: float) -> gtsam.NonlinearFactor:
         cov = np.zeros((3, 3))
@@ -302,7 +329,7 @@ class PoseFusion:
         InputError
             If the frame is not in the graph.
         """
-        if index not in self._indices:
+        if index not in self._members:
             raise InputError(f"frame {index} is not in the fusion graph")
         key = _key(index)
         pose = self._isam.calculateEstimatePose3(key)
