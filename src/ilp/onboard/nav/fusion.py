@@ -299,9 +299,7 @@ class PoseFusion:
         InputError
             If the frame is not in the graph.
         """
-        if index not in self._members:
-            raise InputError(f"frame {index} is not in the fusion graph")
-        key = _key(index)
+        key = self._member_key(index)
         z = float(self._isam.calculateEstimatePose3(key).translation()[2])
         graph = gtsam.NonlinearFactorGraph()
         graph.add(self._fix_factor(key, fix, z))
@@ -321,6 +319,11 @@ class PoseFusion:
         point = np.array([fix.xy_m[0], fix.xy_m[1], z], dtype=np.float64)
         return gtsam.GPSFactor(key, point, gtsam.noiseModel.Gaussian.Covariance(cov))
 
+    def _member_key(self, index: int) -> int:
+        if index not in self._members:
+            raise InputError(f"frame {index} is not in the fusion graph")
+        return _key(index)
+
     def estimate(self, index: int) -> FusedPose:
         """The current fused estimate of a frame in the graph (smoothed by later frames).
 
@@ -329,9 +332,7 @@ class PoseFusion:
         InputError
             If the frame is not in the graph.
         """
-        if index not in self._members:
-            raise InputError(f"frame {index} is not in the fusion graph")
-        key = _key(index)
+        key = self._member_key(index)
         pose = self._isam.calculateEstimatePose3(key)
         cov = np.asarray(self._isam.marginalCovariance(key), dtype=np.float64)
         r = np.asarray(pose.rotation().matrix())
