@@ -206,3 +206,22 @@ def test_blanked_frame_is_recorded_and_the_flight_recovers(tmp_path: Path) -> No
     assert err <= 0.05 * travelled, (err, travelled)
     # The lost frame is out of the DEM; the chain's pairs either side of it are in.
     assert result.summary["dem"]["pairs"] >= 4
+
+
+def test_absolute_fixes_on_board_are_fused(tmp_path: Path) -> None:
+    # 20 frames (about 16 km): one fix of the mosaic's first 12 km on the MOLA-like product
+    # uploaded before the flight, fused with the relative chain.
+    result = fly(_scenario("mars-default").with_frames(20), tmp_path)
+    fused = result.summary["estimate"]["fused"]
+    assert fused["available"] and fused["fixes_attempted"] == 1, fused
+    assert fused["fixes_accepted"] == 1, fused["refusals"]
+    assert fused["fix_error_m"]["max"] <= 0.25 * 463.0
+    # A fix this early is about as good as the chain; the fused track stays close to both.
+    relative = result.summary["estimate"]["horizontal_error_m"]["max"]
+    assert fused["horizontal_error_m"]["max"] <= max(2.0 * relative, 0.25 * 463.0)
+    rows = _rows(tmp_path)
+    fix_rows = [r for r in rows if r["fix_frame"]]
+    assert len(fix_rows) == 1 and int(fix_rows[0]["fix_frame"]) < int(fix_rows[0]["frame"])
+    assert all(r["fused_x_m"] for r in rows)
+    # The product the flight used on board is the one written with the run.
+    assert (tmp_path / "reference" / "mola.tif").is_file()

@@ -23,7 +23,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import rasterio
 from matplotlib.figure import Figure
-from matplotlib.patches import Polygon
+from matplotlib.patches import Circle, Polygon
 from numpy.typing import NDArray
 from rasterio.enums import Resampling
 
@@ -52,7 +52,7 @@ def format_area(m2: float) -> str:
 
 
 #: Columns of trajectory.csv that hold text, not numbers.
-_TEXT_COLUMNS = ("utc", "nav_method", "fault")
+_TEXT_COLUMNS = ("utc", "nav_method", "fault", "fix_reason")
 
 
 def read_trajectory(path: Path) -> dict[str, NDArray[np.float64]]:
@@ -146,6 +146,15 @@ def _track_figure(traj: dict[str, NDArray[np.float64]], dem: Dem | None, prints:
             color="tab:blue",
             label="estimated track",
         )
+    if np.isfinite(traj.get("fused_x_m", np.array([np.nan]))).any():
+        fused_xy = (traj["fused_x_m"] / k, traj["fused_y_m"] / k)
+        ax.plot(*fused_xy, "-", color="tab:green", label="fused track")
+    found = np.isfinite(traj.get("fix_x_m", np.array([np.nan])))
+    if found.any():
+        fx, fy = traj["fix_x_m"][found] / k, traj["fix_y_m"][found] / k
+        ax.plot(fx, fy, "+", color="k", ms=9, label="absolute fixes (2σ circles)")
+        for x, y, sig in zip(fx, fy, traj["fix_sigma_m"][found], strict=True):
+            ax.add_patch(Circle((x, y), 2.0 * sig / k, fill=False, ec="k", lw=0.8))
     ax.plot(traj["true_x_m"][:1] / k, traj["true_y_m"][:1] / k, "o", color="tab:red")
     ax.set_xlabel(f"east ({unit}, flight plane)")
     ax.set_ylabel(f"north ({unit}, flight plane)")
@@ -248,7 +257,10 @@ def _error_figure(traj: dict[str, NDArray[np.float64]]) -> str:
     k, unit = _plot_unit(float(dist[-1]))
     horiz = np.hypot(traj["est_x_m"] - traj["true_x_m"], traj["est_y_m"] - traj["true_y_m"])
     vert = traj["est_alt_m"] - traj["true_alt_m"]
-    ax1.plot(dist / k, horiz, ".-", label="horizontal")
+    ax1.plot(dist / k, horiz, ".-", label="horizontal (relative only)")
+    if np.isfinite(traj.get("fused_x_m", np.array([np.nan]))).any():
+        fused = np.hypot(traj["fused_x_m"] - traj["true_x_m"], traj["fused_y_m"] - traj["true_y_m"])
+        ax1.plot(dist / k, fused, ".-", color="tab:green", label="horizontal (fused)")
     ax1.plot(dist / k, np.abs(vert), ".-", label="|altitude|")
     ax1.plot(dist / k, 0.01 * dist, "k:", label="1 % of distance")
     ax1.set_xlabel(f"distance travelled ({unit})")

@@ -8,8 +8,10 @@ pair is built ``dem_lag`` frames later, with the poses the navigator's adjustmen
 :meth:`Pipeline.finish` at the end of the flight for the last ones), keeps
 the last valid altimeter height and schedules the next trigger from the overlap rule (brief §3):
 ``T = (1 − overlap) · 2h · tan(FOV_along / 2) / v``, with ``v`` the nominal speed the mission
-uplinks (the wind forecast). Absolute localisation, richness and the downlink plug in here as
-they are built.
+uplinks (the wind forecast). With an orbital DEM uploaded (``reference_dem``) it also fuses the
+relative chain with absolute fixes of the mosaic, one each ``fix_track_m`` of track
+(:mod:`ilp.onboard.nav.absolute`, :mod:`ilp.onboard.nav.fusion`). Richness and the downlink
+plug in here as they are built.
 """
 
 from __future__ import annotations
@@ -22,15 +24,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ilp.camera import CameraModel
+from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.mapping.builder import DemBuilder, PairDem
 from ilp.onboard.mapping.pyramid import image_pyramid
+from ilp.onboard.nav.absolute import LocateConfig, LocateResult, locate
 from ilp.onboard.nav.bundle import AltimeterModel, BundleConfig
+from ilp.onboard.nav.fusion import FusedPose, FusionConfig, PoseFusion, PositionFix
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.nav.relative import NavStep, RelativeNavigator
 from ilp.onboard.sensors import Frame, check_frame
 
-__all__ = ["FrameResult", "Pipeline", "PipelineConfig"]
+__all__ = ["AbsoluteFix", "FrameResult", "Pipeline", "PipelineConfig"]
 
 #: Frames in the navigator's adjustment window.
 _NAV_WINDOW = 6
@@ -70,6 +75,17 @@ class PipelineConfig:
         Localised frames a stereo pair waits for the navigator's adjustment to refine its two
         poses (0: built at once with the real-time poses). It must be less than the
         navigator's window (6 frames), which holds the poses.
+    reference_dem : Dem, optional
+        The orbital DEM the mission uploaded (MOLA-like): with it and a DEM cell, the loop
+        tries an absolute fix of the mosaic each ``fix_track_m`` of track and fuses the fixes
+        with the relative chain (:class:`ilp.onboard.nav.fusion.PoseFusion`).
+    fix_track_m : float
+        Track length between fix attempts, and the length of mosaic each one matches.
+    locate : LocateConfig, optional
+        Search radius and refusal rule of the fixes.
+    fusion : FusionConfig, optional
+        Noise models of the fusion; its prior on the first pose should say how well the
+        mission knows ``initial_pose``.
     """
 
     overlap: float
@@ -85,6 +101,10 @@ class PipelineConfig:
     pyramid_levels: int = 4
     altimeter: AltimeterModel = field(default_factory=AltimeterModel)
     dem_lag: int = 2
+    reference_dem: Dem | None = None
+    fix_track_m: float = 12_000.0
+    locate: LocateConfig | None = None
+    fusion: FusionConfig | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.overlap < 1.0:
@@ -104,8 +124,29 @@ class PipelineConfig:
                 raise InputError("a DEM (dem_cell_m) needs localisation: give initial_pose")
         if not 0 <= self.dem_lag < _NAV_WINDOW:
             raise InputError(f"dem_lag must be in 0..{_NAV_WINDOW - 1}, got {self.dem_lag}")
+        if self.reference_dem is not None and self.dem_cell_m is None:
+            raise InputError("absolute fixes (reference_dem) need the DEM mosaic: give dem_cell_m")
+        if not self.fix_track_m > 0:
+            raise InputError(f"fix_track_m must be positive, got {self.fix_track_m}")
         if not 1 <= self.pyramid_levels <= 8:
             raise InputError(f"pyramid_levels must be in 1..8, got {self.pyramid_levels}")
+
+
+@dataclass(frozen=True, eq=False)
+class AbsoluteFix:
+    """One absolute-fix attempt: the mosaic over the last ``fix_track_m`` of track matched on
+    the reference DEM.
+
+    ``frame`` is the frame the fix is given to (the middle of the window's frames);
+    ``result`` the match (``found`` or refused with its ``reason``); ``xy_m`` the fixed
+    position of that frame (its real-time navigation position plus the shift; ``None`` when
+    refused); ``bounds`` the mosaic window matched.
+    """
+
+    frame: int
+    result: LocateResult
+    xy_m: tuple[float, float] | None
+    bounds: tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -118,7 +159,8 @@ class FrameResult:
     mosaic (``None`` without one; the pair ends ``dem_lag`` localised frames before this
     one); ``pyramid`` the frame's image pyramid, full resolution first, handed on for
     storage; ``timings_s`` the time of each stage (``pyramid_s``, ``navigation_s``,
-    ``stereo_s``, ``grid_s``, ``mosaic_s``).
+    ``stereo_s``, ``grid_s``, ``mosaic_s``, ``fix_s``); ``fused`` the fused estimate (with a
+    reference DEM) and ``fix`` the absolute-fix attempt made in this step, if any.
     """
 
     index: int
@@ -131,6 +173,8 @@ class FrameResult:
     dem: PairDem | None = None
     pyramid: tuple[NDArray[np.uint16], ...] = ()
     timings_s: dict[str, float] = field(default_factory=dict)
+    fused: FusedPose | None = None
+    fix: AbsoluteFix | None = None
 
     @property
     def estimate(self) -> Pose | None:
@@ -167,6 +211,14 @@ class Pipeline:
                 lag=config.dem_lag,
             )
         )
+        self.fusion = (
+            None
+            if config.reference_dem is None or config.initial_pose is None
+            else PoseFusion(config.initial_pose, config.fusion)
+        )
+        #: Real-time navigation position of each localised frame since the last fix attempt.
+        self._track: list[tuple[int, NDArray[np.float64]]] = []
+        self._track_m = 0.0
 
     def step(self, frame: Frame) -> FrameResult:
         """Process one frame and say when to take the next.
@@ -197,6 +249,17 @@ class Pipeline:
             )
             if pair is not None:
                 timings |= pair.timings_s
+        fused: FusedPose | None = None
+        fix: AbsoluteFix | None = None
+        if self.fusion is not None and nav is not None:
+            t0 = time.perf_counter()
+            fused = self.fusion.add_frame(frame.index, nav.pose, nav.method == "predicted")
+            fix = self._try_fix(nav)
+            if fix is not None and fix.xy_m is not None:
+                cov = fix.result.covariance_m2
+                measured = PositionFix(fix.xy_m, ((cov[0, 0], cov[0, 1]), (cov[1, 0], cov[1, 1])))
+                fused = self.fusion.add_fix(fix.frame, measured)
+            timings["fix_s"] = time.perf_counter() - t0
         if frame.altimeter_range_m is not None:
             self._height_m = frame.altimeter_range_m
         cycle = self.camera.cycle_time_s(
@@ -214,7 +277,41 @@ class Pipeline:
             dem=pair,
             pyramid=pyramid,
             timings_s=timings,
+            fused=fused,
+            fix=fix,
         )
+
+    def _try_fix(self, nav: NavStep) -> AbsoluteFix | None:
+        """Match the mosaic over the last ``fix_track_m`` of track, once that much is flown."""
+        cfg, reference = self.config, self.config.reference_dem
+        if nav.pose is None or self.dem is None or reference is None:
+            return None
+        xy = np.asarray(nav.pose.p_cam_in_world[:2], dtype=np.float64)
+        if self._track:
+            self._track_m += float(np.hypot(*(xy - self._track[-1][1])))
+        self._track.append((nav.index, xy))
+        if self._track_m < cfg.fix_track_m:
+            return None
+        # The frames whose pairs are in the mosaic (the last ``dem_lag`` still wait).
+        frames = self._track[: max(len(self._track) - cfg.dem_lag, 1)]
+        pts = np.array([p for _, p in frames])
+        half = 0.5 * max(self.camera.footprint_m(self._height_m))
+        bounds = (
+            float(pts[:, 0].min() - half),
+            float(pts[:, 1].min() - half),
+            float(pts[:, 0].max() + half),
+            float(pts[:, 1].max() + half),
+        )
+        middle, xy_mid = frames[len(frames) // 2]
+        self._track, self._track_m = self._track[-1:], 0.0
+        try:
+            result = locate(self.dem.mosaic.window(bounds), reference, cfg.locate)
+        except InputError as exc:
+            result = LocateResult.refused(str(exc))
+        fixed = None
+        if result.found:
+            fixed = (float(xy_mid[0] + result.shift_m[0]), float(xy_mid[1] + result.shift_m[1]))
+        return AbsoluteFix(middle, result, fixed, bounds)
 
     def finish(self) -> list[PairDem]:
         """Build the stereo pairs still waiting for their adjustment (the flight's last

@@ -43,6 +43,7 @@ from ilp.dem import Dem, write_dem
 from ilp.errors import InputError
 from ilp.onboard.mapping.builder import PairDem
 from ilp.onboard.nav.bundle import AltimeterModel
+from ilp.onboard.nav.fusion import FusionConfig
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import FrameResult, Pipeline, PipelineConfig
 from ilp.scenario import Scenario
@@ -62,7 +63,7 @@ __all__ = [
 ]
 
 #: Per-stage timings of the on-board loop (FrameResult.timings_s), summed over the flight.
-_ONBOARD_STAGES = ("pyramid_s", "navigation_s", "stereo_s", "grid_s", "mosaic_s")
+_ONBOARD_STAGES = ("pyramid_s", "navigation_s", "stereo_s", "grid_s", "mosaic_s", "fix_s")
 
 SUMMARY_SCHEMA = "ilp.run-summary"
 SUMMARY_SCHEMA_VERSION = 1
@@ -104,6 +105,16 @@ TRAJECTORY_COLUMNS = [
     "est_qy",
     "est_qz",
     "nav_height_agl_m",
+    "fused_x_m",
+    "fused_y_m",
+    "fused_alt_m",
+    "fused_sigma_xy_m",
+    "fix_frame",
+    "fix_found",
+    "fix_x_m",
+    "fix_y_m",
+    "fix_sigma_m",
+    "fix_reason",
 ]
 
 #: Spacing of the truth overview DEM written for the report, in camera footprints.
@@ -307,6 +318,24 @@ def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
         agl = result.nav.height_agl_m if result.nav is not None else None
         if agl is not None:
             row["nav_height_agl_m"] = agl
+    if result.fused is not None:
+        pf = result.fused.pose.p_cam_in_world
+        row |= {
+            "fused_x_m": pf[0],
+            "fused_y_m": pf[1],
+            "fused_alt_m": pf[2],
+            "fused_sigma_xy_m": float(np.hypot(*result.fused.sigma_position_m[:2])),
+        }
+    if result.fix is not None:
+        fix = result.fix
+        row |= {
+            "fix_frame": fix.frame,
+            "fix_found": int(fix.result.found),
+            "fix_x_m": fix.xy_m[0] if fix.xy_m is not None else None,
+            "fix_y_m": fix.xy_m[1] if fix.xy_m is not None else None,
+            "fix_sigma_m": fix.result.sigma_m if fix.result.found else None,
+            "fix_reason": fix.result.reason or "",
+        }
     return row
 
 
@@ -487,6 +516,7 @@ def fly(
     # altimeter is calibrated (beam axis, noise).
     start = world.truth()
     axis = altimeter_axis_cam(scenario.altimeter)
+    onboard_mola = _uploaded_reference(world, start.p_cam_in_world, nominal_speed)
     config = PipelineConfig(
         overlap=scenario.camera.overlap,
         nominal_speed_mps=max(nominal_speed, 1e-3),
@@ -502,6 +532,9 @@ def fly(
             sigma_m=scenario.altimeter.range_noise_m,
             sigma_frac=scenario.altimeter.range_noise_frac,
         ),
+        reference_dem=onboard_mola,
+        # The simulated mission knows its release pose (the navigator starts from it).
+        fusion=FusionConfig(prior_sigma_position_m=1.0, prior_sigma_attitude_deg=0.05),
     )
     pipeline = Pipeline(world.camera, config)
     timings["setup_s"] = time.perf_counter() - t_start
@@ -579,7 +612,7 @@ def fly(
     world.terrain.clear_cache()
     if status is not None:
         status("writing the truth overview and the reference DEMs")
-    products = _write_products(world, out, rows, polygons)
+    products = _write_products(world, out, rows, polygons, onboard_mola)
     products |= dem.pop("products")
     timings["products_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
@@ -589,8 +622,40 @@ def fly(
     return FlightResult(out, summary, rows)
 
 
+def _uploaded_reference(
+    world: World, start_xy: NDArray[np.float64], speed_mps: float
+) -> Dem | None:
+    """The MOLA-like product the mission uploads before the flight, for the on-board fixes.
+
+    It covers a square about the release point reaching the planned flight's length (its
+    frames at the nominal cycle, or its duration, at the nominal speed, plus a quarter) in
+    any direction, and the product's margin. ``None`` without a MOLA-like product or a
+    planned length.
+    """
+    sc = world.scenario
+    spec = sc.reference.mola
+    if not spec.enabled:
+        return None
+    if sc.duration_s is not None:
+        duration = sc.duration_s
+    elif sc.frames is not None:
+        duration = sc.frames * world.camera.cycle_time_s(
+            sc.balloon.float_height_m, speed_mps, sc.camera.overlap
+        )
+    else:
+        return None
+    reach = 1.25 * speed_mps * duration + spec.margin_m
+    x, y = float(start_xy[0]), float(start_xy[1])
+    bounds = (x - reach, y - reach, x + reach, y + reach)
+    return make_reference(world.terrain, world.frame, spec, bounds, stream(world.seed, "mola"))
+
+
 def _write_products(
-    world: World, out: Path, rows: list[dict[str, Any]], polygons: list[NDArray[np.float64]]
+    world: World,
+    out: Path,
+    rows: list[dict[str, Any]],
+    polygons: list[NDArray[np.float64]],
+    onboard_mola: Dem | None = None,
 ) -> dict[str, str]:
     products: dict[str, str] = {}
     footprint = max(world.camera.footprint_m(world.scenario.balloon.float_height_m))
@@ -608,8 +673,13 @@ def _write_products(
     ):
         if not spec.enabled:
             continue
-        ref_bounds = _bounds(rows, polygons, spec.margin_m)
-        dem = make_reference(world.terrain, world.frame, spec, ref_bounds, stream(world.seed, name))
+        if name == "mola" and onboard_mola is not None:
+            dem = onboard_mola  # the product the flight used on board, as uploaded
+        else:
+            ref_bounds = _bounds(rows, polygons, spec.margin_m)
+            dem = make_reference(
+                world.terrain, world.frame, spec, ref_bounds, stream(world.seed, name)
+            )
         write_dem(out / "reference" / f"{name}.tif", dem)
         products[f"reference_{name}"] = f"reference/{name}.tif"
     return products
@@ -691,7 +761,39 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "final": heading_err[-1] if heading_err else None,
         },
     }
+    out["fused"] = _fused_summary(rows)
     return out
+
+
+def _fused_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The fused estimate and the absolute fixes against the truth (``available`` False when
+    the flight had no reference DEM on board)."""
+    fused = [r for r in rows if r.get("fused_x_m") is not None]
+    if not fused:
+        return {"available": False}
+
+    def err(r: dict[str, Any], x: str, y: str) -> float:
+        return math.hypot(r[x] - r["true_x_m"], r[y] - r["true_y_m"])
+
+    e = [err(r, "fused_x_m", "fused_y_m") for r in fused]
+    by_frame = {r["frame"]: r for r in rows}
+    attempts = [r for r in rows if r.get("fix_frame") is not None]
+    accepted = [r for r in attempts if r.get("fix_found")]
+    fix_err = [
+        math.hypot(
+            r["fix_x_m"] - by_frame[r["fix_frame"]]["true_x_m"],
+            r["fix_y_m"] - by_frame[r["fix_frame"]]["true_y_m"],
+        )
+        for r in accepted
+    ]
+    return {
+        "available": True,
+        "horizontal_error_m": {"max": max(e), "final": e[-1]},
+        "fixes_attempted": len(attempts),
+        "fixes_accepted": len(accepted),
+        "fix_error_m": _stats(fix_err),
+        "refusals": sorted({str(r.get("fix_reason")) for r in attempts if not r.get("fix_found")}),
+    }
 
 
 def _summary(

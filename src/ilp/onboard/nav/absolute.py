@@ -211,6 +211,11 @@ class LocateResult:
     search_cell_m: float
     cells: int
 
+    @classmethod
+    def refused(cls, reason: str) -> LocateResult:
+        """A refused result that carries only its reason (an input the match cannot take)."""
+        return _refused(reason)
+
 
 # --------------------------------------------------------------------------------------------
 # Grids
