@@ -225,3 +225,34 @@ def test_absolute_fixes_on_board_are_fused(tmp_path: Path) -> None:
     assert all(r["fused_x_m"] for r in rows)
     # The product the flight used on board is the one written with the run.
     assert (tmp_path / "reference" / "mola.tif").is_file()
+
+
+def test_a_fix_the_reference_cannot_give_is_refused_and_the_flight_goes_on(
+    tmp_path: Path,
+) -> None:
+    from rasterio.crs import CRS
+    from rasterio.transform import Affine
+
+    from ilp.dem import Dem, write_dem
+    from ilp.mars import GEOGRAPHIC_CRS
+
+    # An uploaded product of the wrong region (the flight is at 32° N, 20° E).
+    heights = np.random.default_rng(0).normal(0.0, 50.0, (128, 128)).astype(np.float32)
+    wrong = Dem(
+        heights,
+        Affine(1 / 128, 0.0, 100.0, 0.0, -1 / 128, 1.0),
+        CRS.from_user_input(GEOGRAPHIC_CRS),
+        None,
+    )
+    path = write_dem(tmp_path / "elsewhere.tif", wrong)
+    sc = _scenario(
+        "mars-default", "reference.mola.source=file", f"reference.mola.path={path}"
+    ).with_frames(18)
+    result = fly(sc, tmp_path / "run")
+    fused = result.summary["estimate"]["fused"]
+    assert fused["fixes_attempted"] == 1 and fused["fixes_accepted"] == 0
+    assert fused["refusals"] and fused["refusals"][0]
+    # Nothing was fused in: the fused track is the relative chain's.
+    assert fused["horizontal_error_m"]["max"] == pytest.approx(
+        result.summary["estimate"]["horizontal_error_m"]["max"], abs=0.5
+    )
