@@ -606,7 +606,8 @@ def morphometry(
 # ------------------------------------------------------------------------------------------
 
 
-_NO_U8 = np.zeros((1, 1), dtype=np.uint8)  # placeholders for a scan's unused outputs
+#: 1 x 1 arrays passed for the output a scan's mode does not write (numba wants an array).
+_NO_U8 = np.zeros((1, 1), dtype=np.uint8)
 _NO_F8 = np.zeros((1, 1))
 _NO_C8 = np.zeros((1, 1, 1))
 _DEG = 180.0 / math.pi

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 import rasterio
+from numpy.typing import NDArray
 from rasterio.crs import CRS
 from rasterio.transform import Affine
 from rasterio.windows import Window
@@ -68,6 +69,12 @@ class _Chunk:
         self.measured = np.zeros((c, c), np.uint16)
         self.so = np.zeros((c, c))
         self.si = np.zeros((c, c))
+
+
+def _heights(chunk: _Chunk) -> NDArray[np.float64]:
+    """A chunk's fused heights (inverse-variance means; NaN where nothing was added)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(chunk.sw > 0.0, chunk.swh / chunk.sw, np.nan)
 
 
 class DemMosaic:
@@ -287,8 +294,8 @@ class DemMosaic:
         """The fused rasters of one chunk (the cell formulas are local to each cell)."""
         sw, swh, n = chunk.sw, chunk.swh, chunk.n.astype(np.int32)
         valid = sw > 0.0
+        h = _heights(chunk)
         with np.errstate(invalid="ignore", divide="ignore"):
-            h = np.where(valid, swh / sw, np.nan)
             sigma = np.where(valid, 1.0 / np.sqrt(sw), np.nan)
             chi2 = np.maximum(chunk.swh2 - swh * swh / sw, 0.0)
             multi = valid & (n >= 2)
@@ -356,7 +363,7 @@ class DemMosaic:
                     chunk = self._load((kx, ky))
                 if chunk is None:
                     continue
-                heights = self._fused(chunk)["dem"]  # north-up: row 0 is the chunk's top
+                heights = _heights(chunk)  # north-up: row 0 is the chunk's top
                 a, b = max(col0, kx * c), min(col1, (kx + 1) * c)
                 lo, hi = max(row0, ky * c), min(row1, (ky + 1) * c)
                 out[row1 - hi : row1 - lo, a - col0 : b - col0] = heights[

@@ -603,10 +603,11 @@ def compute_disparity(
             ok[inside] &= right_ok[y[inside], x2[inside]]
         return ok
 
-    ok = seen(ys, xs, d) & seen(ys, xs, rect.min_disparity, rect.min_disparity + num - 1)
+    found = seen(ys, xs, d)
+    ok = found & seen(ys, xs, rect.min_disparity, rect.min_disparity + num - 1)
     if envelope is not None:
         # Matches the whole range does not clear (the band along the edge): their envelope.
-        band = np.flatnonzero(~ok & seen(ys, xs, d))
+        band = np.flatnonzero(found & ~ok)
         yb, xb, db = ys[band], xs[band], d[band]
         lo, hi = envelope.at(yb, xb)
         ok[band] = seen(yb, xb, lo, hi) & (db >= lo) & (db <= hi)
