@@ -117,6 +117,22 @@ def test_lab_flight(tmp_path: Path) -> None:
     assert s["cycle_s"]["mean"] == pytest.approx(0.42 * 2.5 / 0.02, rel=0.15)
 
 
+@pytest.mark.parametrize("name", ["mars-cratered-plain", "mars-smooth-plain"])
+def test_the_plains_are_flown_and_localised(name: str, tmp_path: Path) -> None:
+    # The two other terrains of the absolute-fix campaign: every frame localised (the smooth
+    # plain needs the flat-ground branch of the relative orientation) and a small drift. At
+    # the full 1024 px: the smooth plain's texture is too faint at the small camera's 5.5 m.
+    result = fly(load_scenario(ROOT / "scenarios" / f"{name}.yaml").with_frames(5), tmp_path)
+    rows = _rows(tmp_path)
+    assert all(r["nav_method"] != "lost" for r in rows)
+    true = np.array([[float(r["true_x_m"]), float(r["true_y_m"])] for r in rows])
+    est = np.array([[float(r["est_x_m"]), float(r["est_y_m"])] for r in rows])
+    travelled = float(np.linalg.norm(true[-1] - true[0]))
+    assert travelled > 3000.0
+    assert np.max(np.linalg.norm(est - true, axis=1)) < 0.01 * travelled
+    assert result.summary["truth"]["height_agl_m"]["mean"] == pytest.approx(2000.0, rel=0.05)
+
+
 def test_real_dem_file_replaces_the_synthetic_truth(mars_run: Path, tmp_path: Path) -> None:
     """A GeoTIFF in an IAU 2015 CRS (here the previous run's truth overview) as the truth."""
     dem_file = mars_run / "truth" / "overview_dem.tif"

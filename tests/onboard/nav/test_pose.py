@@ -297,6 +297,28 @@ def test_relative_orientation_recovers_rotation_and_baseline_direction() -> None
     assert np.linalg.norm(cam2.p_cam_in_world - rel.p_cam_in_world) < 3.0
 
 
+@pytest.mark.parametrize("seed", range(8))
+def test_relative_orientation_over_flat_ground_picks_the_downward_motion(seed: int) -> None:
+    # Points on a plane: two motions explain them exactly, and the five-point estimator alone
+    # returns the wrong one (a baseline along the optical axis, a large rotation) for about
+    # half the seeds. Ground with 0.5 m of relief seen from 2 km (a smooth plain).
+    rng = np.random.default_rng(100 + seed)
+    p1, p2 = poses()
+    xy = rng.uniform(-1800.0, 1800.0, size=(3000, 2)) + p1.p_cam_in_world[:2]
+    x = np.column_stack([xy, 0.5 * np.sin(xy[:, 0] / 300.0) * np.cos(xy[:, 1] / 400.0)])
+    u1, u2 = CAM.project(p1.to_cam(x)), CAM.project(p2.to_cam(x))
+    inside = np.all((u1 > 5) & (u1 < 1018) & (u2 > 5) & (u2 < 1018), axis=1)
+    v1, _ = contaminate(rng, u1[inside][:300], 0.0)
+    v2, _ = contaminate(rng, u2[inside][:300], 0.1)
+    res = relative_orientation(v1, v2, CAM, np.random.default_rng(seed))
+    assert res.ok, res.reason
+    rel = p2.relative_to(p1)
+    dr = res.R_2_from_1 @ rel.R_world_from_cam
+    assert math.degrees(math.acos(min(1.0, (np.trace(dr) - 1) / 2))) < 0.1
+    b_true = rel.p_cam_in_world / np.linalg.norm(rel.p_cam_in_world)
+    assert math.degrees(math.acos(min(1.0, float(res.baseline_dir_cam1 @ b_true)))) < 1.0
+
+
 def test_relative_orientation_flags_pure_rotation() -> None:
     rng = np.random.default_rng(8)
     p1, _, x, u1, _ = scene(rng, 300)

@@ -183,6 +183,10 @@ def _unit_rays(camera: CameraModel, uv: _Float) -> _Float:
     return np.asarray(camera.rays(uv), dtype=np.float64).reshape(-1, 3)
 
 
+#: Share of the epipolar inliers a homography must explain for the scene to count as flat.
+_PLANAR_SHARE = 0.9
+
+
 def _usac_params(rng: np.random.Generator, threshold: float, confidence: float) -> Any:
     params = cv2.UsacParams()
     params.threshold = float(threshold)
@@ -941,6 +945,10 @@ def relative_orientation(
         e_mat, np.ascontiguousarray(p1), np.ascontiguousarray(p2), k, mask=mask.copy()
     )
     good = pose_mask.ravel().astype(bool) & m
+    planar = _planar_motion(p1[m], p2[m], k, threshold_px)
+    if planar is not None:
+        r_cv, t_cv = planar
+        good = m
     if int(np.count_nonzero(good)) < min_inliers:
         return refuse(
             f"too few inliers in front of both cameras: {int(np.count_nonzero(good))}",
@@ -978,6 +986,52 @@ def relative_orientation(
     parallax = float(np.median(_ray_angles_deg(ray1_in_2[good_all], d2[idx[good_all]])))
     rms = float(np.sqrt(np.mean(samp[good_all] ** 2)))
     return RelativeResult(True, "", r, t, -(r.T @ t), inliers, parallax, rot_res, rms)
+
+
+def _planar_motion(
+    p1: _Float, p2: _Float, k: _Float, threshold_px: float
+) -> tuple[_Float, _Float] | None:
+    """The motion of a downward camera over (nearly) flat ground, or None when it is not flat.
+
+    Points on one plane make the essential matrix twofold ambiguous: two motions, both with
+    the points in front of the cameras, explain them exactly (Longuet-Higgins 1986, Proc. R.
+    Soc. B 227; Faugeras & Lustman 1988), and the five-point estimator returns either one. The
+    wrong one swaps the roles of the plane's normal and the baseline (here a baseline along
+    the optical axis and a rotation of tens of degrees). When a homography explains nearly
+    all the epipolar inliers (ORB-SLAM's model test, Mur-Artal et al. 2015, in its simplest
+    form), the homography is decomposed (``cv2.decomposeHomographyMat``, Malis & Vargas
+    2007) and, of the decompositions that keep the points in front, the one whose ground
+    normal lies nearest the optical axis is taken: the camera looks down at the ground.
+    """
+    if p1.shape[0] < 8:
+        return None
+    h_mat, h_mask = cv2.findHomography(
+        np.ascontiguousarray(p1), np.ascontiguousarray(p2), cv2.RANSAC, 2.0 * threshold_px
+    )
+    if h_mat is None or h_mask is None:
+        return None
+    if float(np.mean(h_mask.ravel() > 0)) < _PLANAR_SHARE:
+        return None
+    n_sol, rots, trans, normals = cv2.decomposeHomographyMat(h_mat, k)
+    inl = h_mask.ravel() > 0
+    rays = np.column_stack([p1[inl], np.ones(int(inl.sum()))]) @ np.linalg.inv(k).T
+
+    def in_front(i: int) -> bool:
+        # Plane n.X1 = 1 (the decomposition's t is the baseline over the plane's distance).
+        n = np.ravel(normals[i])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x1 = rays / (rays @ n)[:, None]
+        x2 = x1 @ np.asarray(rots[i]).T + np.ravel(trans[i])
+        return bool(np.mean((x1[:, 2] > 0) & (x2[:, 2] > 0)) > 0.9)
+
+    candidates = [i for i in range(n_sol) if in_front(i)]
+    best = max(candidates, key=lambda i: abs(float(np.ravel(normals[i])[2])), default=None)
+    if best is None:
+        return None
+    t = np.asarray(trans[best], dtype=np.float64).ravel()
+    if not np.linalg.norm(t) > 0:
+        return None
+    return np.asarray(rots[best], dtype=np.float64), t / np.linalg.norm(t)
 
 
 # ---------------------------------------------------------------------- altimeter scale
