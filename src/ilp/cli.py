@@ -375,6 +375,7 @@ def _locate_document(local: Any, reference: Any, result: Any) -> dict[str, Any]:
         secondary=num(result.secondary),
         overlap=num(result.overlap),
         height_offset_m=num(result.height_offset_m),
+        height_sigma_m=num(result.height_sigma_m),
         cell_m=num(result.cell_m),
         search_cell_m=num(result.search_cell_m),
     )

@@ -124,7 +124,7 @@ def test_locates_a_flight_plane_strip_on_the_geographic_mola_like_grid(
 def test_locates_a_cropped_resampled_part_of_an_hrsc_like_reference(crs: CRS, hrsc: Dem) -> None:
     """A crop of the reference itself, resampled 4x finer, noisy, shifted, offset, tilted."""
     rng = np.random.default_rng(4)
-    errors, sigmas = [], []
+    errors, sigmas, dz = [], [], []
     for _ in range(4):
         r0, c0 = rng.integers(10, 40, 2)
         crop = hrsc.as_float()[r0 : r0 + 40, c0 : c0 + 70]
@@ -147,6 +147,11 @@ def test_locates_a_cropped_resampled_part_of_an_hrsc_like_reference(crs: CRS, hr
         assert res.found, res.reason
         errors.append(error_cells(res, shift))
         sigmas.append(res.sigma_m / res.cell_m)
+        # Reference minus local at the local centre: the 40 m offset less the tilt there.
+        want = 40.0 - (0.05 * (cols - 1) / 2 + 0.025 * (rows - 1) / 2)
+        dz.append((res.height_offset_m - want) / res.height_sigma_m)
+        assert 0.0 < res.height_sigma_m < 0.5
+    assert np.all(np.abs(dz) < 4.0)
     errors_a, sigmas_a = np.array(errors), np.array(sigmas)
     assert np.all(errors_a < 0.2)
     # The sigma is neither wildly optimistic nor uselessly loose.

@@ -186,6 +186,10 @@ class LocateResult:
         Fraction of the local cells that the reference covers at the peak.
     height_offset_m : float
         Reference minus local height at the local grid's centre after the refinement.
+    height_sigma_m : float
+        1-sigma of ``height_offset_m`` from the refinement's residuals (inflated for their
+        spatial correlation like the shift's); the reference's own vertical error (a track's
+        offset, its datum) is not in it. NaN when no refinement ran.
     tilt : tuple of float
         Local minus reference slopes (east, north) the refinement found (m/m).
     cell_m : float
@@ -206,6 +210,7 @@ class LocateResult:
     secondary: float
     overlap: float
     height_offset_m: float
+    height_sigma_m: float
     tilt: tuple[float, float]
     cell_m: float
     search_cell_m: float
@@ -502,6 +507,7 @@ def _subcell(ncc: NDArray[np.float64], r: int, c: int) -> tuple[float, float]:
 class _Refined:
     shift: NDArray[np.float64]  # (row, col) cells, total, in the reference window
     cov: NDArray[np.float64]  # (2, 2) cells²
+    offset_var: float  # m², of the offset at the fitted cells' centroid
     offset: float
     tilt: tuple[float, float]  # (per col, per row) m per cell
     cells: int
@@ -526,7 +532,7 @@ def _refine(
     ref_ok = np.isfinite(ref)
     if rows.size < 10 or not ref_ok.any():
         return _Refined(
-            start.astype(np.float64), np.full((2, 2), np.nan), 0.0, (0.0, 0.0), 0, False
+            start.astype(np.float64), np.full((2, 2), np.nan), math.nan, 0.0, (0.0, 0.0), 0, False
         )
     coeffs = ndimage.spline_filter(np.where(ref_ok, ref, np.nanmean(ref)), order=3)
     bad = ndimage.binary_dilation(~ref_ok, iterations=2)
@@ -537,6 +543,7 @@ def _refine(
     w = np.ones(h.size)
     converged = False
     cov = np.full((2, 2), np.nan)
+    offset_var = math.nan
     used = 0
     res_grid = np.full(local.shape, np.nan)
     sigma2 = math.nan
@@ -581,9 +588,11 @@ def _refine(
             # The residuals are spatially correlated: fewer independent cells than used.
             res_grid[:] = np.nan
             res_grid[rows[inside], cols[inside]] = r
-            cov = sigma2 * inv[:2, :2] * _correlation_inflation(res_grid)
+            inflation = _correlation_inflation(res_grid)
+            cov = sigma2 * inv[:2, :2] * inflation
+            offset_var = sigma2 * float(inv[2, 2]) * inflation
             break
-    return _Refined(s, cov, a, (b, c), used, converged)
+    return _Refined(s, cov, offset_var, a, (b, c), used, converged)
 
 
 def _gradient(z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -670,6 +679,7 @@ def _refused(reason: str, **kw: Any) -> LocateResult:
         "secondary": nan,
         "overlap": 0.0,
         "height_offset_m": nan,
+        "height_sigma_m": nan,
         "tilt": (nan, nan),
         "cell_m": nan,
         "search_cell_m": nan,
@@ -849,6 +859,7 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
         covariance_m2=cov,
         sigma_m=sigma,
         height_offset_m=float(off),
+        height_sigma_m=math.sqrt(ref_fit.offset_var) if ref_fit.offset_var >= 0 else math.nan,
         tilt=(ref_fit.tilt[0] / cell, -ref_fit.tilt[1] / cell),
         cells=ref_fit.cells,
     )
