@@ -34,6 +34,7 @@ for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MK
 import argparse  # noqa: E402 - the thread pins must precede the numeric imports
 import math  # noqa: E402
 import time  # noqa: E402
+from collections import Counter  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import cv2  # noqa: E402
@@ -41,11 +42,18 @@ import numpy as np  # noqa: E402
 from rasterio.crs import CRS  # noqa: E402
 from rasterio.transform import Affine  # noqa: E402
 from rasterio.warp import Resampling, reproject  # noqa: E402
+from rich.progress import track  # noqa: E402
 from scipy import ndimage  # noqa: E402
 
 from ilp.dem import Dem, read_dem, write_dem  # noqa: E402
 from ilp.mars import FlightFrame  # noqa: E402
-from ilp.onboard.nav.absolute import LocateConfig, LocateResult, locate  # noqa: E402
+from ilp.onboard.nav.absolute import (  # noqa: E402
+    LocateConfig,
+    LocateResult,
+    gradient_features,
+    locate,
+    morphometric_features,
+)
 from ilp.scenario import load_scenario  # noqa: E402
 from ilp.sim.reference import make_reference  # noqa: E402
 from ilp.sim.terrain import make_terrain  # noqa: E402
@@ -62,31 +70,55 @@ def strip(
     length_m: float,
     rng: np.random.Generator,
     prior_m: tuple[float, float],
+    level: int = LEVEL,
+    errors: tuple[float, float] = (0.0, 0.0),
 ) -> Dem:
-    """A track-like strip of the truth with noise, offset, tilt, holes and a prior error."""
+    """A track-like strip of the truth with noise, offset, tilt, holes and a prior error.
+
+    ``errors`` = (heading error RMS in degrees, scale error RMS as a fraction): the strip is
+    drawn rotated and scaled about its centre by one draw of each, as a mosaic built with
+    the relative localisation's heading and scale errors is. The height noise is the
+    mosaic's 2.5 m per 5.5 m cell (less at coarser levels, as area means of it) plus 1 m
+    RMS correlated over ~100 m (pair-to-pair offsets).
+    """
     heading = math.radians(rng.uniform(70.0, 110.0))  # clockwise from north
     ux, uy = math.sin(heading), math.cos(heading)
     hx = 0.5 * (abs(ux) * length_m + abs(uy) * WIDTH_M)
     hy = 0.5 * (abs(uy) * length_m + abs(ux) * WIDTH_M)
     cx, cy = center
-    win = terrain.window(cx - hx, cy - hy, cx + hx, cy + hy, level=LEVEL)  # type: ignore[attr-defined]
-    z = win.heights.array.astype(np.float64)
-    t = win.heights.transform
-    rows, cols = z.shape
+    rot = math.radians(rng.normal(0.0, errors[0]))
+    scale = 1.0 + rng.normal(0.0, errors[1])
+    pad = 200.0 + length_m * (abs(rot) + abs(scale - 1.0))
+    make = getattr(terrain, "synthesize", None) or terrain.window  # type: ignore[attr-defined]
+    win = make(cx - hx - pad, cy - hy - pad, cx + hx + pad, cy + hy + pad, level=level)
+    truth = win.heights.array.astype(np.float64)
+    tw = win.heights.transform
+    # The strip's own grid: the window's lattice without the pad.
+    p_cells = int(pad // tw.a)
+    t = tw @ Affine.translation(p_cells, p_cells)
+    rows, cols = truth.shape[0] - 2 * p_cells, truth.shape[1] - 2 * p_cells
     xs = t.c + (np.arange(cols) + 0.5) * t.a - cx
     ys = t.f + (np.arange(rows) + 0.5) * t.e - cy
     gx, gy = np.meshgrid(xs, ys)
+    # Where each strip cell really is: rotated by the heading error and scaled about the centre.
+    qx = scale * (math.cos(rot) * gx + math.sin(rot) * gy) + cx
+    qy = scale * (-math.sin(rot) * gx + math.cos(rot) * gy) + cy
+    z = ndimage.map_coordinates(
+        truth, [(qy - tw.f) / tw.e - 0.5, (qx - tw.c) / tw.a - 0.5], order=1, mode="nearest"
+    )
     along = gx * ux + gy * uy
     across = -gx * uy + gy * ux
     inside = (np.abs(along) <= length_m / 2) & (np.abs(across) <= WIDTH_M / 2)
     tilt = np.radians(rng.normal(0.0, 0.1, 2))
     z = z + rng.normal(0.0, 100.0) + np.tan(tilt[0]) * gx + np.tan(tilt[1]) * gy
-    z += rng.normal(0.0, 2.5, z.shape)
+    z += rng.normal(0.0, 2.5 * 5.5 / t.a, z.shape)
+    smooth = ndimage.gaussian_filter(rng.normal(0.0, 1.0, z.shape), 100.0 / t.a)
+    z += smooth / max(float(np.std(smooth)), 1e-12)
     holes = rng.random(z.shape) < 0.03
     blobs = np.zeros(z.shape, bool)
     for _ in range(4):
         blobs[rng.integers(rows), rng.integers(cols)] = True
-    holes |= ndimage.binary_dilation(blobs, iterations=int(rng.integers(10, 40)))
+    holes |= ndimage.binary_dilation(blobs, iterations=max(1, int(rng.integers(55, 220) / t.a)))
     z[~inside | holes] = np.nan
     shifted = Affine(t.a, 0.0, t.c - prior_m[0], 0.0, t.e, t.f - prior_m[1])
     return Dem(z.astype(np.float32), shifted, crs, float("nan"))
@@ -127,7 +159,7 @@ def run(args: argparse.Namespace) -> None:
     frame = FlightFrame(sc.location.lat_deg, sc.location.lon_deg)
     terrain = make_terrain(sc.terrain, 1.37, sc.seed, frame)
     crs = CRS.from_wkt(frame.crs.to_wkt())
-    length = args.track_km * 1000.0
+    length = args.track_km[0] * 1000.0
     radius = args.radius
     half = 0.5 * args.area_km * 1000.0
     span = half + radius + length / 2 + 5000.0
@@ -190,7 +222,7 @@ def run(args: argparse.Namespace) -> None:
         false = ok & (err > 3)
         pt = np.array(peers[name])
         print(f"{name} (cell {locate_cell(refs[name], frame):.0f} m), {len(a)} strips of "
-              f"{args.track_km:g} km, search radius {radius / 1000:g} km:")  # fmt: skip
+              f"{args.track_km[0]:g} km, search radius {radius / 1000:g} km:")  # fmt: skip
         print(f"  time per fix: median {np.median(dt) * 1000:.0f} ms, max {dt.max() * 1000:.0f} ms")
         print(
             f"  peer cv2.matchTemplate (same level's grids, resampling included): median "
@@ -219,6 +251,102 @@ def run(args: argparse.Namespace) -> None:
               f"{np.nanmax(mg[:, 1]):.3f}")  # fmt: skip
 
 
+def campaign(args: argparse.Namespace) -> None:
+    """Success, error and false fixes per terrain, track length and product.
+
+    For each scenario's terrain and each track length: ``--trials`` strips from inside the
+    search region (with heading and scale errors) and as many from 80-120 km outside it
+    (any accepted one is a false fix); MOLA-like on every strip, HRSC-like on every
+    ``--hrsc-every``-th.
+    """
+    cv2.setNumThreads(1)
+    feats = {"gradients": gradient_features, "morphometric": morphometric_features}
+    cfg = LocateConfig(search_radius_m=args.radius, features=feats[args.features])
+    errs = (args.heading_err_deg, args.scale_err)
+    table: list[str] = []
+    for name in args.scenarios:
+        sc = load_scenario(ROOT / "scenarios" / f"{name}.yaml")
+        frame = FlightFrame(sc.location.lat_deg, sc.location.lon_deg)
+        terrain = make_terrain(sc.terrain, 1.37, sc.seed, frame)
+        crs = CRS.from_wkt(frame.crs.to_wkt())
+        half = 0.5 * args.area_km * 1000.0
+        span = half + args.radius + max(args.track_km) * 500.0 + 5000.0
+        refs: dict[str, Dem] = {}
+        for ref_name in ("mola", "hrsc"):
+            t0 = time.perf_counter()
+            cached = (
+                None if args.cache is None else args.cache / f"{name}-{ref_name}-{span:.0f}.tif"
+            )
+            if cached is not None and cached.is_file():
+                refs[ref_name] = read_dem(cached)
+                continue
+            spec = getattr(sc.reference, ref_name)
+            box = (-span, -span, span, span)
+            refs[ref_name] = make_reference(terrain, frame, spec, box, np.random.default_rng(7))
+            if cached is not None:
+                write_dem(cached, refs[ref_name])
+            print(f"{name} {ref_name}: made in {time.perf_counter() - t0:.0f} s", flush=True)
+        for length_km in args.track_km:
+            rng = np.random.default_rng([args.seed, round(length_km * 10)])
+            got: dict[str, list[tuple[float, ...]]] = {"mola": [], "hrsc": []}
+            reasons: dict[str, Counter[str]] = {"mola": Counter(), "hrsc": Counter()}
+            for k in track(range(args.trials), description=f"{name} {length_km:g} km"):
+                center = (float(rng.uniform(-half, half)), float(rng.uniform(-half, half)))
+                rho = 0.9 * args.radius * math.sqrt(rng.random())
+                phi = rng.uniform(0, 2 * math.pi)
+                prior = (rho * math.cos(phi), rho * math.sin(phi))
+                length = length_km * 1000.0
+                local = strip(terrain, crs, center, length, rng, prior, args.level, errs)
+                far_d, far_phi = rng.uniform(80e3, 120e3), rng.uniform(0, 2 * math.pi)
+                far_c = (
+                    center[0] + far_d * math.cos(far_phi),
+                    center[1] + far_d * math.sin(far_phi),
+                )
+                far_prior = (far_c[0] - center[0], far_c[1] - center[1])
+                far = strip(terrain, crs, far_c, length, rng, far_prior, args.level, errs)
+                for ref_name, ref in refs.items():
+                    if ref_name == "hrsc" and k % args.hrsc_every:
+                        continue
+                    t0 = time.perf_counter()
+                    res = locate(local, ref, cfg)
+                    dt = time.perf_counter() - t0
+                    err = math.hypot(res.shift_m[0] - prior[0], res.shift_m[1] - prior[1])
+                    res_far = locate(far, ref, cfg)
+                    if not res.found:
+                        reasons[ref_name][str(res.reason).split(":")[0]] += 1
+                    got[ref_name].append(
+                        (float(res.found), err / res.cell_m, dt, float(res_far.found),
+                         res.sigma_m / res.cell_m)
+                    )  # fmt: skip
+            for ref_name, rows in got.items():
+                a = np.array(rows)
+                found, err, dt, far_found, sig = a.T
+                ok = found > 0
+                false_in = int(np.sum(ok & (err > 3)))
+                false_out = int(far_found.sum())
+                e = err[ok]
+                med = f"{np.median(e):.3f}" if e.size else "-"
+                p95 = f"{np.percentile(e, 95):.3f}" if e.size else "-"
+                zz = f"{np.median(e / np.maximum(sig[ok], 1e-9)):.2f}" if e.size else "-"
+                line = (
+                    f"| {name} | {length_km:g} | {ref_name} | {len(a)} | {ok.mean() * 100:.1f} % "
+                    f"| {np.mean(ok & (err <= 0.5)) * 100:.1f} % "
+                    f"| {np.mean(ok & (err <= 1.0)) * 100:.1f} % | {med} | {p95} | {zz} "
+                    f"| {false_in} / {len(a)} | {false_out} / {len(a)} "
+                    f"| {np.median(dt) * 1000:.0f} ms |"
+                )
+                table.append(line)
+                print(line, dict(reasons[ref_name]), flush=True)
+    print()
+    print(
+        "| terrain | track km | product | strips | accepted | success (<= 0.5 cell) "
+        "| within 1 cell | median error (cells) | p95 | median error / sigma "
+        "| false fixes, strips inside | accepted from outside | time per fix |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n".join(table))
+
+
 def outside_only(args: argparse.Namespace, terrain: object, crs: CRS, refs: dict[str, Dem]) -> None:
     """Only strips from ground outside the search region: the false-accept rate."""
     rng = np.random.default_rng(args.seed + 1000)
@@ -231,7 +359,7 @@ def outside_only(args: argparse.Namespace, terrain: object, crs: CRS, refs: dict
         d, phi = rng.uniform(80e3, 120e3), rng.uniform(0, 2 * math.pi)
         far_c = (center[0] + d * math.cos(phi), center[1] + d * math.sin(phi))
         prior = (far_c[0] - center[0], far_c[1] - center[1])
-        far = strip(terrain, crs, far_c, args.track_km * 1000.0, rng, prior)
+        far = strip(terrain, crs, far_c, args.track_km[0] * 1000.0, rng, prior)
         for name, ref in refs.items():
             res = locate(far, ref, cfg)
             found[name] += int(res.found)
@@ -301,7 +429,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--trials", type=int, default=20, help="strips per product")
     parser.add_argument("--radius", type=float, default=50_000.0, help="search radius (m)")
-    parser.add_argument("--track-km", type=float, default=12.0, help="strip length (km)")
+    parser.add_argument(
+        "--track-km", type=float, nargs="+", default=[12.0], help="strip length(s), km"
+    )
     parser.add_argument("--area-km", type=float, default=30.0, help="side of the strips' area")
     parser.add_argument("--seed", type=int, default=3)
     parser.add_argument("--cache", type=Path, help="folder to keep the products in")
@@ -310,9 +440,23 @@ def main() -> None:
         "--outside", type=int, default=0, help="only N strips from outside the search region"
     )
     parser.add_argument("--run", type=Path, help="also locate windows of this run's dem.tif")
+    parser.add_argument(
+        "--scenarios", nargs="+", help="the campaign: these scenarios' terrains (names)"
+    )
+    parser.add_argument("--level", type=int, default=LEVEL, help="truth level of the strips")
+    parser.add_argument("--hrsc-every", type=int, default=4, help="campaign: HRSC on every n-th")
+    parser.add_argument("--heading-err-deg", type=float, default=0.15, help="RMS, degrees")
+    parser.add_argument("--scale-err", type=float, default=0.002, help="RMS, fraction")
+    parser.add_argument(
+        "--features", choices=["gradients", "morphometric"], default="gradients",
+        help="campaign: the maps correlated",
+    )  # fmt: skip
     args = parser.parse_args()
+    if args.scenarios:
+        campaign(args)
+        return
     if args.run is not None:
-        run_folder(args.run, args.track_km * 1000.0, args.radius)
+        run_folder(args.run, args.track_km[0] * 1000.0, args.radius)
     if args.trials > 0:
         run(args)
 

@@ -13,7 +13,13 @@ from scipy import ndimage
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import FlightFrame
-from ilp.onboard.nav.absolute import LocateConfig, locate, masked_ncc
+from ilp.onboard.nav.absolute import (
+    LocateConfig,
+    gradient_features,
+    locate,
+    masked_ncc,
+    morphometric_features,
+)
 from ilp.scenario import ReferenceProductSpec, TerrainSpec
 from ilp.sim.reference import make_reference
 from ilp.sim.terrain import SyntheticTerrain
@@ -240,3 +246,65 @@ def test_two_grids_without_a_crs_share_units(hrsc: Dem) -> None:
     res = locate(Dem(crop, moved, None, None), bare_ref, LocateConfig(search_radius_m=1500.0))
     assert res.found, res.reason
     assert error_cells(res, shift) < 0.05
+
+
+def test_a_noisy_fine_reference_is_matched_on_smoothed_heights(
+    terrain: SyntheticTerrain, crs: CRS, hrsc: Dem
+) -> None:
+    # 30 m of noise per 100 m cell: its gradients are mostly noise and the peak stays below
+    # the refusal threshold, unless both grids are smoothed first (the default 100 m).
+    rng = np.random.default_rng(9)
+    noisy = Dem(
+        (hrsc.as_float() + rng.normal(0.0, 30.0, hrsc.shape)).astype(np.float32),
+        hrsc.transform,
+        hrsc.crs,
+        float("nan"),
+    )
+    for k in range(3):
+        shift = tuple(rng.uniform(-1500.0, 1500.0, 2))
+        center = tuple(rng.uniform(-3000.0, 3000.0, 2))
+        local = strip(terrain, crs, center, shift, np.random.default_rng(k), length=6000.0)
+        raw = locate(local, noisy, LocateConfig(search_radius_m=2500.0, smoothing_m=0.0))
+        assert not raw.found
+        assert "correlation too low" in str(raw.reason)
+        res = locate(local, noisy, LocateConfig(search_radius_m=2500.0))
+        assert res.found, res.reason
+        assert error_cells(res, shift) < 0.25
+
+
+def test_the_share_of_relief_explained_is_part_of_the_refusal_rule(
+    terrain: SyntheticTerrain, crs: CRS, mola: Dem
+) -> None:
+    local = strip(terrain, crs, (3000.0, -2500.0), (-1650.0, 2210.0), np.random.default_rng(7))
+    res = locate(local, mola, LocateConfig(search_radius_m=6000.0))
+    assert res.found, res.reason
+    # 2 m of noise on a rugged strip: the reference explains nearly all its relief.
+    assert 0.9 < res.explained <= 1.0
+    strict = locate(local, mola, LocateConfig(search_radius_m=6000.0, min_explained=0.999))
+    assert not strict.found
+    assert "explains too little" in str(strict.reason)
+    with pytest.raises(InputError, match="min_explained"):
+        LocateConfig(min_explained=1.5)
+
+
+def test_morphometric_feature_maps_mark_the_classes_and_locate(
+    terrain: SyntheticTerrain, crs: CRS, mola: Dem
+) -> None:
+    # A paraboloid peak and pit on a plane: their centres carry the peak and pit maps.
+    yy, xx = np.mgrid[0:41, 0:61] * 100.0
+    z = 200.0 * np.exp(-((xx - 1500.0) ** 2 + (yy - 2000.0) ** 2) / 600.0**2)
+    z -= 150.0 * np.exp(-((xx - 4500.0) ** 2 + (yy - 2000.0) ** 2) / 600.0**2)
+    maps = morphometric_features(z, 100.0)
+    assert maps.shape == (7, 41, 61)
+    grads = gradient_features(z, 100.0)
+    np.testing.assert_array_equal(maps[:2], grads)
+    peak, pit = maps[6], maps[2]
+    assert peak[20, 15] > 0 and pit[20, 15] == 0
+    assert pit[20, 45] > 0 and peak[20, 45] == 0
+    # The indicators are scaled to the gradients' RMS.
+    assert np.nanmax(peak) == pytest.approx(float(np.sqrt(np.nanmean(grads**2))))
+    shift = (-1650.0, 2210.0)
+    local = strip(terrain, crs, (3000.0, -2500.0), shift, np.random.default_rng(7))
+    res = locate(local, mola, LocateConfig(search_radius_m=6000.0, features=morphometric_features))
+    assert res.found, res.reason
+    assert error_cells(res, shift) < 0.3

@@ -11,9 +11,11 @@ horizontal shift that puts it on the reference (MOLA-like, HRSC-like or any DEM 
    follow every step. Both DEMs without a CRS are taken to share units.
 2. **Structure, not heights.** Matching runs on feature maps that an offset and a tilt do not
    change: by default the two height gradients (a tilt adds a constant that the normalised
-   correlation removes). Any other ``features`` function (for instance one-hot class maps of
-   :mod:`ilp.morphometry`) can be passed in: it takes heights with NaN holes and returns
-   ``(channels, rows, cols)`` maps.
+   correlation removes); :func:`morphometric_features` adds one map per terrain class of
+   :mod:`ilp.morphometry`. Any other ``features`` function can be passed in: it takes heights
+   with NaN holes and returns ``(channels, rows, cols)`` maps. Both grids are smoothed
+   first (``smoothing_m``) where the reference's cell is fine enough for its noise to
+   dominate the gradients.
 3. **Search.** The masked normalised cross-correlation of Padfield (2012, IEEE TIP 21,
    2706-2718) over every shift within ``search_radius_m``, all channels in one coefficient,
    computed with real FFTs: a coarse level (cells 2^k times the grid's, so the search spans at
@@ -54,6 +56,7 @@ from scipy import ndimage
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import flight_plane_crs
+from ilp.morphometry import features as feature_classes
 
 __all__ = [
     "FeatureFn",
@@ -62,6 +65,7 @@ __all__ = [
     "gradient_features",
     "locate",
     "masked_ncc",
+    "morphometric_features",
 ]
 
 FeatureFn = Callable[[NDArray[np.float64], float], NDArray[np.float64]]
@@ -89,6 +93,41 @@ def gradient_features(z: NDArray[np.float64], cell: float) -> NDArray[np.float64
     out[0, :, 1:-1] = (z[:, 2:] - z[:, :-2]) / (2.0 * cell)
     out[1, 1:-1, :] = (z[:-2, :] - z[2:, :]) / (2.0 * cell)
     return out
+
+
+#: The non-planar classes of :mod:`ilp.morphometry` (pit, channel, pass, ridge, peak).
+_FEATURE_CODES = (2, 3, 4, 5, 6)
+
+
+def morphometric_features(z: NDArray[np.float64], cell: float) -> NDArray[np.float64]:
+    """The two gradients and one indicator map per terrain class (the paper's feature match).
+
+    The classes are :func:`ilp.morphometry.features` over 3 x 3 cells with a 1 deg slope
+    tolerance and the curvature tolerance that makes 30 % of the cells features (the same
+    share on both DEMs, whatever their noise). Each indicator (1 where the class is, 0
+    elsewhere) is scaled by the gradients' RMS, so that the classes and the gradients weigh
+    alike in the one coefficient.
+
+    Parameters
+    ----------
+    z : ndarray of shape (rows, cols)
+        Heights (m), NaN for no data.
+    cell : float
+        Cell size (m).
+
+    Returns
+    -------
+    ndarray of shape (7, rows, cols)
+        East and north slopes, then pit, channel, pass, ridge and peak; NaN where undefined.
+    """
+    grads = gradient_features(z, cell)
+    dem = Dem(z.astype(np.float32), Affine(cell, 0.0, 0.0, 0.0, -cell, 0.0), None, math.nan)
+    if np.isfinite(z).sum() < 9:
+        return np.concatenate([grads, np.full((len(_FEATURE_CODES), *z.shape), np.nan)])
+    classes = feature_classes(dem, size=3, slope_tolerance=1.0, auto_fraction=0.3).classes
+    scale = float(np.sqrt(np.nanmean(grads**2))) if np.isfinite(grads).any() else 1.0
+    maps = [np.where(classes == 0, np.nan, (classes == k) * scale) for k in _FEATURE_CODES]
+    return np.concatenate([grads, np.stack(maps)])
 
 
 @dataclass(frozen=True)
@@ -121,6 +160,18 @@ class LocateConfig:
         takes cells at least half measured).
     features : FeatureFn
         The feature maps that are correlated (default :func:`gradient_features`).
+    smoothing_m : float
+        Both height grids are smoothed by a Gaussian of this sigma (m; NaN-aware) before the
+        features are taken, at each level; skipped below a third of a cell. Gradients of a
+        fine, noisy reference are mostly noise (HRSC-like: 5 m noise per 50 m cell is a
+        0.07 slope, four times the slope of a cratered plain); 100 m keeps the structure
+        of the MOLA-like grid untouched (a quarter cell) and smooths the HRSC-like one over
+        two cells.
+    min_explained : float
+        Least share of the local relief (variance about its best plane at the grid's cell)
+        that the reference explains at the refined shift: ``1 - var(residual) / var(relief)``.
+        A strip of other ground that happens to correlate still leaves most of its relief
+        unexplained.
     """
 
     search_radius_m: float = 50_000.0
@@ -134,6 +185,8 @@ class LocateConfig:
     max_refine_cells: float = 1.5
     refine_fraction: float = 0.9
     features: FeatureFn = field(default=gradient_features)
+    smoothing_m: float = 100.0
+    min_explained: float = 0.5
 
     def __post_init__(self) -> None:
         checks = {
@@ -151,11 +204,14 @@ class LocateConfig:
             "max_secondary_ratio": self.max_secondary_ratio,
             "min_overlap": self.min_overlap,
             "refine_fraction": self.refine_fraction,
+            "min_explained": self.min_explained,
         }.items():
             if not (0.0 <= value <= 1.0):
                 raise InputError(f"LocateConfig.{name} must be within [0, 1], got {value!r}")
         if not (math.isfinite(self.min_relief_m) and self.min_relief_m >= 0):
             raise InputError(f"LocateConfig.min_relief_m must be >= 0, got {self.min_relief_m!r}")
+        if not (math.isfinite(self.smoothing_m) and self.smoothing_m >= 0):
+            raise InputError(f"LocateConfig.smoothing_m must be >= 0, got {self.smoothing_m!r}")
 
 
 @dataclass(frozen=True)
@@ -186,6 +242,9 @@ class LocateResult:
         Fraction of the local cells that the reference covers at the peak.
     height_offset_m : float
         Reference minus local height at the local grid's centre after the refinement.
+    explained : float
+        Share of the local relief the reference explains at the refined shift (NaN when no
+        refinement ran).
     height_sigma_m : float
         1-sigma of ``height_offset_m`` from the refinement's residuals (inflated for their
         spatial correlation like the shift's); the reference's own vertical error (a track's
@@ -210,6 +269,7 @@ class LocateResult:
     secondary: float
     overlap: float
     height_offset_m: float
+    explained: float
     height_sigma_m: float
     tilt: tuple[float, float]
     cell_m: float
@@ -373,6 +433,20 @@ def _reference_cell(
     return float(min(sx, sy))
 
 
+def _smooth(z: NDArray[np.float64], sigma_cells: float) -> NDArray[np.float64]:
+    """NaN-aware Gaussian smoothing (normalised by the smoothed valid mask); cells with less
+    than half the kernel's weight on valid cells become NaN. Identity below 1/3 cell."""
+    if sigma_cells < 1.0 / 3.0:
+        return z
+    ok = np.isfinite(z)
+    weight = ndimage.gaussian_filter(ok.astype(np.float64), sigma_cells, mode="constant")
+    total = ndimage.gaussian_filter(np.where(ok, z, 0.0), sigma_cells, mode="constant")
+    out = np.full(z.shape, np.nan)
+    keep = ok & (weight > 0.5)
+    out[keep] = total[keep] / weight[keep]
+    return out
+
+
 def _block_mean(z: NDArray[np.float64], f: int) -> NDArray[np.float64]:
     """NaN-aware f x f block means; a block needs half its cells valid."""
     if f == 1:
@@ -508,6 +582,7 @@ class _Refined:
     shift: NDArray[np.float64]  # (row, col) cells, total, in the reference window
     cov: NDArray[np.float64]  # (2, 2) cells²
     offset_var: float  # m², of the offset at the fitted cells' centroid
+    residual_var: float  # m², Huber-weighted residual variance
     offset: float
     tilt: tuple[float, float]  # (per col, per row) m per cell
     cells: int
@@ -532,7 +607,14 @@ def _refine(
     ref_ok = np.isfinite(ref)
     if rows.size < 10 or not ref_ok.any():
         return _Refined(
-            start.astype(np.float64), np.full((2, 2), np.nan), math.nan, 0.0, (0.0, 0.0), 0, False
+            start.astype(np.float64),
+            np.full((2, 2), np.nan),
+            math.nan,
+            math.nan,
+            0.0,
+            (0.0, 0.0),
+            0,
+            False,
         )
     coeffs = ndimage.spline_filter(np.where(ref_ok, ref, np.nanmean(ref)), order=3)
     bad = ndimage.binary_dilation(~ref_ok, iterations=2)
@@ -592,7 +674,7 @@ def _refine(
             cov = sigma2 * inv[:2, :2] * inflation
             offset_var = sigma2 * float(inv[2, 2]) * inflation
             break
-    return _Refined(s, cov, offset_var, a, (b, c), used, converged)
+    return _Refined(s, cov, offset_var, sigma2, a, (b, c), used, converged)
 
 
 def _gradient(z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -679,6 +761,7 @@ def _refused(reason: str, **kw: Any) -> LocateResult:
         "secondary": nan,
         "overlap": 0.0,
         "height_offset_m": nan,
+        "explained": nan,
         "height_sigma_m": nan,
         "tilt": (nan, nan),
         "cell_m": nan,
@@ -768,8 +851,8 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
             f"LOCAL spans x {lx0:.1f}..{lx1:.1f}, y {ly0:.1f}..{ly1:.1f} in its CRS"
         )
     relief = _plane_rms(np.where(loc_frac >= 0.5, loc_mean, np.nan))
-    ft = cfg.features(loc_c, coarse)
-    fi = cfg.features(ref_c, coarse)
+    ft = cfg.features(_smooth(loc_c, cfg.smoothing_m / coarse), coarse)
+    fi = cfg.features(_smooth(ref_c, cfg.smoothing_m / coarse), coarse)
     n_valid = int(np.all(np.isfinite(ft), axis=0).sum())
     common = {"cell_m": cell, "search_cell_m": coarse}
     if n_valid < cfg.min_cells:
@@ -829,7 +912,12 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
     ref_f = _warp(reference, ref_crs, rgrid, local_crs, Resampling.bilinear)
     if factor > 1:
         loc_s = np.where(loc_frac >= 0.5, loc_mean, np.nan)
-        ncc_f, _ = masked_ncc(cfg.features(loc_s, cell), cfg.features(ref_f, cell), cfg.min_overlap)
+        sig = cfg.smoothing_m / cell
+        ncc_f, _ = masked_ncc(
+            cfg.features(_smooth(loc_s, sig), cell),
+            cfg.features(_smooth(ref_f, sig), cell),
+            cfg.min_overlap,
+        )
         rf, cf, top_f, _ = _peak(ncc_f, np.ones(ncc_f.shape, bool))
         if not math.isfinite(top_f):
             return _refused("the fine level found no placement with enough overlap", **stats)
@@ -854,7 +942,10 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
         + ref_fit.tilt[0] * (cx - cols_v.mean())
         + ref_fit.tilt[1] * (cy - rows_v.mean())
     )
+    relief_var = _plane_rms(loc_f) ** 2
+    explained = 1.0 - ref_fit.residual_var / relief_var if relief_var > 0 else math.nan
     stats.update(
+        explained=float(explained),
         shift_m=shift_m,
         covariance_m2=cov,
         sigma_m=sigma,
@@ -869,6 +960,12 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
         return _refused(
             f"the refinement moved {move:.2f} cells from the correlation peak "
             f"(max {cfg.max_refine_cells})",
+            **stats,
+        )
+    if not explained >= cfg.min_explained:
+        return _refused(
+            f"the reference explains too little of the local relief: {explained:.2f} "
+            f"(least {cfg.min_explained})",
             **stats,
         )
     if not sigma <= cfg.max_sigma_cells * cell:
