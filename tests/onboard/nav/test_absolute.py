@@ -308,3 +308,21 @@ def test_morphometric_feature_maps_mark_the_classes_and_locate(
     res = locate(local, mola, LocateConfig(search_radius_m=6000.0, features=morphometric_features))
     assert res.found, res.reason
     assert error_cells(res, shift) < 0.3
+
+
+def test_a_partly_measured_cell_is_taken_at_the_centroid_of_its_measured_part() -> None:
+    from ilp.onboard.nav.absolute import _crs_pair, _Grid, _warp_local
+
+    # 10 m local cells, 40 m matching cells; the left 100 m of the local DEM is a hole, so
+    # matching column 2 (80-120 m) is measured over 100-120 m only: centroid +0.25 cell.
+    z = np.tile(np.arange(40, dtype=np.float32) * 10.0 + 5.0, (40, 1))  # height = x
+    z[:, :10] = np.nan
+    local = Dem(z, Affine(10.0, 0, 0, 0, -10.0, 400.0), None, float("nan"))
+    crs, _ = _crs_pair(local, local)
+    mean, frac, offset = _warp_local(local, crs, _Grid(0.0, 400.0, 40.0, 10, 10))
+    np.testing.assert_allclose(frac[:, 2], 0.5)
+    np.testing.assert_allclose(offset[1][:, 2], 0.25)
+    np.testing.assert_allclose(offset[1][:, 3:], 0.0, atol=1e-12)
+    np.testing.assert_allclose(offset[0], 0.0, atol=1e-12)
+    # The mean is the height at that centroid (x = 110 m), not at the cell's centre (100 m).
+    np.testing.assert_allclose(mean[:, 2], 110.0)
