@@ -145,3 +145,64 @@ def test_bad_input_is_refused() -> None:
         PositionFix((0.0, 0.0), ((1.0, 0.0), (0.0, 1.0)), z_m=3.0)
     with pytest.raises(InputError, match="drift_frac"):
         FusionConfig(drift_frac=0.0)
+    with pytest.raises(InputError, match="vertical_drift_frac"):
+        FusionConfig(vertical_drift_frac=-0.01)
+
+
+def _altitude_flight(config: FusionConfig, n: int = 251, seed: int = 5) -> tuple[float, ...]:
+    """|Altitude error| of the fused estimate (max, mean) and of the chain (max) over a
+    synthetic flight whose chain climbs away at 0.3 % of the distance (the default flight's
+    measured run), with a fix of x, y (σ 30 m) and z (σ 12 m) every 15 frames."""
+    rng = np.random.default_rng(seed)
+    true = truth(n)
+    base = chain(true, rng, config)
+    nav = [
+        Pose(p.R_world_from_cam, p.p_cam_in_world + np.array([0.0, 0.0, 0.003 * STEP_M * k]))
+        for k, p in enumerate(base)
+    ]
+    fusion = PoseFusion(true[0], config)
+    fused_dz, nav_dz = [], []
+    for k in range(n):
+        measured = None
+        if k > 0 and k % 15 == 0:
+            xy = fix(true[k], rng, 30.0)
+            z = float(true[k].p_cam_in_world[2] + rng.normal(0.0, 12.0))
+            measured = PositionFix(xy.xy_m, xy.covariance_xy_m2, z_m=z, sigma_z_m=12.0)
+        est = fusion.add_frame(k, nav[k], fix=measured)
+        assert est is not None
+        fused_dz.append(abs(est.pose.p_cam_in_world[2] - true[k].p_cam_in_world[2]))
+        nav_dz.append(abs(nav[k].p_cam_in_world[2] - true[k].p_cam_in_world[2]))
+    return max(fused_dz), float(np.mean(fused_dz)), max(nav_dz)
+
+
+def test_height_fixes_bound_the_altitude() -> None:
+    # The chain's altitude runs away (0.3 % of 200 km: 600 m); a height fix each 12 km keeps
+    # the fused altitude, online, within a fifth of that at every frame (the chain climbs
+    # 36 m between two fixes).
+    fused_max, fused_mean, chain_max = _altitude_flight(FusionConfig())
+    assert chain_max >= 500.0
+    assert fused_max <= 0.2 * chain_max, (fused_max, chain_max)
+    assert fused_mean <= 40.0, fused_mean
+    # With the horizontal drift model on the vertical too (0.2 % a step, a fine random walk),
+    # the chain weighs more than it is worth against the fixes and the altitude lags more.
+    _, lagging_mean, _ = _altitude_flight(FusionConfig(vertical_drift_frac=0.002))
+    assert fused_mean < 0.8 * lagging_mean, (fused_mean, lagging_mean)
+
+
+def test_a_fix_without_a_height_leaves_the_altitude_to_the_chain() -> None:
+    true = truth(13)
+    nav = [
+        Pose(p.R_world_from_cam, p.p_cam_in_world + np.array([0.0, 0.0, 100.0 * (k > 0)]))
+        for k, p in enumerate(true)
+    ]
+    flat, fixed = PoseFusion(true[0]), PoseFusion(true[0])
+    for k in range(13):
+        flat.add_frame(k, nav[k])
+        fixed.add_frame(k, nav[k])
+    xy = fix(true[6], np.random.default_rng(0), 10.0)
+    z_flat = flat.add_fix(6, xy).pose.p_cam_in_world[2]
+    with_z = PositionFix(xy.xy_m, xy.covariance_xy_m2, z_m=2000.0, sigma_z_m=5.0)
+    z_fixed = fixed.add_fix(6, with_z).pose.p_cam_in_world[2]
+    # The chain's jump of 100 m at the first step is what a height fix removes.
+    assert z_flat == pytest.approx(2100.0, abs=5.0)
+    assert z_fixed == pytest.approx(2000.0, abs=10.0)

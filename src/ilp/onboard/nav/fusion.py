@@ -9,9 +9,11 @@ flight plane, x east, y north, z up, metres) and three kinds of factor:
   camera's attitude;
 - a **between** factor from each localised frame to the next: the motion the relative
   navigator measured (the difference of its two real-time poses), with a drift model for its
-  noise: per axis, a translation σ of ``drift_frac`` of the step's length (plus a floor) and a
-  rotation σ of ``rotation_sigma_deg``; a step that crosses a motion-model prediction
-  (``predicted``, after lost frames) is weighted by ``prediction_frac`` of its length instead;
+  noise: a translation σ of ``drift_frac`` of the step's length (plus a floor) across the
+  optical axis, ``vertical_drift_frac`` along it (the nadir camera's axis is the vertical),
+  and a rotation σ of ``rotation_sigma_deg`` per axis; a step that crosses a motion-model
+  prediction (``predicted``, after lost frames) is weighted by at least ``prediction_frac``
+  of its length instead;
 - a **vertical prior** on each frame: the camera hangs under the balloon, its optical axis
   within ``tilt_prior_deg`` of the nadir (the same prior the windowed adjustment uses); it
   keeps the chain's tilt, and with it the height, from walking away between fixes;
@@ -69,6 +71,14 @@ class FusionConfig:
         σ per axis of a relative step's translation, as a fraction of the step's length.
         The navigator's drift on the default flight is 0.13–0.24 % of the distance after
         100 frames (BENCHMARKS.md), a random walk of about 0.2 % per step's length.
+    vertical_drift_frac : float
+        σ of a relative step's translation along the camera's optical axis (the vertical for
+        the nadir camera), as a fraction of the step's length. The navigator's altitude
+        drifts in runs (it follows the scale of the altimeter's planes), not as a fine random
+        walk: over a fix window (15 frames) the default flight's altitude error changed by
+        1.2–1.7 % of a step's length times the square root of the steps (seed 1, 120 and 250
+        frames; BENCHMARKS.md, issue 4). 1.5 % states that, so that a height fix every window
+        outweighs the chain's altitude.
     drift_floor_m : float
         Smallest translation σ of a step, metres.
     rotation_sigma_deg : float
@@ -84,6 +94,7 @@ class FusionConfig:
     prior_sigma_position_m: float = 10.0
     prior_sigma_attitude_deg: float = 0.5
     drift_frac: float = 0.002
+    vertical_drift_frac: float = 0.015
     drift_floor_m: float = 0.05
     rotation_sigma_deg: float = 0.03
     prediction_frac: float = 0.05
@@ -94,6 +105,7 @@ class FusionConfig:
             "prior_sigma_position_m",
             "prior_sigma_attitude_deg",
             "drift_frac",
+            "vertical_drift_frac",
             "drift_floor_m",
             "rotation_sigma_deg",
             "prediction_frac",
@@ -263,9 +275,13 @@ class PoseFusion:
             step = nav_pose.relative_to(last_nav)
             length = float(np.linalg.norm(step.p_cam_in_world))
             frac = cfg.prediction_frac if predicted else cfg.drift_frac
+            frac_z = max(frac, cfg.vertical_drift_frac) if predicted else cfg.vertical_drift_frac
             st = max(frac * length, cfg.drift_floor_m)
+            sz = max(frac_z * length, cfg.drift_floor_m)
             sr = math.radians(cfg.rotation_sigma_deg)
-            noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sr, sr, sr, st, st, st]))
+            # Pose3's tangent: rotation, then translation in the first camera's frame (z: the
+            # optical axis, the vertical under the balloon).
+            noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sr, sr, sr, st, st, sz]))
             between = _to_gtsam(step)
             graph.add(gtsam.BetweenFactorPose3(_key(last_index), key, between, noise))
             guess = self._isam.calculateEstimatePose3(_key(last_index)).compose(between)
