@@ -5,7 +5,9 @@ honest uncertainty of the figures one flight gives. For each flight: the horizon
 a percentage of the distance travelled (maximum after frame 10, and final), the heading and
 altitude errors, the height-above-ground error when the navigator reports it, the DEM's
 per-pair co-registered RMSE in ground sample distances, the mosaic's absolute and
-co-registered RMSE, and the smallest share of an inner footprint the DEM measured.
+co-registered RMSE, and the smallest share of an inner footprint the DEM measured; with the
+absolute fixes on board, the fused horizontal and altitude errors beside the relative chain's,
+the fixes accepted and their normalised errors (``estimate.fused``).
 
 Run::
 
@@ -55,7 +57,25 @@ def figures(summary: dict[str, Any]) -> dict[str, Any]:
         "mosaic_coreg_gsd": (mosaic.get("rmse_coregistered_m") or float("nan")) / gsd,
         "footprint_min_pct": 100.0
         * ((dem.get("footprint_measured_fraction") or {}).get("min_inner") or float("nan")),
+        **_fused_figures(est.get("fused") or {}),
         "run_s": summary["timings_s"]["total_s"],
+    }
+
+
+def _fused_figures(fused: dict[str, Any]) -> dict[str, Any]:
+    """The fused estimate's figures (none when the run fused no fixes)."""
+    if not fused.get("available") or "relative_only" not in fused:
+        return {}
+    rel = fused["relative_only"]
+    nees = fused.get("fix_normalised_error") or {}
+    return {
+        "fixes_accepted": f"{fused['fixes_accepted']}/{fused['fixes_attempted']}",
+        "fused_horizontal_max_m": fused["horizontal_error_m"]["max"],
+        "relative_horizontal_max_m": rel["horizontal_error_m"]["max"],
+        "fused_altitude_max_m": fused["altitude_error_m"]["max"],
+        "relative_altitude_max_m": rel["altitude_error_m"]["max"],
+        "fix_nees_horizontal": nees.get("horizontal"),
+        "fix_nees_vertical": nees.get("vertical"),
     }
 
 

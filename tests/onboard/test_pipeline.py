@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -10,6 +11,7 @@ import pytest
 from ilp.camera import CameraModel
 from ilp.errors import InputError, SensorError
 from ilp.onboard import Frame, Pipeline, PipelineConfig, Sensors, check_frame
+from ilp.onboard.pipeline import _FixWindow
 
 CAM = CameraModel.from_fov(64, 48, 70.0)
 
@@ -75,6 +77,36 @@ def test_bad_config() -> None:
         PipelineConfig(1.0, 10.0, 2000.0)
     with pytest.raises(InputError, match="nominal_speed_mps"):
         PipelineConfig(0.7, 0.0, 2000.0)
+    with pytest.raises(InputError, match="fix_drift_frac"):
+        PipelineConfig(0.7, 10.0, 2000.0, fix_drift_frac=-0.001)
+    with pytest.raises(InputError, match="reference_sigma_z_m"):
+        PipelineConfig(0.7, 10.0, 2000.0, reference_sigma_z_m=float("nan"))
+
+
+@pytest.mark.parametrize("lag", [0, 2, 3])
+def test_fix_windows_abut(lag: int) -> None:
+    # 100 m steps, a window each 1 km: the frames whose pairs were not yet in the mosaic (the
+    # last ``lag``) open the next window with the window's last frame; none is skipped.
+    track = _FixWindow(1000.0, lag)
+    windows = []
+    for k in range(60):
+        got = track.add(k, np.array([100.0 * k, 0.0, 2000.0]))
+        if got is not None:
+            windows.append(got)
+            assert [i for i, _, _ in track.entries] == list(range(k - lag, k + 1))
+            assert track.length_m == pytest.approx(100.0 * lag)
+    assert len(windows) >= 5
+    for a, b in itertools.pairwise(windows):
+        assert b[0][0] == a[-1][0]
+    frames = {i for w in windows for i, _, _ in w}
+    assert frames == set(range(windows[-1][-1][0] + 1))
+    for w in windows:
+        # The track since the window's first frame, as the navigation flew it.
+        assert w[0][2] == 0.0
+        assert w[-1][2] == pytest.approx(100.0 * (w[-1][0] - w[0][0]))
+        # Each attempt comes once fix_track_m is flown; the window holds all of it but the
+        # last lag steps.
+        assert w[-1][2] == pytest.approx(1000.0 - 100.0 * lag)
 
 
 def test_simulated_sensors_are_sensors() -> None:

@@ -239,6 +239,30 @@ def test_absolute_fixes_on_board_are_fused(tmp_path: Path) -> None:
     fix_rows = [r for r in rows if r["fix_frame"]]
     assert len(fix_rows) == 1 and int(fix_rows[0]["fix_frame"]) < int(fix_rows[0]["frame"])
     assert all(r["fused_x_m"] for r in rows)
+    # The window runs from the first frame to the last one whose pair is in the mosaic.
+    got = fix_rows[0]
+    assert int(got["fix_first_frame"]) == 0
+    assert int(got["fix_last_frame"]) == int(got["frame"]) - 2  # dem_lag
+    assert 0.8 * 12_000.0 <= float(got["fix_window_m"]) <= 12_000.0
+    # The fused covariance holds the match's and the in-window drift's (0.15 % of it).
+    drift = (0.0015 * float(got["fix_window_m"])) ** 2
+    assert float(got["fix_cov_xx_m2"]) >= drift and float(got["fix_cov_yy_m2"]) >= drift
+    # The fix's height: the frame's altitude corrected within 3 of its σ ...
+    truth = rows[int(got["fix_frame"])]
+    sigma_z = float(got["fix_sigma_z_m"])
+    assert 5.0 <= sigma_z <= 20.0
+    assert abs(float(got["fix_alt_m"]) - float(truth["true_alt_m"])) <= 3.0 * sigma_z
+    assert fused["fixes_with_height"] == 1
+    # ... which the fusion takes: after the fix the fused altitude is nearer the truth than
+    # the relative chain's (which keeps drifting).
+    after = rows[int(got["frame"]) :]
+    fused_dz = [abs(float(r["fused_alt_m"]) - float(r["true_alt_m"])) for r in after]
+    chain_dz = [abs(float(r["est_alt_m"]) - float(r["true_alt_m"])) for r in after]
+    assert np.mean(fused_dz) < np.mean(chain_dz) - 3.0, (fused_dz, chain_dz)
+    rel = fused["relative_only"]
+    assert rel["altitude_error_m"]["final"] == pytest.approx(chain_dz[-1], abs=1e-3)
+    assert fused["altitude_error_m"]["final"] == pytest.approx(fused_dz[-1], abs=1e-3)
+    assert rel["horizontal_error_m"] == result.summary["estimate"]["horizontal_error_m"]
     # The product the flight used on board is the one written with the run.
     assert (tmp_path / "reference" / "mola.tif").is_file()
 

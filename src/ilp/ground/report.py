@@ -153,7 +153,7 @@ def _track_figure(traj: dict[str, NDArray[np.float64]], dem: Dem | None, prints:
     if found.any():
         fx, fy = traj["fix_x_m"][found] / k, traj["fix_y_m"][found] / k
         ax.plot(fx, fy, "+", color="k", ms=9, label="absolute fixes (2σ circles)")
-        for x, y, sig in zip(fx, fy, traj["fix_sigma_m"][found], strict=True):
+        for x, y, sig in zip(fx, fy, _fix_sigma_m(traj)[found], strict=True):
             ax.add_patch(Circle((x, y), 2.0 * sig / k, fill=False, ec="k", lw=0.8))
     ax.plot(traj["true_x_m"][:1] / k, traj["true_y_m"][:1] / k, "o", color="tab:red")
     ax.set_xlabel(f"east ({unit}, flight plane)")
@@ -247,7 +247,35 @@ def _estimate_text(e: dict[str, Any]) -> str:
         f"{_num(e.get('altitude_error_pct_of_height_max'), '{:.2f}')} % of the height above "
         f"ground, the height above its own reconstructed ground within "
         f"{_num(e.get('height_agl_error_pct_max'), '{:.2f}')} %"
+    ) + _fused_text(e.get("fused") or {})
+
+
+def _fused_text(f: dict[str, Any]) -> str:
+    """The fused estimate beside the relative chain, when the flight fused absolute fixes."""
+    if not f.get("available") or "relative_only" not in f:
+        return ""
+    rel = f["relative_only"]
+
+    def m(d: dict[str, Any]) -> str:
+        return f"{_num(d['max'], '{:.0f}')} m (final {_num(d['final'], '{:.0f}')} m)"
+
+    return (
+        f". Fused with {f['fixes_accepted']} of {f['fixes_attempted']} absolute fixes: "
+        f"horizontal error at most {m(f['horizontal_error_m'])} against the relative "
+        f"chain's {m(rel['horizontal_error_m'])}; altitude error at most "
+        f"{m(f['altitude_error_m'])} against {m(rel['altitude_error_m'])}"
     )
+
+
+def _fix_sigma_m(traj: dict[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+    """Each fix's horizontal σ (major axis) as the fusion took it, or the match's own σ in a
+    run folder without the fused covariance."""
+    sig = traj["fix_sigma_m"]
+    if "fix_cov_xx_m2" not in traj:
+        return sig
+    xx, xy, yy = traj["fix_cov_xx_m2"], traj["fix_cov_xy_m2"], traj["fix_cov_yy_m2"]
+    major = 0.5 * (xx + yy) + np.sqrt(0.25 * (xx - yy) ** 2 + xy**2)
+    return np.where(np.isfinite(major), np.sqrt(major), sig)
 
 
 def _error_figure(traj: dict[str, NDArray[np.float64]]) -> str:
@@ -261,7 +289,10 @@ def _error_figure(traj: dict[str, NDArray[np.float64]]) -> str:
     if np.isfinite(traj.get("fused_x_m", np.array([np.nan]))).any():
         fused = np.hypot(traj["fused_x_m"] - traj["true_x_m"], traj["fused_y_m"] - traj["true_y_m"])
         ax1.plot(dist / k, fused, ".-", color="tab:green", label="horizontal (fused)")
-    ax1.plot(dist / k, np.abs(vert), ".-", label="|altitude|")
+    ax1.plot(dist / k, np.abs(vert), ".-", label="|altitude| (relative only)")
+    if np.isfinite(traj.get("fused_alt_m", np.array([np.nan]))).any():
+        fused_z = np.abs(traj["fused_alt_m"] - traj["true_alt_m"])
+        ax1.plot(dist / k, fused_z, ".-", color="tab:olive", label="|altitude| (fused)")
     ax1.plot(dist / k, 0.01 * dist, "k:", label="1 % of distance")
     ax1.set_xlabel(f"distance travelled ({unit})")
     ax1.set_ylabel("error (m)")

@@ -10,12 +10,17 @@ the last valid altimeter height and schedules the next trigger from the overlap 
 ``T = (1 − overlap) · 2h · tan(FOV_along / 2) / v``, with ``v`` the nominal speed the mission
 uplinks (the wind forecast). With an orbital DEM uploaded (``reference_dem``) it also fuses the
 relative chain with absolute fixes of the mosaic, one each ``fix_track_m`` of track
-(:mod:`ilp.onboard.nav.absolute`, :mod:`ilp.onboard.nav.fusion`). Richness and the downlink
-plug in here as they are built.
+(:mod:`ilp.onboard.nav.absolute`, :mod:`ilp.onboard.nav.fusion`): consecutive windows abut
+(the last ``dem_lag`` frames of one, whose pairs were not yet in the mosaic, open the next), and
+each fix gives the position (x, y) and the altitude of the window's middle frame, its
+covariance widened for the drift within the window (``fix_drift_frac``) and the reference's
+own vertical error (``reference_sigma_z_m``). Richness and the downlink plug in here as they
+are built.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -81,6 +86,21 @@ class PipelineConfig:
         with the relative chain (:class:`ilp.onboard.nav.fusion.PoseFusion`).
     fix_track_m : float
         Track length between fix attempts, and the length of mosaic each one matches.
+    fix_drift_frac : float
+        σ per horizontal axis, as a fraction of the window's track length, added in quadrature
+        to the match's covariance of a fix: the mosaic inside a window is distorted by the
+        navigation's drift within it, which the match cannot see. On the default flight
+        (seed 2, 120 frames, 12 fixes) the fixes' mean ``eᵀC⁻¹e / 2`` was 2.0 with the match's
+        covariance alone and 1 with 0.14 % of the window (the relative navigator drifts
+        0.13–0.24 % of the distance, BENCHMARKS.md issue 3). 0.15 %: 16 m on an 11 km window.
+    reference_sigma_z_m : float
+        Vertical σ of the reference DEM over a window, metres (its track offsets and datum,
+        which the match's own height σ, about 1 m, does not hold); added in quadrature to the
+        height σ of a fix. MOLA's gridded heights are good to about 1 m absolute over flat
+        ground and worse between its tracks over relief; the simulator's MOLA-like product
+        has 3 m cell noise and 5 m RMS offsets per 3 km track band, and a window may lie
+        mostly in one band: 5 m. On that flight the fixes' heights erred by 5.6 m RMS and
+        their mean ``(e/σ)²`` was 1.16 with 5 m (0.30 with 10 m).
     locate : LocateConfig, optional
         Search radius and refusal rule of the fixes.
     fusion : FusionConfig, optional
@@ -103,6 +123,8 @@ class PipelineConfig:
     dem_lag: int = 2
     reference_dem: Dem | None = None
     fix_track_m: float = 12_000.0
+    fix_drift_frac: float = 0.0015
+    reference_sigma_z_m: float = 5.0
     locate: LocateConfig | None = None
     fusion: FusionConfig | None = None
 
@@ -128,6 +150,10 @@ class PipelineConfig:
             raise InputError("absolute fixes (reference_dem) need the DEM mosaic: give dem_cell_m")
         if not self.fix_track_m > 0:
             raise InputError(f"fix_track_m must be positive, got {self.fix_track_m}")
+        for name in ("fix_drift_frac", "reference_sigma_z_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InputError(f"{name} must be a finite number >= 0, got {value}")
         if not 1 <= self.pyramid_levels <= 8:
             raise InputError(f"pyramid_levels must be in 1..8, got {self.pyramid_levels}")
 
@@ -137,16 +163,88 @@ class AbsoluteFix:
     """One absolute-fix attempt: the mosaic over the last ``fix_track_m`` of track matched on
     the reference DEM.
 
-    ``frame`` is the frame the fix is given to (the middle of the window's frames);
-    ``result`` the match (``found`` or refused with its ``reason``); ``xy_m`` the fixed
-    position of that frame (its real-time navigation position plus the shift; ``None`` when
-    refused); ``bounds`` the mosaic window matched.
+    Attributes
+    ----------
+    frame : int
+        The frame the fix is given to (the middle of the window's frames).
+    result : LocateResult
+        The match (``found``, or refused with its ``reason``).
+    xy_m : tuple of float or None
+        The fixed position of ``frame`` (its real-time navigation position plus the shift);
+        ``None`` when refused.
+    bounds : tuple of float
+        The mosaic window matched (x0, y0, x1, y1), metres.
+    frames : tuple of int
+        First and last frame of the window (the first is the last of the window before).
+    window_m : float
+        The window's track length (the real-time navigation's), metres.
+    covariance_xy_m2 : ndarray of shape (2, 2) or None
+        Covariance of ``xy_m`` as given to the fusion: the match's plus, per axis,
+        ``(fix_drift_frac * window_m)²``.
+    alt_m : float or None
+        The fixed altitude of ``frame``: its real-time navigation altitude plus the match's
+        height offset (reference minus mosaic, carried from the window's centre to the frame
+        by the fitted tilt); the mosaic's heights come from the estimated poses, so the
+        offset is the correction of their altitude. ``None`` when refused or without a height.
+    sigma_z_m : float or None
+        σ of ``alt_m`` given to the fusion: the offset's σ and ``reference_sigma_z_m`` in
+        quadrature.
     """
 
     frame: int
     result: LocateResult
     xy_m: tuple[float, float] | None
     bounds: tuple[float, float, float, float]
+    frames: tuple[int, int] = (0, 0)
+    window_m: float = 0.0
+    covariance_xy_m2: NDArray[np.float64] | None = None
+    alt_m: float | None = None
+    sigma_z_m: float | None = None
+
+    def position_fix(self) -> PositionFix | None:
+        """The fix as the fusion takes it (``None`` when refused)."""
+        if self.xy_m is None or self.covariance_xy_m2 is None:
+            return None
+        c = self.covariance_xy_m2
+        cov = ((float(c[0, 0]), float(c[0, 1])), (float(c[1, 0]), float(c[1, 1])))
+        return PositionFix(self.xy_m, cov, self.alt_m, self.sigma_z_m)
+
+
+class _FixWindow:
+    """The real-time track since the last fix attempt, cut into abutting windows.
+
+    Each localised frame adds its position; once the track spans ``track_m``, :meth:`add`
+    returns the window's frames whose stereo pairs are in the mosaic (all but the last
+    ``lag``). Those ``lag`` frames and the last frame of the window stay, with the track
+    they span, to open the next window: no frame falls between two windows.
+    """
+
+    def __init__(self, track_m: float, lag: int) -> None:
+        self.track_m = track_m
+        self.lag = lag
+        #: (frame, real-time camera position (3,), track length from the window's start).
+        self.entries: list[tuple[int, NDArray[np.float64], float]] = []
+
+    @property
+    def length_m(self) -> float:
+        """Track length of the entries held, metres."""
+        return self.entries[-1][2] if self.entries else 0.0
+
+    def add(
+        self, index: int, p_m: NDArray[np.float64]
+    ) -> list[tuple[int, NDArray[np.float64], float]] | None:
+        """Add a frame; the window's frames in the mosaic once it spans ``track_m``."""
+        s = 0.0
+        if self.entries:
+            s = self.length_m + float(np.hypot(*(p_m[:2] - self.entries[-1][1][:2])))
+        self.entries.append((index, p_m, s))
+        if s < self.track_m:
+            return None
+        window = self.entries[: max(len(self.entries) - self.lag, 1)]
+        kept = self.entries[len(window) - 1 :]
+        s0 = kept[0][2]
+        self.entries = [(i, p, d - s0) for i, p, d in kept]
+        return window
 
 
 @dataclass(frozen=True)
@@ -216,9 +314,8 @@ class Pipeline:
             if config.reference_dem is None or config.initial_pose is None
             else PoseFusion(config.initial_pose, config.fusion)
         )
-        #: Real-time navigation position of each localised frame since the last fix attempt.
-        self._track: list[tuple[int, NDArray[np.float64]]] = []
-        self._track_m = 0.0
+        #: Real-time navigation track since the last fix attempt.
+        self._window = _FixWindow(config.fix_track_m, config.dem_lag)
 
     def step(self, frame: Frame) -> FrameResult:
         """Process one frame and say when to take the next.
@@ -255,9 +352,8 @@ class Pipeline:
             t0 = time.perf_counter()
             fused = self.fusion.add_frame(frame.index, nav.pose, nav.method == "predicted")
             fix = self._try_fix(nav)
-            if fix is not None and fix.xy_m is not None:
-                cov = fix.result.covariance_m2
-                measured = PositionFix(fix.xy_m, ((cov[0, 0], cov[0, 1]), (cov[1, 0], cov[1, 1])))
+            measured = None if fix is None else fix.position_fix()
+            if fix is not None and measured is not None:
                 fused = self.fusion.add_fix(fix.frame, measured)
             timings["fix_s"] = time.perf_counter() - t0
         if frame.altimeter_range_m is not None:
@@ -286,15 +382,11 @@ class Pipeline:
         cfg, reference = self.config, self.config.reference_dem
         if nav.pose is None or self.dem is None or reference is None:
             return None
-        xy = np.asarray(nav.pose.p_cam_in_world[:2], dtype=np.float64)
-        if self._track:
-            self._track_m += float(np.hypot(*(xy - self._track[-1][1])))
-        self._track.append((nav.index, xy))
-        if self._track_m < cfg.fix_track_m:
+        p = np.asarray(nav.pose.p_cam_in_world, dtype=np.float64)
+        frames = self._window.add(nav.index, p)
+        if frames is None:
             return None
-        # The frames whose pairs are in the mosaic (the last ``dem_lag`` still wait).
-        frames = self._track[: max(len(self._track) - cfg.dem_lag, 1)]
-        pts = np.array([p for _, p in frames])
+        pts = np.array([q for _, q, _ in frames])
         half = 0.5 * max(self.camera.footprint_m(self._height_m))
         bounds = (
             float(pts[:, 0].min() - half),
@@ -302,16 +394,29 @@ class Pipeline:
             float(pts[:, 0].max() + half),
             float(pts[:, 1].max() + half),
         )
-        middle, xy_mid = frames[len(frames) // 2]
-        self._track, self._track_m = self._track[-1:], 0.0
+        middle, p_mid, _ = frames[len(frames) // 2]
+        span = (frames[0][0], frames[-1][0])
+        window_m = frames[-1][2]
         try:
             result = locate(self.dem.mosaic.window(bounds), reference, cfg.locate)
         except InputError as exc:
             result = LocateResult.refused(str(exc))
-        fixed = None
-        if result.found:
-            fixed = (float(xy_mid[0] + result.shift_m[0]), float(xy_mid[1] + result.shift_m[1]))
-        return AbsoluteFix(middle, result, fixed, bounds)
+        if not result.found:
+            return AbsoluteFix(middle, result, None, bounds, span, window_m)
+        fixed = (float(p_mid[0] + result.shift_m[0]), float(p_mid[1] + result.shift_m[1]))
+        drift_var = (cfg.fix_drift_frac * window_m) ** 2
+        cov = np.asarray(result.covariance_m2, dtype=np.float64) + drift_var * np.eye(2)
+        alt = sigma_z = None
+        if math.isfinite(result.height_offset_m) and math.isfinite(result.height_sigma_m):
+            # The offset is at the window's centre; the fitted tilt (mosaic minus reference
+            # slopes) carries it to the frame.
+            centre = np.array([bounds[0] + bounds[2], bounds[1] + bounds[3]]) / 2.0
+            offset = result.height_offset_m - float(np.dot(result.tilt, p_mid[:2] - centre))
+            alt = float(p_mid[2] + offset)
+            sigma_z = math.hypot(result.height_sigma_m, cfg.reference_sigma_z_m)
+            if not sigma_z > 0.0:
+                alt = sigma_z = None
+        return AbsoluteFix(middle, result, fixed, bounds, span, window_m, cov, alt, sigma_z)
 
     def finish(self) -> list[PairDem]:
         """Build the stereo pairs still waiting for their adjustment (the flight's last

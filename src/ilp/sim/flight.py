@@ -115,6 +115,15 @@ TRAJECTORY_COLUMNS = [
     "fix_y_m",
     "fix_sigma_m",
     "fix_reason",
+    "fix_first_frame",
+    "fix_last_frame",
+    "fix_window_m",
+    "fix_cov_xx_m2",
+    "fix_cov_xy_m2",
+    "fix_cov_yy_m2",
+    "fix_dz_m",
+    "fix_alt_m",
+    "fix_sigma_z_m",
 ]
 
 #: Spacing of the truth overview DEM written for the report, in camera footprints.
@@ -335,7 +344,19 @@ def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
             "fix_y_m": fix.xy_m[1] if fix.xy_m is not None else None,
             "fix_sigma_m": fix.result.sigma_m if fix.result.found else None,
             "fix_reason": fix.result.reason or "",
+            "fix_first_frame": fix.frames[0],
+            "fix_last_frame": fix.frames[1],
+            "fix_window_m": fix.window_m,
         }
+        if fix.covariance_xy_m2 is not None:
+            c = fix.covariance_xy_m2
+            row |= {"fix_cov_xx_m2": c[0, 0], "fix_cov_xy_m2": c[0, 1], "fix_cov_yy_m2": c[1, 1]}
+        if fix.alt_m is not None:
+            row |= {
+                "fix_dz_m": fix.result.height_offset_m,
+                "fix_alt_m": fix.alt_m,
+                "fix_sigma_z_m": fix.sigma_z_m,
+            }
     return row
 
 
@@ -742,8 +763,10 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
         d = (r["est_heading_deg"] - r["true_heading_deg"] + 180.0) % 360.0 - 180.0
         heading_err.append(abs(d))
     last = located[-1]
+    altitude_m = [abs(r["est_alt_m"] - r["true_alt_m"]) for r in located]
     out |= {
-        "horizontal_error_m": {"max": max(horizontal_m), "final": horizontal_m[-1]},
+        "horizontal_error_m": _errors(horizontal_m),
+        "altitude_error_m": _errors(altitude_m),
         "drift_pct_of_distance_final": (
             100.0 * horizontal_m[-1] / travelled_at_last if travelled_at_last > 0 else None
         ),
@@ -765,9 +788,14 @@ def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _errors(values: list[float]) -> dict[str, float]:
+    return {"max": max(values), "final": values[-1]}
+
+
 def _fused_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     """The fused estimate and the absolute fixes against the truth (``available`` False when
-    the flight had no reference DEM on board)."""
+    the flight had no reference DEM on board), beside the relative chain's errors on the same
+    frames."""
     fused = [r for r in rows if r.get("fused_x_m") is not None]
     if not fused:
         return {"available": False}
@@ -775,23 +803,39 @@ def _fused_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     def err(r: dict[str, Any], x: str, y: str) -> float:
         return math.hypot(r[x] - r["true_x_m"], r[y] - r["true_y_m"])
 
-    e = [err(r, "fused_x_m", "fused_y_m") for r in fused]
     by_frame = {r["frame"]: r for r in rows}
     attempts = [r for r in rows if r.get("fix_frame") is not None]
     accepted = [r for r in attempts if r.get("fix_found")]
-    fix_err = [
-        math.hypot(
-            r["fix_x_m"] - by_frame[r["fix_frame"]]["true_x_m"],
-            r["fix_y_m"] - by_frame[r["fix_frame"]]["true_y_m"],
+    fix_err: list[float] = []
+    nees_xy: list[float] = []
+    for r in accepted:
+        truth = by_frame[r["fix_frame"]]
+        e = np.array([r["fix_x_m"] - truth["true_x_m"], r["fix_y_m"] - truth["true_y_m"]])
+        fix_err.append(float(np.hypot(*e)))
+        cov = np.array(
+            [[r["fix_cov_xx_m2"], r["fix_cov_xy_m2"]], [r["fix_cov_xy_m2"], r["fix_cov_yy_m2"]]]
         )
-        for r in accepted
-    ]
+        nees_xy.append(float(e @ np.linalg.solve(cov, e)) / 2.0)
+    heights = [r for r in accepted if r.get("fix_alt_m") is not None]
+    fix_dz = [r["fix_alt_m"] - by_frame[r["fix_frame"]]["true_alt_m"] for r in heights]
+    nees_z = [(d / r["fix_sigma_z_m"]) ** 2 for d, r in zip(fix_dz, heights, strict=True)]
     return {
         "available": True,
-        "horizontal_error_m": {"max": max(e), "final": e[-1]},
+        "horizontal_error_m": _errors([err(r, "fused_x_m", "fused_y_m") for r in fused]),
+        "altitude_error_m": _errors([abs(r["fused_alt_m"] - r["true_alt_m"]) for r in fused]),
+        "relative_only": {
+            "horizontal_error_m": _errors([err(r, "est_x_m", "est_y_m") for r in fused]),
+            "altitude_error_m": _errors([abs(r["est_alt_m"] - r["true_alt_m"]) for r in fused]),
+        },
         "fixes_attempted": len(attempts),
         "fixes_accepted": len(accepted),
+        "fixes_with_height": len(heights),
         "fix_error_m": _stats(fix_err),
+        "fix_height_error_m": _stats([abs(d) for d in fix_dz]),
+        "fix_normalised_error": {
+            "horizontal": float(np.mean(nees_xy)) if nees_xy else None,
+            "vertical": float(np.mean(nees_z)) if nees_z else None,
+        },
         "refusals": sorted({str(r.get("fix_reason")) for r in attempts if not r.get("fix_found")}),
     }
 
