@@ -244,8 +244,8 @@ def test_absolute_fixes_on_board_are_fused(tmp_path: Path) -> None:
     assert int(got["fix_first_frame"]) == 0
     assert int(got["fix_last_frame"]) == int(got["frame"]) - 2  # dem_lag
     assert 0.8 * 12_000.0 <= float(got["fix_window_m"]) <= 12_000.0
-    # The fused covariance holds the match's and the in-window drift's (0.15 % of it).
-    drift = (0.0015 * float(got["fix_window_m"])) ** 2
+    # The fused covariance holds the match's and the in-window drift's (0.2 % of it).
+    drift = (0.002 * float(got["fix_window_m"])) ** 2
     assert float(got["fix_cov_xx_m2"]) >= drift and float(got["fix_cov_yy_m2"]) >= drift
     # The fix's height: the frame's altitude corrected within 3 of its σ ...
     truth = rows[int(got["fix_frame"])]

@@ -89,18 +89,19 @@ class PipelineConfig:
     fix_drift_frac : float
         σ per horizontal axis, as a fraction of the window's track length, added in quadrature
         to the match's covariance of a fix: the mosaic inside a window is distorted by the
-        navigation's drift within it, which the match cannot see. On the default flight
-        (seed 2, 120 frames, 12 fixes) the fixes' mean ``eᵀC⁻¹e / 2`` was 2.0 with the match's
-        covariance alone and 1 with 0.14 % of the window (the relative navigator drifts
-        0.13–0.24 % of the distance, BENCHMARKS.md issue 3). 0.15 %: 16 m on an 11 km window.
+        navigation's drift within it, which the match cannot see. Over the 28 fixes of two
+        default flights (seed 2, 120 frames; seed 1, 310 frames) the fixes' mean
+        ``eᵀC⁻¹e / 2`` was 2.65 with the match's covariance alone and 1 with 0.19 % of the
+        window (0.14 % and 0.22 % on each; the navigator drifted 0.14 % and 0.29 % of the
+        distance at most): 0.2 %, 22 m on an 11 km window (BENCHMARKS.md, issue 4).
     reference_sigma_z_m : float
         Vertical σ of the reference DEM over a window, metres (its track offsets and datum,
         which the match's own height σ, about 1 m, does not hold); added in quadrature to the
         height σ of a fix. MOLA's gridded heights are good to about 1 m absolute over flat
         ground and worse between its tracks over relief; the simulator's MOLA-like product
         has 3 m cell noise and 5 m RMS offsets per 3 km track band, and a window may lie
-        mostly in one band: 5 m. On that flight the fixes' heights erred by 5.6 m RMS and
-        their mean ``(e/σ)²`` was 1.16 with 5 m (0.30 with 10 m).
+        mostly in one band: 5 m. On those flights the fixes' heights erred by 5.2 m RMS and
+        their mean ``(e/σ)²`` was 0.96 (10 m gives about 0.3).
     locate : LocateConfig, optional
         Search radius and refusal rule of the fixes.
     fusion : FusionConfig, optional
@@ -123,7 +124,7 @@ class PipelineConfig:
     dem_lag: int = 2
     reference_dem: Dem | None = None
     fix_track_m: float = 12_000.0
-    fix_drift_frac: float = 0.0015
+    fix_drift_frac: float = 0.002
     reference_sigma_z_m: float = 5.0
     locate: LocateConfig | None = None
     fusion: FusionConfig | None = None
@@ -195,8 +196,8 @@ class AbsoluteFix:
     result: LocateResult
     xy_m: tuple[float, float] | None
     bounds: tuple[float, float, float, float]
-    frames: tuple[int, int] = (0, 0)
-    window_m: float = 0.0
+    frames: tuple[int, int]
+    window_m: float
     covariance_xy_m2: NDArray[np.float64] | None = None
     alt_m: float | None = None
     sigma_z_m: float | None = None
