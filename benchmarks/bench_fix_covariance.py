@@ -12,7 +12,8 @@ covariance the fusion was given:
 
 It also fits the random walk of the relative chain's altitude over one fix window:
 ``sqrt(mean(Δe_z²) / n) / step`` over spans of ``n`` frames, the basis of
-``FusionConfig.vertical_drift_frac``.
+``FusionConfig.vertical_drift_frac`` (and the same per horizontal axis, against
+``FusionConfig.drift_frac``).
 
 Run::
 
@@ -51,6 +52,8 @@ def read_fixes(run: Path, used_frac: float) -> list[dict[str, float]]:
                 "ex": _f(r["fix_x_m"]) - _f(truth["true_x_m"]),
                 "ey": _f(r["fix_y_m"]) - _f(truth["true_y_m"]),
                 "ez": _f(r["fix_alt_m"]) - _f(truth["true_alt_m"]),
+                # The offset at the window's centre, without the tilt that carries it.
+                "ez_centre": _f(truth["est_alt_m"]) + _f(r["fix_dz_m"]) - _f(truth["true_alt_m"]),
                 "sz": _f(r["fix_sigma_z_m"]),
                 "chain_ez": _f(truth["est_alt_m"]) - _f(truth["true_alt_m"]),
                 "xx": _f(r["fix_cov_xx_m2"]) - drift,
@@ -73,15 +76,20 @@ def nees_xy(fixes: list[dict[str, float]], frac: float) -> float:
     return float(np.mean(values))
 
 
-def vertical_walk(run: Path, span: int) -> float:
-    """The chain altitude's random walk per step over ``span`` frames, fraction of a step."""
+def chain_walk(run: Path, span: int) -> tuple[float, float]:
+    """The chain's random walk per step over ``span`` frames, as a fraction of a step: its
+    altitude, and its horizontal position per axis."""
     with (run / "trajectory.csv").open(newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
-    ez = np.array([_f(r["est_alt_m"]) - _f(r["true_alt_m"]) for r in rows])
+    err = np.array(
+        [[_f(r[f"est_{a}"]) - _f(r[f"true_{a}"]) for a in ("x_m", "y_m", "alt_m")] for r in rows]
+    )
     xy = np.array([[_f(r["true_x_m"]), _f(r["true_y_m"])] for r in rows])
     step = float(np.median(np.hypot(*np.diff(xy, axis=0).T)))
-    dz = ez[span:] - ez[:-span]
-    return math.sqrt(float(np.nanmean(dz**2)) / span) / step
+    d = err[span:] - err[:-span]
+    vertical = math.sqrt(float(np.nanmean(d[:, 2] ** 2)) / span) / step
+    horizontal = math.sqrt(float(np.nanmean(d[:, :2] ** 2)) / span) / step
+    return vertical, horizontal
 
 
 def main() -> None:
@@ -101,7 +109,10 @@ def main() -> None:
         every += fixes
         ez = np.array([f["ez"] for f in fixes])
         sz = np.array([f["sz"] for f in fixes])
-        walks = ", ".join(f"n={n}: {100 * vertical_walk(run, n):.2f} %" for n in (5, 10, 15))
+        walk = {n: chain_walk(run, n) for n in (5, 10, 15)}
+        walks = ", ".join(
+            f"n={n}: {100 * v:.2f} % (horizontal {100 * h:.2f} %)" for n, (v, h) in walk.items()
+        )
         print(
             f"{run}: {len(fixes)} fixes; horizontal NEES/2: match only "
             f"{nees_xy(fixes, 0.0):.2f}, with {args.used_frac:.2%} "
@@ -119,10 +130,13 @@ def main() -> None:
     ez = np.array([f["ez"] for f in every])
     sz = np.array([f["sz"] for f in every])
     chain = np.array([f["chain_ez"] for f in every])
+    centre = np.array([f["ez_centre"] for f in every])
     rms, chain_rms = math.sqrt(np.nanmean(ez**2)), math.sqrt(np.nanmean(chain**2))
     print(
         f"vertical: (e/σ)² mean {np.nanmean((ez / sz) ** 2):.2f}; fix |e_z| RMS {rms:.1f} m "
-        f"against the chain's {chain_rms:.1f} m at the same frames"
+        f"(the offset at the window's centre, without the tilt: "
+        f"{math.sqrt(np.nanmean(centre**2)):.1f} m) against the chain's {chain_rms:.1f} m at "
+        "the same frames"
     )
 
 

@@ -76,9 +76,10 @@ class FusionConfig:
         the nadir camera), as a fraction of the step's length. The navigator's altitude
         drifts in runs (it follows the scale of the altimeter's planes), not as a fine random
         walk: over a fix window (15 frames) the default flight's altitude error changed by
-        1.2–1.7 % of a step's length times the square root of the steps (seed 1, 120 and 250
-        frames; BENCHMARKS.md, issue 4). 1.5 % states that, so that a height fix every window
-        outweighs the chain's altitude.
+        0.97 % (seed 2, 120 frames) and 1.49 % (seed 1, 310 frames) of a step's length times
+        the square root of the steps (``benchmarks/bench_fix_covariance.py``; BENCHMARKS.md,
+        issue 4). 1.5 % states that, so that a height fix every window outweighs the chain's
+        altitude.
     drift_floor_m : float
         Smallest translation σ of a step, metres.
     rotation_sigma_deg : float
