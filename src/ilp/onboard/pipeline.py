@@ -409,8 +409,9 @@ class Pipeline:
         cov = np.asarray(result.covariance_m2, dtype=np.float64) + drift_var * np.eye(2)
         alt = sigma_z = None
         if math.isfinite(result.height_offset_m) and math.isfinite(result.height_sigma_m):
-            # The offset is at the window's centre; the fitted tilt (mosaic minus reference
-            # slopes) carries it to the frame.
+            # The offset is at the centre of the match's grid (the mosaic's cells in the
+            # bounds: the bounds' centre to within a cell); the fitted tilt (mosaic minus
+            # reference slopes) carries it to the frame.
             centre = np.array([bounds[0] + bounds[2], bounds[1] + bounds[3]]) / 2.0
             offset = result.height_offset_m - float(np.dot(result.tilt, p_mid[:2] - centre))
             alt = float(p_mid[2] + offset)
