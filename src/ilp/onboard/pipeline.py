@@ -22,11 +22,12 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from rasterio.transform import Affine
 
 from ilp.camera import CameraModel
 from ilp.dem import Dem
@@ -102,8 +103,16 @@ class PipelineConfig:
         has 3 m cell noise and 5 m RMS offsets per 3 km track band, and a window may lie
         mostly in one band: 5 m. On those flights the fixes' heights erred by 5.2 m RMS and
         their mean ``(e/σ)²`` was 0.96 (10 m gives about 0.3).
+    fix_search_sigmas, fix_search_min_m : float
+        The search of a fix is centred on the shift the fusion predicts (the fused minus the
+        real-time position of the window's middle frame) with a radius of
+        ``fix_search_sigmas`` times the fused horizontal σ there, at least
+        ``fix_search_min_m`` (5 km, the campaign's radius in BENCHMARKS.md: the fusion's σ
+        leaves out part of the chain's walk) and at most ``locate.search_radius_m``. A
+        smaller region has fewer chance peaks: on the cratered plain 90 % of 10 km strips
+        are fixed over 5 km and 68 % over 50 km.
     locate : LocateConfig, optional
-        Search radius and refusal rule of the fixes.
+        Largest search radius and refusal rule of the fixes.
     fusion : FusionConfig, optional
         Noise models of the fusion; its prior on the first pose should say how well the
         mission knows ``initial_pose``.
@@ -126,6 +135,8 @@ class PipelineConfig:
     fix_track_m: float = 12_000.0
     fix_drift_frac: float = 0.002
     reference_sigma_z_m: float = 5.0
+    fix_search_sigmas: float = 5.0
+    fix_search_min_m: float = 5_000.0
     locate: LocateConfig | None = None
     fusion: FusionConfig | None = None
 
@@ -151,6 +162,11 @@ class PipelineConfig:
             raise InputError("absolute fixes (reference_dem) need the DEM mosaic: give dem_cell_m")
         if not self.fix_track_m > 0:
             raise InputError(f"fix_track_m must be positive, got {self.fix_track_m}")
+        if not (self.fix_search_sigmas > 0 and self.fix_search_min_m > 0):
+            raise InputError(
+                "fix_search_sigmas and fix_search_min_m must be positive, got "
+                f"{self.fix_search_sigmas} and {self.fix_search_min_m}"
+            )
         for name in ("fix_drift_frac", "reference_sigma_z_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -190,6 +206,11 @@ class AbsoluteFix:
     sigma_z_m : float or None
         σ of ``alt_m`` given to the fusion: the offset's σ and ``reference_sigma_z_m`` in
         quadrature.
+    predicted_m : tuple of float
+        The shift the fusion predicted, on which the search was centred (``result.shift_m``
+        is the correction beyond it).
+    search_radius_m : float
+        The search's radius about the predicted shift.
     """
 
     frame: int
@@ -201,6 +222,8 @@ class AbsoluteFix:
     covariance_xy_m2: NDArray[np.float64] | None = None
     alt_m: float | None = None
     sigma_z_m: float | None = None
+    predicted_m: tuple[float, float] = (0.0, 0.0)
+    search_radius_m: float = math.nan
 
     def position_fix(self) -> PositionFix | None:
         """The fix as the fusion takes it (``None`` when refused)."""
@@ -398,13 +421,26 @@ class Pipeline:
         middle, p_mid, _ = frames[len(frames) // 2]
         span = (frames[0][0], frames[-1][0])
         window_m = frames[-1][2]
+        predicted, radius = self._search_region(middle, p_mid)
+        search = replace(cfg.locate or LocateConfig(), search_radius_m=radius)
         try:
-            result = locate(self.dem.mosaic.window(bounds), reference, cfg.locate)
+            mosaic = self.dem.mosaic.window(bounds)
+            moved = Dem(
+                mosaic.array,
+                Affine.translation(*predicted) @ mosaic.transform,
+                mosaic.crs,
+                mosaic.nodata,
+            )
+            result = locate(moved, reference, search)
         except InputError as exc:
             result = LocateResult.refused(str(exc))
+        at = (predicted, radius)
         if not result.found:
-            return AbsoluteFix(middle, result, None, bounds, span, window_m)
-        fixed = (float(p_mid[0] + result.shift_m[0]), float(p_mid[1] + result.shift_m[1]))
+            return AbsoluteFix(middle, result, None, bounds, span, window_m, None, None, None, *at)
+        fixed = (
+            float(p_mid[0] + predicted[0] + result.shift_m[0]),
+            float(p_mid[1] + predicted[1] + result.shift_m[1]),
+        )
         drift_var = (cfg.fix_drift_frac * window_m) ** 2
         cov = np.asarray(result.covariance_m2, dtype=np.float64) + drift_var * np.eye(2)
         alt = sigma_z = None
@@ -418,7 +454,25 @@ class Pipeline:
             sigma_z = math.hypot(result.height_sigma_m, cfg.reference_sigma_z_m)
             if not sigma_z > 0.0:
                 alt = sigma_z = None
-        return AbsoluteFix(middle, result, fixed, bounds, span, window_m, cov, alt, sigma_z)
+        return AbsoluteFix(middle, result, fixed, bounds, span, window_m, cov, alt, sigma_z, *at)
+
+    def _search_region(
+        self, frame: int, p_rt: NDArray[np.float64]
+    ) -> tuple[tuple[float, float], float]:
+        """The shift the fusion predicts for a frame (fused minus real-time position) and
+        the search radius about it."""
+        cfg = self.config
+        largest = (cfg.locate or LocateConfig()).search_radius_m
+        if self.fusion is None:
+            return (0.0, 0.0), largest
+        try:
+            est = self.fusion.estimate(frame)
+        except InputError:
+            return (0.0, 0.0), largest
+        d = est.pose.p_cam_in_world[:2] - p_rt[:2]
+        sigma = float(np.hypot(*est.sigma_position_m[:2]))
+        radius = min(max(cfg.fix_search_sigmas * sigma, cfg.fix_search_min_m), largest)
+        return (float(d[0]), float(d[1])), radius
 
     def finish(self) -> list[PairDem]:
         """Build the stereo pairs still waiting for their adjustment (the flight's last

@@ -124,6 +124,9 @@ TRAJECTORY_COLUMNS = [
     "fix_dz_m",
     "fix_alt_m",
     "fix_sigma_z_m",
+    "fix_search_dx_m",
+    "fix_search_dy_m",
+    "fix_search_radius_m",
 ]
 
 #: Spacing of the truth overview DEM written for the report, in camera footprints.
@@ -347,6 +350,9 @@ def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
             "fix_first_frame": fix.frames[0],
             "fix_last_frame": fix.frames[1],
             "fix_window_m": fix.window_m,
+            "fix_search_dx_m": fix.predicted_m[0],
+            "fix_search_dy_m": fix.predicted_m[1],
+            "fix_search_radius_m": fix.search_radius_m,
         }
         if fix.covariance_xy_m2 is not None:
             c = fix.covariance_xy_m2
