@@ -19,6 +19,13 @@ outside the search region (80-120 km away) measures false fixes there. The peer 
 is ``cv2.matchTemplate`` (TM_CCOEFF_NORMED, no mask, holes filled with the mean) on the same
 coarse grids; its integer peak's error is printed too.
 
+``--scenarios NAME ...`` runs the terrain campaign instead (BENCHMARKS.md, "Absolute fix
+across terrains"): for each scenario's terrain and each ``--track-km`` length, ``--trials``
+strips cut at truth level ``--level`` with a heading error (``--heading-err-deg`` RMS) and a
+scale error (``--scale-err`` RMS) about their centre, and as many from outside the region;
+MOLA-like on every strip, HRSC-like on every ``--hrsc-every``-th; one table row per terrain,
+length and product. ``--features`` and ``--smoothing-m`` change the match's feature maps.
+
 ``--outside N`` runs only N strips from outside the search region (the false-accept rate);
 ``--run DIR`` first locates consecutive windows of a flight's own mosaic ``DIR/dem.tif`` on
 ``DIR/reference/``; ``--cache DIR`` keeps the products (the HRSC-like one takes ~75 s).
@@ -261,7 +268,9 @@ def campaign(args: argparse.Namespace) -> None:
     """
     cv2.setNumThreads(1)
     feats = {"gradients": gradient_features, "morphometric": morphometric_features}
-    cfg = LocateConfig(search_radius_m=args.radius, features=feats[args.features])
+    cfg = LocateConfig(
+        search_radius_m=args.radius, features=feats[args.features], smoothing_m=args.smoothing_m
+    )
     errs = (args.heading_err_deg, args.scale_err)
     table: list[str] = []
     for name in args.scenarios:
@@ -447,6 +456,9 @@ def main() -> None:
     parser.add_argument("--hrsc-every", type=int, default=4, help="campaign: HRSC on every n-th")
     parser.add_argument("--heading-err-deg", type=float, default=0.15, help="RMS, degrees")
     parser.add_argument("--scale-err", type=float, default=0.002, help="RMS, fraction")
+    parser.add_argument(
+        "--smoothing-m", type=float, default=LocateConfig().smoothing_m, help="campaign: sigma"
+    )
     parser.add_argument(
         "--features", choices=["gradients", "morphometric"], default="gradients",
         help="campaign: the maps correlated",
