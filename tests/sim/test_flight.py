@@ -246,7 +246,7 @@ def test_absolute_fixes_on_board_are_fused(tmp_path: Path) -> None:
     assert 0.8 * 12_000.0 <= float(got["fix_window_m"]) <= 12_000.0
     # The search is centred on the fusion's prediction (fused minus real-time position of the
     # fix frame, the fusion's drift so far: zero before the first fix) over the least radius.
-    assert float(got["fix_search_radius_m"]) == 5000.0
+    assert float(got["fix_search_radius_m"]) == 3000.0
     assert abs(float(got["fix_search_dx_m"])) < 1.0 and abs(float(got["fix_search_dy_m"])) < 1.0
     # The fused covariance holds the match's and the in-window drift's (0.2 % of it).
     drift = (0.002 * float(got["fix_window_m"])) ** 2

@@ -107,10 +107,11 @@ class PipelineConfig:
         The search of a fix is centred on the shift the fusion predicts (the fused minus the
         real-time position of the window's middle frame) with a radius of
         ``fix_search_sigmas`` times the fused horizontal σ there, at least
-        ``fix_search_min_m`` (5 km, the campaign's radius in BENCHMARKS.md: the fusion's σ
-        leaves out part of the chain's walk) and at most ``locate.search_radius_m``. A
-        smaller region has fewer chance peaks: on the cratered plain 90 % of 10 km strips
-        are fixed over 5 km and 68 % over 50 km.
+        ``fix_search_min_m`` and at most ``locate.search_radius_m``. 3 km is some 14 times
+        the largest fused error measured on the default and cratered-plain flights (208 m;
+        the fusion's σ leaves out part of the chain's walk, hence the floor). A smaller
+        region has fewer chance peaks: of 200 cratered-plain strips of 10 km, 95.5 % are
+        fixed within half a cell over 3 km, 90 % over 5 km, 68 % over 50 km (BENCHMARKS.md).
     locate : LocateConfig, optional
         Largest search radius and refusal rule of the fixes.
     fusion : FusionConfig, optional
@@ -136,7 +137,7 @@ class PipelineConfig:
     fix_drift_frac: float = 0.002
     reference_sigma_z_m: float = 5.0
     fix_search_sigmas: float = 5.0
-    fix_search_min_m: float = 5_000.0
+    fix_search_min_m: float = 3_000.0
     locate: LocateConfig | None = None
     fusion: FusionConfig | None = None
 
