@@ -188,8 +188,8 @@ class AbsoluteFix:
     result : LocateResult
         The match (``found``, or refused with its ``reason``).
     xy_m : tuple of float or None
-        The fixed position of ``frame`` (its real-time navigation position plus the shift);
-        ``None`` when refused.
+        The fixed position of ``frame``: its real-time navigation position plus
+        ``predicted_m`` plus the match's ``result.shift_m``; ``None`` when refused.
     bounds : tuple of float
         The mosaic window matched (x0, y0, x1, y1), metres.
     frames : tuple of int
