@@ -36,7 +36,13 @@ from ilp.onboard.mapping.builder import DemBuilder, PairDem
 from ilp.onboard.mapping.pyramid import image_pyramid
 from ilp.onboard.nav.absolute import LocateConfig, LocateResult, locate
 from ilp.onboard.nav.bundle import AltimeterModel, BundleConfig
-from ilp.onboard.nav.fusion import FusedPose, FusionConfig, PoseFusion, PositionFix
+from ilp.onboard.nav.fusion import (
+    FusedPose,
+    FusionConfig,
+    PoseFusion,
+    PositionFix,
+    reference_ground,
+)
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.nav.relative import NavStep, RelativeNavigator
 from ilp.onboard.sensors import Frame, check_frame
@@ -334,11 +340,17 @@ class Pipeline:
                 lag=config.dem_lag,
             )
         )
-        self.fusion = (
-            None
-            if config.reference_dem is None or config.initial_pose is None
-            else PoseFusion(config.initial_pose, config.fusion)
-        )
+        self.fusion = None
+        if config.reference_dem is not None and config.initial_pose is not None:
+            # The altimeter's ranges against the reference's heights join the graph too.
+            ground = (
+                None
+                if config.map_crs is None
+                else reference_ground(config.reference_dem, config.map_crs)
+            )
+            self.fusion = PoseFusion(
+                config.initial_pose, config.fusion, ground, config.altimeter.axis_cam
+            )
         #: Real-time navigation track since the last fix attempt.
         self._window = _FixWindow(config.fix_track_m, config.dem_lag)
 
@@ -375,7 +387,12 @@ class Pipeline:
         fix: AbsoluteFix | None = None
         if self.fusion is not None and nav is not None:
             t0 = time.perf_counter()
-            fused = self.fusion.add_frame(frame.index, nav.pose, nav.method == "predicted")
+            fused = self.fusion.add_frame(
+                frame.index,
+                nav.pose,
+                nav.method == "predicted",
+                range_m=frame.altimeter_range_m,
+            )
             fix = self._try_fix(nav)
             measured = None if fix is None else fix.position_fix()
             if fix is not None and measured is not None:

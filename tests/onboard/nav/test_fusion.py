@@ -206,3 +206,77 @@ def test_a_fix_without_a_height_leaves_the_altitude_to_the_chain() -> None:
     # The chain's jump of 100 m at the first step is what a height fix removes.
     assert z_flat == pytest.approx(2100.0, abs=5.0)
     assert z_fixed == pytest.approx(2000.0, abs=10.0)
+
+
+def _ground(x: float, y: float) -> float:
+    return -1500.0 + 50.0 * np.sin(x / 3000.0) + 30.0 * np.cos(y / 2500.0)
+
+
+def _range_along_axis(pose: Pose) -> float:
+    """Range from the camera along its optical axis to the ground above (fixed point)."""
+    d = pose.R_world_from_cam @ np.array([0.0, 0.0, 1.0])
+    p = pose.p_cam_in_world
+    r = (p[2] - _ground(p[0], p[1])) / -d[2]
+    for _ in range(20):
+        end = p + r * d
+        r = (p[2] - _ground(end[0], end[1])) / -d[2]
+    return float(r)
+
+
+def test_altimeter_ranges_on_the_reference_bound_the_altitude() -> None:
+    # No fixes at all: the chain climbs away at 0.3 % of the distance, and the ranges to
+    # the reference's ground (10 m of sub-cell relief as noise) hold the fused altitude.
+    rng = np.random.default_rng(8)
+    n = 100
+    true = truth(n)
+    base = chain(true, rng, FusionConfig())
+    nav = [
+        Pose(p.R_world_from_cam, p.p_cam_in_world + np.array([0.0, 0.0, 0.003 * STEP_M * k]))
+        for k, p in enumerate(base)
+    ]
+    fusion = PoseFusion(true[0], FusionConfig(range_sigma_m=10.0), ground=_ground)
+    fused_dz, nav_dz = [], []
+    for k in range(n):
+        measured = _range_along_axis(true[k]) + float(rng.normal(0.0, 10.0))
+        est = fusion.add_frame(k, nav[k], range_m=measured)
+        assert est is not None
+        fused_dz.append(abs(est.pose.p_cam_in_world[2] - true[k].p_cam_in_world[2]))
+        nav_dz.append(abs(nav[k].p_cam_in_world[2] - true[k].p_cam_in_world[2]))
+    assert fusion.ranges == n
+    assert max(nav_dz) >= 150.0
+    assert max(fused_dz) <= 30.0, max(fused_dz)
+    assert np.mean(fused_dz[20:]) <= 10.0
+    # Without the reference's heights the ranges are not used and the altitude follows the
+    # chain.
+    blind = PoseFusion(true[0])
+    for k in range(n):
+        last = blind.add_frame(k, nav[k], range_m=100.0)
+    assert blind.ranges == 0 and last is not None
+    assert abs(last.pose.p_cam_in_world[2] - true[-1].p_cam_in_world[2]) > 100.0
+
+
+def test_the_range_factor_jacobian_matches_finite_differences() -> None:
+    # Over level ground (the Jacobian leaves the slope out on purpose) and at the measured
+    # range (zero error: the Huber weight is 1), for a tilted camera and a squinting beam.
+    pose = Pose.nadir([300.0, -200.0, 500.0], 30.0).perturbed(
+        np.r_[0.0, 0.0, 0.0, np.radians([2.0, -1.5, 0.0])]
+    )
+    beam = np.array([0.05, 0.0, 1.0]) / np.linalg.norm([0.05, 0.0, 1.0])
+    drop = -(pose.R_world_from_cam @ beam)[2]
+    level = -1500.0
+    fusion = PoseFusion(pose, ground=lambda x, y: level, beam_cam=tuple(beam))
+    g0 = gtsam.Pose3(gtsam.Rot3(pose.R_world_from_cam), np.asarray(pose.p_cam_in_world))
+    factor = fusion._range_factor(0, float((500.0 - level) / drop), g0)
+    assert factor is not None
+    values = gtsam.Values()
+    values.insert(0, g0)
+    assert abs(factor.unwhitenedError(values)[0]) < 1e-6
+    jac = factor.linearize(values).jacobian()[0]  # whitened: divided by the 15 m sigma
+    num = np.zeros(6)
+    for i in range(6):
+        delta = np.zeros(6)
+        delta[i] = 1e-6
+        v = gtsam.Values()
+        v.insert(0, g0.retract(delta))
+        num[i] = factor.unwhitenedError(v)[0] / 1e-6
+    np.testing.assert_allclose(jac.ravel() * 15.0, num, rtol=1e-4, atol=1e-4)

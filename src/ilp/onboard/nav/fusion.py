@@ -19,7 +19,14 @@ flight plane, x east, y north, z up, metres) and three kinds of factor:
   keeps the chain's tilt, and with it the height, from walking away between fixes;
 - an **absolute fix**: a measured position of one frame's camera (x, y, and z when the fix
   gives a height), with the fix's covariance. A fix without a height leaves z to the chain
-  (σ 10 km on z: no information, and no ill-conditioning).
+  (σ 10 km on z: no information, and no ill-conditioning);
+- an **altimeter range** on each frame with a reading, when the reference DEM's heights are
+  given (``ground``): the beam from the camera, ``range_m`` long along its axis, ends on the
+  reference's ground: ``(p + range R a)_z = h(x, y)`` of that end point, σ
+  ``range_sigma_m`` (the ground under the beam against the reference's bilinear cell means,
+  far more than the laser's noise), Huber-weighted. Its Jacobian holds the pose's height and
+  tilt only: the slope's pull on x, y from 463 m cells is weak and many-valued, and the fixes
+  carry the horizontal.
 
 Incremental smoothing (GTSAM's iSAM2, Kaess et al. 2012) updates the whole trajectory after each
 frame at the cost of the part of the Bayes tree a new factor touches, so a fix also corrects
@@ -33,16 +40,21 @@ own weight against the accumulated σ.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
+from rasterio.crs import CRS
+from rasterio.transform import Affine
+from rasterio.warp import Resampling, reproject, transform_bounds
 
+from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.nav.pose import Pose
 
-__all__ = ["FusedPose", "FusionConfig", "PoseFusion", "PositionFix"]
+__all__ = ["FusedPose", "FusionConfig", "GroundFn", "PoseFusion", "PositionFix", "reference_ground"]
 
 _Float = NDArray[np.float64]
 
@@ -51,6 +63,53 @@ _Float = NDArray[np.float64]
 _LOOSE_Z_M = 1e4
 _DOWN = gtsam.Unit3(np.array([0.0, 0.0, -1.0]))
 _AXIS = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
+
+
+GroundFn = Callable[[float, float], float]
+"""Height (m) of the reference DEM at flight-plane ``(x, y)`` metres; NaN where it has none."""
+
+
+def reference_ground(reference: Dem, crs: object) -> GroundFn:
+    """The reference DEM's heights as a :data:`GroundFn` in the flight-plane CRS.
+
+    The reference (any CRS, e.g. the MOLA-like geographic grid) is warped once onto a
+    flight-plane grid of its own cell size (bilinear), then read bilinearly at each point.
+
+    Parameters
+    ----------
+    reference : Dem
+        The orbital DEM.
+    crs : CRS
+        The flight-plane CRS (rasterio, or any object with ``to_wkt``).
+    """
+    dst_crs = CRS.from_wkt(crs.to_wkt())  # type: ignore[attr-defined]
+    src_crs = reference.crs if reference.crs is not None else dst_crs
+    heights = reference.as_float().astype(np.float32)
+    x0, y0, x1, y1 = transform_bounds(src_crs, dst_crs, *reference.bounds, densify_pts=21)
+    cell = min((x1 - x0) / reference.shape[1], (y1 - y0) / reference.shape[0])
+    cols, rows = math.ceil((x1 - x0) / cell), math.ceil((y1 - y0) / cell)
+    transform = Affine(cell, 0.0, x0, 0.0, -cell, y1)
+    grid = np.full((rows, cols), np.nan, np.float32)
+    reproject(
+        source=heights, destination=grid, src_transform=reference.transform, src_crs=src_crs,
+        src_nodata=np.nan, dst_transform=transform, dst_crs=dst_crs, dst_nodata=np.nan,
+        resampling=Resampling.bilinear, num_threads=1,
+    )  # fmt: skip
+    z = grid.astype(np.float64)
+
+    def height(x: float, y: float) -> float:
+        c, r = (x - x0) / cell - 0.5, (y1 - y) / cell - 0.5
+        c0, r0 = math.floor(c), math.floor(r)
+        if not (0 <= r0 < rows - 1 and 0 <= c0 < cols - 1):
+            return math.nan
+        fc, fr = c - c0, r - r0
+        q = z[r0 : r0 + 2, c0 : c0 + 2]
+        return float(
+            (1 - fr) * ((1 - fc) * q[0, 0] + fc * q[0, 1])
+            + fr * ((1 - fc) * q[1, 0] + fc * q[1, 1])
+        )
+
+    return height
 
 
 def _key(index: int) -> int:
@@ -90,6 +149,11 @@ class FusionConfig:
         prediction (lost frames).
     tilt_prior_deg : float
         σ of the vertical prior (the optical axis against the nadir), per axis.
+    range_sigma_m : float
+        σ of an altimeter range against the reference DEM's heights: the true ground under
+        the beam minus the MOLA-like product's bilinear height there was 14.8 m RMS on the
+        default flight (seed 1, 310 frames; 54 m at most), 10.7 m on the cratered plain and
+        5.6 m on the smooth plain: 15 m.
     """
 
     prior_sigma_position_m: float = 10.0
@@ -100,6 +164,7 @@ class FusionConfig:
     rotation_sigma_deg: float = 0.03
     prediction_frac: float = 0.05
     tilt_prior_deg: float = 0.25
+    range_sigma_m: float = 15.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -111,6 +176,7 @@ class FusionConfig:
             "rotation_sigma_deg",
             "prediction_frac",
             "tilt_prior_deg",
+            "range_sigma_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
@@ -203,10 +269,27 @@ class PoseFusion:
         The first frame's pose as the mission knows it (the release point and heading).
     config : FusionConfig, optional
         The noise models.
+    ground : callable, optional
+        The reference DEM's height (m) at flight-plane ``(x, y)``, NaN where it has none:
+        with it, altimeter ranges join the graph.
+    beam_cam : array_like of 3 float
+        The altimeter's beam direction in the camera frame.
     """
 
-    def __init__(self, initial_pose: Pose, config: FusionConfig | None = None) -> None:
+    def __init__(
+        self,
+        initial_pose: Pose,
+        config: FusionConfig | None = None,
+        ground: GroundFn | None = None,
+        beam_cam: tuple[float, float, float] = (0.0, 0.0, 1.0),
+    ) -> None:
         self.config = config or FusionConfig()
+        self._ground = ground
+        beam = np.asarray(beam_cam, dtype=np.float64)
+        if beam.shape != (3,) or not np.linalg.norm(beam) > 0:
+            raise InputError(f"beam_cam must be a non-zero 3-vector, got {beam_cam}")
+        self._beam = beam / np.linalg.norm(beam)
+        self._ranges = 0
         params = gtsam.ISAM2Params()
         params.setRelinearizeThreshold(0.01)
         params.relinearizeSkip = 1
@@ -229,6 +312,7 @@ class PoseFusion:
         nav_pose: Pose | None,
         predicted: bool = False,
         fix: PositionFix | None = None,
+        range_m: float | None = None,
     ) -> FusedPose | None:
         """Add a frame: its relative-navigation pose, and an absolute fix of it if one came.
 
@@ -243,6 +327,9 @@ class PoseFusion:
             The navigator's pose is a motion-model prediction (weaker step).
         fix : PositionFix, optional
             An absolute fix of this frame's camera position.
+        range_m : float, optional
+            The altimeter's range of this frame (used with ``ground``; skipped where the
+            reference has no height).
 
         Returns
         -------
@@ -292,6 +379,11 @@ class PoseFusion:
         if fix is not None:
             graph.add(self._fix_factor(key, fix, float(guess.translation()[2])))
             self._fixes += 1
+        if range_m is not None and self._ground is not None:
+            factor = self._range_factor(key, float(range_m), guess)
+            if factor is not None:
+                graph.add(factor)
+                self._ranges += 1
         values.insert(key, guess)
         self._isam.update(graph, values)
         if fix is not None:
@@ -335,6 +427,45 @@ class PoseFusion:
             z, cov[2, 2] = float(fix.z_m), float(fix.sigma_z_m) ** 2
         point = np.array([fix.xy_m[0], fix.xy_m[1], z], dtype=np.float64)
         return gtsam.GPSFactor(key, point, gtsam.noiseModel.Gaussian.Covariance(cov))
+
+    @property
+    def ranges(self) -> int:
+        """Altimeter ranges in the graph."""
+        return self._ranges
+
+    def _range_factor(
+        self, key: int, range_m: float, guess: gtsam.Pose3
+    ) -> gtsam.NonlinearFactor | None:
+        """The beam's end on the reference's ground (None where the reference has none)."""
+        ground = self._ground
+        beam = self._beam
+        if ground is None or not (math.isfinite(range_m) and range_m > 0):
+            return None
+        end = np.asarray(guess.translation()) + range_m * (guess.rotation().matrix() @ beam)
+        if not math.isfinite(ground(float(end[0]), float(end[1]))):
+            return None
+        skew = np.array(
+            [[0.0, -beam[2], beam[1]], [beam[2], 0.0, -beam[0]], [-beam[1], beam[0], 0.0]]
+        )
+
+        def error(this: gtsam.CustomFactor, values: gtsam.Values, jac: list | None) -> _Float:
+            pose = values.atPose3(this.keys()[0])
+            r = np.asarray(pose.rotation().matrix())
+            g = np.asarray(pose.translation()) + range_m * (r @ beam)
+            h = ground(float(g[0]), float(g[1]))
+            if not math.isfinite(h):
+                h = float(g[2])  # off the reference since: no pull
+            if jac is not None:
+                # Pose3 tangent (rotation, translation), both in the camera frame.
+                d_rot = -range_m * (r @ skew)[2]
+                jac[0] = np.concatenate([d_rot, r[2]]).reshape(1, 6)
+            return np.array([g[2] - h])
+
+        base = gtsam.noiseModel.Isotropic.Sigma(1, self.config.range_sigma_m)
+        robust = gtsam.noiseModel.Robust.Create(
+            gtsam.noiseModel.mEstimator.Huber.Create(1.345), base
+        )
+        return gtsam.CustomFactor(robust, [key], error)
 
     def _member_key(self, index: int) -> int:
         if index not in self._members:
