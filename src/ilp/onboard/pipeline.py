@@ -34,15 +34,9 @@ from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.mapping.builder import DemBuilder, PairDem
 from ilp.onboard.mapping.pyramid import image_pyramid
-from ilp.onboard.nav.absolute import LocateConfig, LocateResult, locate
+from ilp.onboard.nav.absolute import LocateConfig, LocateResult, locate, reference_ground
 from ilp.onboard.nav.bundle import AltimeterModel, BundleConfig
-from ilp.onboard.nav.fusion import (
-    FusedPose,
-    FusionConfig,
-    PoseFusion,
-    PositionFix,
-    reference_ground,
-)
+from ilp.onboard.nav.fusion import FusedPose, FusionConfig, PoseFusion, PositionFix
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.nav.relative import NavStep, RelativeNavigator
 from ilp.onboard.sensors import Frame, check_frame
@@ -353,6 +347,8 @@ class Pipeline:
             )
         #: Real-time navigation track since the last fix attempt.
         self._window = _FixWindow(config.fix_track_m, config.dem_lag)
+        #: The fixes' match settings; each search sets its own radius (at most this one's).
+        self._locate = config.locate or LocateConfig()
 
     def step(self, frame: Frame) -> FrameResult:
         """Process one frame and say when to take the next.
@@ -440,7 +436,7 @@ class Pipeline:
         span = (frames[0][0], frames[-1][0])
         window_m = frames[-1][2]
         predicted, radius = self._search_region(middle, p_mid)
-        search = replace(cfg.locate or LocateConfig(), search_radius_m=radius)
+        search = replace(self._locate, search_radius_m=radius)
         try:
             mosaic = self.dem.mosaic.window(bounds)
             moved = Dem(
@@ -480,7 +476,7 @@ class Pipeline:
         """The shift the fusion predicts for a frame (fused minus real-time position) and
         the search radius about it."""
         cfg = self.config
-        largest = (cfg.locate or LocateConfig()).search_radius_m
+        largest = self._locate.search_radius_m
         if self.fusion is None:
             return (0.0, 0.0), largest
         try:

@@ -326,3 +326,20 @@ def test_a_partly_measured_cell_is_taken_at_the_centroid_of_its_measured_part() 
     np.testing.assert_allclose(offset[0], 0.0, atol=1e-12)
     # The mean is the height at that centroid (x = 110 m), not at the cell's centre (100 m).
     np.testing.assert_allclose(mean[:, 2], 110.0)
+
+
+def test_reference_ground_reads_the_product_on_the_flight_plane(
+    terrain: SyntheticTerrain, crs: CRS, mola: Dem
+) -> None:
+    from ilp.onboard.nav.absolute import reference_ground
+
+    height = reference_ground(mola, crs)
+    # The geographic MOLA-like grid read on the flight plane follows the truth's area means
+    # within the product's noise, striping and sub-cell relief.
+    pts = np.random.default_rng(10).uniform(-0.8 * HALF, 0.8 * HALF, (40, 2))
+    got = np.array([height(float(x), float(y)) for x, y in pts])
+    truth = np.array([float(terrain.height_at(x, y)) for x, y in pts])
+    assert np.all(np.isfinite(got))
+    # 18 m RMS against 260 m of relief.
+    assert float(np.sqrt(np.mean((got - truth) ** 2))) < 30.0
+    assert math.isnan(height(10.0 * HALF, 0.0))

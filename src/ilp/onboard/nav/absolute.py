@@ -50,7 +50,7 @@ from pyproj import CRS as ProjCRS
 from pyproj import Transformer
 from rasterio.crs import CRS
 from rasterio.transform import Affine
-from rasterio.warp import Resampling, reproject
+from rasterio.warp import Resampling, reproject, transform_bounds
 from scipy import ndimage
 
 from ilp.dem import Dem
@@ -66,6 +66,7 @@ __all__ = [
     "locate",
     "masked_ncc",
     "morphometric_features",
+    "reference_ground",
 ]
 
 FeatureFn = Callable[[NDArray[np.float64], float], NDArray[np.float64]]
@@ -492,6 +493,42 @@ def _block_mean(z: NDArray[np.float64], f: int) -> NDArray[np.float64]:
     return out
 
 
+def reference_ground(reference: Dem, crs: CRS) -> Callable[[float, float], float]:
+    """The reference DEM's heights in a flight-plane CRS, as a function of (x, y) metres.
+
+    The reference (any CRS, e.g. the MOLA-like geographic grid) is warped once onto a grid of
+    the flight-plane CRS with its own cell size there (bilinear, :func:`_warp`), then read
+    bilinearly at each point; NaN off the grid or where the reference has no data.
+
+    Parameters
+    ----------
+    reference : Dem
+        The orbital DEM.
+    crs : CRS
+        The flight-plane CRS (rasterio, or any object with ``to_wkt``).
+    """
+    dst_crs = CRS.from_wkt(crs.to_wkt())
+    src_crs = reference.crs if reference.crs is not None else dst_crs
+    x0, y0, x1, y1 = transform_bounds(src_crs, dst_crs, *reference.bounds, densify_pts=21)
+    cell = min((x1 - x0) / reference.shape[1], (y1 - y0) / reference.shape[0])
+    grid = _Grid(x0, y1, cell, math.ceil((y1 - y0) / cell), math.ceil((x1 - x0) / cell))
+    z = _warp(reference, src_crs, grid, dst_crs, Resampling.bilinear)
+
+    def height(x: float, y: float) -> float:
+        c, r = (x - x0) / cell - 0.5, (y1 - y) / cell - 0.5
+        c0, r0 = math.floor(c), math.floor(r)
+        if not (0 <= r0 < grid.rows - 1 and 0 <= c0 < grid.cols - 1):
+            return math.nan
+        fc, fr = c - c0, r - r0
+        q = z[r0 : r0 + 2, c0 : c0 + 2]
+        return float(
+            (1 - fr) * ((1 - fc) * q[0, 0] + fc * q[0, 1])
+            + fr * ((1 - fc) * q[1, 0] + fc * q[1, 1])
+        )
+
+    return height
+
+
 # --------------------------------------------------------------------------------------------
 # Masked normalised cross-correlation
 # --------------------------------------------------------------------------------------------
@@ -872,7 +909,8 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
     loc_mean, loc_frac, loc_off = _warp_local(local, local_crs, fgrid)
     # Search on cells at least half measured; refine on nearly whole ones only (the mean of
     # a partly measured cell is not at its centre).
-    loc_c = _block_mean(np.where(loc_frac >= 0.5, loc_mean, np.nan), factor)
+    loc_half = np.where(loc_frac >= 0.5, loc_mean, np.nan)
+    loc_c = _block_mean(loc_half, factor)
     loc_f = np.where(loc_frac >= cfg.refine_fraction, loc_mean, np.nan)
     rad = math.ceil(cfg.search_radius_m / coarse)
     sgrid = _Grid(
@@ -886,7 +924,7 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
             "REFERENCE does not cover the search region around LOCAL (no overlap): "
             f"LOCAL spans x {lx0:.1f}..{lx1:.1f}, y {ly0:.1f}..{ly1:.1f} in its CRS"
         )
-    relief = _plane_rms(np.where(loc_frac >= 0.5, loc_mean, np.nan))
+    relief = _plane_rms(loc_half)
     ft = cfg.features(_smooth(loc_c, cfg.smoothing_m / coarse), coarse)
     fi = cfg.features(_smooth(ref_c, cfg.smoothing_m / coarse), coarse)
     n_valid = int(np.all(np.isfinite(ft), axis=0).sum())
@@ -947,10 +985,9 @@ def locate(local: Dem, reference: Dem, config: LocateConfig | None = None) -> Lo
     )  # fmt: skip
     ref_f = _warp(reference, ref_crs, rgrid, local_crs, Resampling.bilinear)
     if factor > 1:
-        loc_s = np.where(loc_frac >= 0.5, loc_mean, np.nan)
         sig = cfg.smoothing_m / cell
         ncc_f, _ = masked_ncc(
-            cfg.features(_smooth(loc_s, sig), cell),
+            cfg.features(_smooth(loc_half, sig), cell),
             cfg.features(_smooth(ref_f, sig), cell),
             cfg.min_overlap,
         )

@@ -21,12 +21,12 @@ flight plane, x east, y north, z up, metres) and three kinds of factor:
   gives a height), with the fix's covariance. A fix without a height leaves z to the chain
   (σ 10 km on z: no information, and no ill-conditioning);
 - an **altimeter range** on each frame with a reading, when the reference DEM's heights are
-  given (``ground``): the beam from the camera, ``range_m`` long along its axis, ends on the
-  reference's ground: ``(p + range R a)_z = h(x, y)`` of that end point, σ
-  ``range_sigma_m`` (the ground under the beam against the reference's bilinear cell means,
-  far more than the laser's noise), Huber-weighted. Its Jacobian holds the pose's height and
-  tilt only: the slope's pull on x, y from 463 m cells is weak and many-valued, and the fixes
-  carry the horizontal.
+  given (``ground``, e.g. :func:`ilp.onboard.nav.absolute.reference_ground`): the beam from the
+  camera, ``range_m`` long along its axis, ends on the reference's ground: ``(p + range R a)_z
+  = h(x, y)`` of that end point, σ ``range_sigma_m`` (the ground under the beam against the
+  reference's bilinear cell means, far more than the laser's noise), Huber-weighted. Its
+  Jacobian holds the pose's height and tilt only: the slope's pull on x, y from 463 m cells is
+  weak and many-valued, and the fixes carry the horizontal.
 
 Incremental smoothing (GTSAM's iSAM2, Kaess et al. 2012) updates the whole trajectory after each
 frame at the cost of the part of the Bayes tree a new factor touches, so a fix also corrects
@@ -46,15 +46,11 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 from numpy.typing import NDArray
-from rasterio.crs import CRS
-from rasterio.transform import Affine
-from rasterio.warp import Resampling, reproject, transform_bounds
 
-from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.nav.pose import Pose
 
-__all__ = ["FusedPose", "FusionConfig", "GroundFn", "PoseFusion", "PositionFix", "reference_ground"]
+__all__ = ["FusedPose", "FusionConfig", "GroundFn", "PoseFusion", "PositionFix"]
 
 _Float = NDArray[np.float64]
 
@@ -67,49 +63,6 @@ _AXIS = gtsam.Unit3(np.array([0.0, 0.0, 1.0]))
 
 GroundFn = Callable[[float, float], float]
 """Height (m) of the reference DEM at flight-plane ``(x, y)`` metres; NaN where it has none."""
-
-
-def reference_ground(reference: Dem, crs: object) -> GroundFn:
-    """The reference DEM's heights as a :data:`GroundFn` in the flight-plane CRS.
-
-    The reference (any CRS, e.g. the MOLA-like geographic grid) is warped once onto a
-    flight-plane grid of its own cell size (bilinear), then read bilinearly at each point.
-
-    Parameters
-    ----------
-    reference : Dem
-        The orbital DEM.
-    crs : CRS
-        The flight-plane CRS (rasterio, or any object with ``to_wkt``).
-    """
-    dst_crs = CRS.from_wkt(crs.to_wkt())  # type: ignore[attr-defined]
-    src_crs = reference.crs if reference.crs is not None else dst_crs
-    heights = reference.as_float().astype(np.float32)
-    x0, y0, x1, y1 = transform_bounds(src_crs, dst_crs, *reference.bounds, densify_pts=21)
-    cell = min((x1 - x0) / reference.shape[1], (y1 - y0) / reference.shape[0])
-    cols, rows = math.ceil((x1 - x0) / cell), math.ceil((y1 - y0) / cell)
-    transform = Affine(cell, 0.0, x0, 0.0, -cell, y1)
-    grid = np.full((rows, cols), np.nan, np.float32)
-    reproject(
-        source=heights, destination=grid, src_transform=reference.transform, src_crs=src_crs,
-        src_nodata=np.nan, dst_transform=transform, dst_crs=dst_crs, dst_nodata=np.nan,
-        resampling=Resampling.bilinear, num_threads=1,
-    )  # fmt: skip
-    z = grid.astype(np.float64)
-
-    def height(x: float, y: float) -> float:
-        c, r = (x - x0) / cell - 0.5, (y1 - y) / cell - 0.5
-        c0, r0 = math.floor(c), math.floor(r)
-        if not (0 <= r0 < rows - 1 and 0 <= c0 < cols - 1):
-            return math.nan
-        fc, fr = c - c0, r - r0
-        q = z[r0 : r0 + 2, c0 : c0 + 2]
-        return float(
-            (1 - fr) * ((1 - fc) * q[0, 0] + fc * q[0, 1])
-            + fr * ((1 - fc) * q[1, 0] + fc * q[1, 1])
-        )
-
-    return height
 
 
 def _key(index: int) -> int:
