@@ -6,6 +6,7 @@ code 2; an unexpected failure prints one line (``--debug`` shows the traceback) 
 
 from __future__ import annotations
 
+import json
 import sys
 import traceback
 from pathlib import Path
@@ -292,7 +293,6 @@ def terrain_locate(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Locate LOCAL on REFERENCE: the shift to add to LOCAL's georeference, or a refusal."""
-    import json
     import math
 
     from ilp.dem import read_dem
@@ -399,7 +399,6 @@ def store_inspect(
 
     Opens the file read-only; never creates or changes it.
     """
-    import json
 
     from ilp.onboard.store import inspect_store
 
@@ -465,6 +464,35 @@ def store_check(
     raise SystemExit(1)  # main() returns it as the exit code (typer.Exit would be lost there)
 
 
+def _load_grey(path: Path, what: str) -> Any:
+    """A grey image (PNG/TIFF, 8 or 16 bit) or a .npy array; an ``image`` as uint16."""
+    import numpy as np
+
+    from ilp.errors import InputError
+
+    if not path.is_file():
+        raise InputError(f"{what} {path}: no such file")
+    if path.suffix.lower() == ".npy":
+        try:
+            return np.load(path, allow_pickle=False)
+        except ValueError as exc:
+            raise InputError(f"{what} {path}: not a numpy array file: {exc}") from exc
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            if im.mode not in ("L", "I;16", "I;16B", "I", "F"):
+                raise InputError(f"{what} {path}: grey images only, got mode {im.mode}")
+            arr = np.asarray(im)
+    except (UnidentifiedImageError, OSError) as exc:
+        raise InputError(f"{what} {path}: cannot read the image: {exc}") from exc
+    if arr.dtype.kind == "i" and what == "image":
+        if arr.min() < 0 or arr.max() > 65535:
+            raise InputError(f"{what} {path}: samples outside 0..65535")
+        arr = arr.astype(np.uint16)
+    return arr
+
+
 @app.command()
 def compress(
     src: Annotated[Path, typer.Argument(help="Grey image (PNG/TIFF, 8 or 16 bit) or .npy.")],
@@ -490,32 +518,8 @@ def compress(
 
     if (nbytes is None) == (bpp is None):
         raise InputError("give exactly one of --bytes N and --bpp B")
-
-    def load(path: Path, what: str) -> Any:
-        if not path.is_file():
-            raise InputError(f"{what} {path}: no such file")
-        if path.suffix.lower() == ".npy":
-            try:
-                return np.load(path, allow_pickle=False)
-            except ValueError as exc:
-                raise InputError(f"{what} {path}: not a numpy array file: {exc}") from exc
-        from PIL import Image, UnidentifiedImageError
-
-        try:
-            with Image.open(path) as im:
-                if im.mode not in ("L", "I;16", "I;16B", "I", "F"):
-                    raise InputError(f"{what} {path}: grey images only, got mode {im.mode}")
-                arr = np.asarray(im)
-        except (UnidentifiedImageError, OSError) as exc:
-            raise InputError(f"{what} {path}: cannot read the image: {exc}") from exc
-        if arr.dtype.kind == "i" and what == "image":
-            if arr.min() < 0 or arr.max() > 65535:
-                raise InputError(f"{what} {path}: samples outside 0..65535")
-            arr = arr.astype(np.uint16)
-        return arr
-
-    image = load(src, "image")
-    weights = None if roi is None else np.asarray(load(roi, "ROI"), dtype=np.float64)
+    image = _load_grey(src, "image")
+    weights = None if roi is None else np.asarray(_load_grey(roi, "ROI"), dtype=np.float64)
     suffix = dst.suffix.lower()
     if suffix not in (".jp2", ".j2k", ".j2c", ".jpc"):
         raise InputError(f"output {dst}: use a .jp2, .j2k, .j2c or .jpc name")
@@ -553,7 +557,6 @@ def passes(
     as_json: Annotated[bool, typer.Option("--json", help="Print a JSON list.")] = False,
 ) -> None:
     """Predict relay passes over a site and the bytes each can carry."""
-    import json
     import math
     from datetime import UTC, datetime, timedelta
 
@@ -598,6 +601,52 @@ def passes(
     out.print(t)
     total = sum(d["bytes"] for d in docs)
     out.print(f"{len(docs)} passes, {total * 8e-9:.2f} Gbit in total")
+
+
+science_app = typer.Typer(help="The science assessment of a frame.", no_args_is_help=True)
+app.add_typer(science_app, name="science")
+
+
+@science_app.command("richness")
+def science_richness(
+    dem_path: Annotated[
+        Path, typer.Argument(metavar="DEM", help="The frame's DEM tile (any GDAL raster).")
+    ],
+    image: Annotated[
+        Path | None, typer.Option("--image", help="The frame's image (for the texture level).")
+    ] = None,
+    level: Annotated[str, typer.Option("--level", help="coarse, or full (every level).")] = "full",
+    bits: Annotated[
+        int, typer.Option("--bits", min=1, max=16, help="Significant bits of the image.")
+    ] = 12,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Rate a frame's scientific richness: the levels run, the richness, the feature vector."""
+    from ilp.dem import read_dem
+    from ilp.errors import InputError
+    from ilp.onboard.science.assess import LEVELS, RichnessModel, assess
+
+    if level not in ("coarse", "full"):
+        raise InputError(f"--level must be coarse or full, got {level!r}")
+    dem = read_dem(dem_path)
+    img = None if image is None else _load_grey(image, "image")
+    if img is not None and img.ndim != 2:
+        raise InputError(f"image {image}: a grey image is needed, got shape {img.shape}")
+    levels = ("coarse",) if level == "coarse" else LEVELS
+    a = assess(0, dem, img, bits, RichnessModel.shipped(), levels)
+    record = a.record()
+    doc = {k: record[k] for k in ("richness", "levels", "system", "features", "timings_s")}
+    doc["geometry"] = record["geometry"]
+    if as_json:
+        sys.stdout.write(json.dumps(doc, indent=2) + "\n")
+        return
+    t = Table(title=f"Science of {dem_path.name}", show_header=False)
+    t.add_row("richness", "n/a" if doc["richness"] is None else f"{doc['richness']:.3f}")
+    t.add_row("levels run", " + ".join(a.levels))
+    t.add_row("rule base", a.system or "none had its inputs")
+    for name, value in doc["features"].items():
+        t.add_row(name, "n/a" if value is None else f"{value:.4g}")
+    out.print(t)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import doctest
 import hashlib
 import json
+import math
 import os
 import signal
 import sqlite3
@@ -268,6 +269,28 @@ def test_truncate_layers_records_the_quality_lost(store: ProductStore) -> None:
     assert len(store.events()) == n
     with pytest.raises(InputError):
         store.truncate_layers("frame-00005/l0", 0, t_utc=t(3))
+    assert store.check() == []
+
+
+def test_set_priority_changes_only_the_priority_and_is_logged(store: ProductStore) -> None:
+    cs = encoded(store, "frame-00007/image")
+    before = store.get("frame-00007/image")
+    rec = store.set_priority("frame-00007/image", 0.83, t_utc=t(3), op_key="science/7")
+    assert rec.priority == 0.83 and store.summaries()[0].priority == 0.83
+    assert (rec.state, rec.size, rec.layer_ends, rec.sha256) == (
+        before.state, before.size, before.layer_ends, before.sha256,
+    )  # fmt: skip
+    assert store.payload("frame-00007/image") == cs
+    ev = store.events("frame-00007/image")[-1]
+    assert ev.action == "prioritise" and ev.detail == {"from": before.priority, "to": 0.83}
+    n = len(store.events())
+    store.set_priority("frame-00007/image", 0.1, t_utc=t(4), op_key="science/7")  # a replay
+    assert store.get("frame-00007/image").priority == 0.83 and len(store.events()) == n
+    for bad in (math.nan, math.inf):
+        with pytest.raises(InputError, match="priority must be finite"):
+            store.set_priority("frame-00007/image", bad, t_utc=t(4))
+    with pytest.raises(UnknownProduct):
+        store.set_priority("frame-00099/image", 0.5, t_utc=t(4))
     assert store.check() == []
 
 

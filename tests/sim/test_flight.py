@@ -300,3 +300,31 @@ def test_a_fix_the_reference_cannot_give_is_refused_and_the_flight_goes_on(
     assert fused["horizontal_error_m"]["max"] == pytest.approx(
         result.summary["estimate"]["horizontal_error_m"]["max"], abs=0.5
     )
+
+
+def test_every_frame_is_rated_and_the_record_agrees(mars_run: Path) -> None:
+    doc = json.loads((mars_run / "science.json").read_text())
+    summary = json.loads((mars_run / "summary.json").read_text())["science"]
+    rated = {r["frame"]: r for r in doc["frames"]}
+    assert sorted(rated) == list(range(6))
+    rows = _rows(mars_run)
+    for row in rows:
+        rec = rated[int(row["frame"])]
+        assert rec["richness"] is not None and 0.0 <= rec["richness"] <= 1.0
+        assert float(row["richness"]) == pytest.approx(rec["richness"])
+        assert row["science_levels"] == "+".join(rec["levels"]) and rec["levels"][0] == "coarse"
+        # The tile is complete once the pair starting at the frame is in: dem_lag + 1 later.
+        if row["science_step"]:
+            assert int(row["science_step"]) >= int(row["frame"]) + 3
+    assert summary["frames_rated"] == 6 and summary["steps_overran"] == 0
+    assert [s["frame"] for s in doc["steps"]] == list(range(6))
+
+
+def test_a_slow_flight_computer_never_overruns_a_cycle(tmp_path: Path) -> None:
+    """Processor factor 20: each step's time on board stays within its cycle."""
+    fly(_scenario("mars-default", "processor.slowdown=20").with_frames(8), tmp_path)
+    doc = json.loads((tmp_path / "science.json").read_text())
+    summary = json.loads((tmp_path / "summary.json").read_text())["science"]
+    assert summary["processor_slowdown"] == 20.0 and summary["steps_overran"] == 0
+    assert all(s["onboard_s"] <= s["cycle_s"] for s in doc["steps"])
+    assert summary["frames_rated"] == 8 and sum(summary["levels_in_flight"].values()) >= 4

@@ -23,12 +23,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import rasterio
+from affine import Affine
 from matplotlib.artist import Artist
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 from numpy.typing import NDArray
 from rasterio.enums import Resampling
+from rasterio.windows import Window
 
 from ilp.dem import Dem, read_dem
 from ilp.errors import InputError
@@ -55,7 +57,7 @@ def format_area(m2: float) -> str:
 
 
 #: Columns of trajectory.csv that hold text, not numbers.
-_TEXT_COLUMNS = ("utc", "nav_method", "fault", "fix_reason")
+_TEXT_COLUMNS = ("utc", "nav_method", "fault", "fix_reason", "science_levels", "science_system")
 
 
 def read_trajectory(path: Path) -> dict[str, NDArray[np.float64]]:
@@ -536,6 +538,119 @@ def _returned_figure(run: Path, n: int = 4) -> str | None:
     return _png(fig)
 
 
+def _science_text(s: dict[str, Any]) -> str:
+    levels = ", ".join(f"{k}: {v}" for k, v in sorted(s["levels_in_flight"].items())) or "none"
+    unrated = ", ".join(f"{v} ({k})" for k, v in s["frames_unrated"].items()) or "none"
+    r = s.get("richness") or {}
+    frac = s.get("onboard_fraction_of_cycle_max")
+    return (
+        f"{s['frames_rated']} frames rated (richness {_num(r.get('min'), '{:.2f}')} to "
+        f"{_num(r.get('max'), '{:.2f}')}, mean {_num(r.get('mean'), '{:.2f}')}), "
+        f"{s['rated_after_flight']} of them after the last frame; not rated: {unrated}. "
+        f"Levels run within a cycle: {levels}. Flight computer {s['processor_slowdown']:g}× "
+        f"slower than this one: {s['steps_overran']} cycles overran, the busiest used "
+        f"{_num(None if frac is None else 100 * frac)} % of its cycle."
+    )
+
+
+def _richness_figure(doc: dict[str, Any]) -> str | None:
+    """Richness along the track, and each cycle's share used on the flight computer."""
+    rated = [r for r in doc["frames"] if r["richness"] is not None]
+    steps = doc["steps"]
+    if not rated:
+        return None
+    fig, (ax, bx) = plt.subplots(2, 1, figsize=(9, 5), sharex=True, height_ratios=(2, 1))
+    depth = sorted({len(r["levels"]) for r in rated})
+    for d in depth:
+        sel = [r for r in rated if len(r["levels"]) == d]
+        label = "+".join(sel[0]["levels"])
+        ax.plot([r["frame"] for r in sel], [r["richness"] for r in sel], "o", ms=4, label=label)
+    ax.plot([r["frame"] for r in rated], [r["richness"] for r in rated], "-", lw=0.6, c="0.6")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_ylabel("richness")
+    ax.legend(title="levels run", fontsize=8, loc="upper right")
+    ax.set_title("Science richness along the track")
+    frac = [100 * st["onboard_s"] / st["cycle_s"] for st in steps]
+    sci = [100 * doc["processor_slowdown"] * st["science_s"] / st["cycle_s"] for st in steps]
+    frames = [st["frame"] for st in steps]
+    bx.bar(frames, frac, color="0.75", label="whole step")
+    bx.bar(frames, sci, color="tab:green", label="science")
+    bx.axhline(100, color="tab:red", lw=0.8)
+    bx.set_ylabel("% of the cycle\non board")
+    bx.set_xlabel("frame")
+    bx.legend(fontsize=8, loc="upper right")
+    return _png(fig)
+
+
+def _draw_geometry(ax: Any, geometry: dict[str, Any], scale: float) -> None:
+    for kind, colour in (("ridges", "tab:orange"), ("channels", "tab:blue")):
+        for line in geometry.get(kind, []):
+            xy = np.asarray(line["xy_m"], dtype=float)
+            if xy.ndim == 2 and len(xy) > 1:
+                ax.plot(xy[:, 0] / scale, xy[:, 1] / scale, "-", c=colour, lw=1.0)
+    for c in geometry.get("craters", []):
+        ax.add_patch(
+            Circle((c["x_m"] / scale, c["y_m"] / scale), 0.5 * c["diameter_m"] / scale,
+                   fill=False, ec="tab:red", lw=1.2)
+        )  # fmt: skip
+
+
+def _extremes_figure(run: Path, doc: dict[str, Any], n: int = 3) -> str | None:
+    """The highest- and lowest-rated frames: image, and the DEM tile with its segmentation."""
+    rated = [r for r in doc["frames"] if r["richness"] is not None and r.get("bounds")]
+    dem_path = run / "dem.tif"
+    if len(rated) < 2 or not dem_path.is_file():
+        return None
+    rated.sort(key=lambda r: r["richness"])
+    k = min(n, len(rated) // 2)
+    picks = [*reversed(rated[-k:]), *rated[:k]]
+    fig, axes = plt.subplots(2, len(picks), figsize=(3.0 * len(picks), 6.2), squeeze=False)
+    with rasterio.open(dem_path) as src:
+        for j, rec in enumerate(picks):
+            top, bottom = axes[0, j], axes[1, j]
+            top.axis("off")
+            img = cv2.imread(str(run / "frames" / f"frame_{rec['frame']:05d}.png"),
+                             cv2.IMREAD_UNCHANGED)  # fmt: skip
+            rank = "highest" if j < k else "lowest"
+            top.set_title(f"{rank}: frame {rec['frame']}\nrichness {rec['richness']:.2f}",
+                          fontsize=9)  # fmt: skip
+            if img is not None:
+                small = cv2.resize(img, (256, int(256 * img.shape[0] / img.shape[1])),
+                                   interpolation=cv2.INTER_AREA).astype(float)  # fmt: skip
+                lo, hi = np.percentile(small, [0.5, 99.5])
+                top.imshow(np.clip((small - lo) / max(hi - lo, 1.0), 0, 1), cmap="gray")
+            x0, y0, x1, y1 = rec["bounds"]
+            t = src.transform  # north-up: cell (a, e), origin (c, f)
+            c0, r0 = math.floor((x0 - t.c) / t.a), math.floor((y1 - t.f) / t.e)
+            c1, r1 = math.ceil((x1 - t.c) / t.a), math.ceil((y0 - t.f) / t.e)
+            z = np.full((r1 - r0, c1 - c0), np.nan)
+            a0, b0 = max(c0, 0), max(r0, 0)
+            a1, b1 = min(c1, src.width), min(r1, src.height)
+            if a1 > a0 and b1 > b0:  # (a boundless read warns inside rasterio)
+                part = src.read(1, window=Window(a0, b0, a1 - a0, b1 - b0)).astype(np.float64)
+                z[b0 - r0 : b1 - r0, a0 - c0 : a1 - c0] = part
+            origin = Affine(t.a, 0.0, t.c + c0 * t.a, 0.0, t.e, t.f + r0 * t.e)
+            tile = Dem(z, origin, src.crs, float("nan"))
+            ext = _extent(tile, 1e3)
+            bottom.imshow(hillshade(tile), cmap="gray", extent=ext, origin="upper")
+            bottom.imshow(np.where(np.isfinite(z), z, np.nan), cmap="terrain", alpha=0.45,
+                          extent=ext, origin="upper")  # fmt: skip
+            for geometry in rec["geometry"].values():
+                _draw_geometry(bottom, geometry, 1e3)
+            bottom.set_xlim(ext[0], ext[1])
+            bottom.set_ylim(ext[2], ext[3])
+            bottom.set_title(" + ".join(rec["levels"]), fontsize=8)
+            bottom.tick_params(labelsize=7)
+    handles = [
+        Line2D([], [], c="tab:orange", label="ridges"),
+        Line2D([], [], c="tab:blue", label="channels"),
+        Line2D([], [], c="tab:red", marker="o", ls="", mfc="none", label="crater rims"),
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=8)
+    fig.supxlabel("km (flight plane)", fontsize=8, y=0.04)
+    return _png(fig)
+
+
 def _table(rows: list[tuple[str, str]]) -> str:
     cells = "".join(f"<tr><th>{html.escape(k)}</th><td>{html.escape(v)}</td></tr>" for k, v in rows)
     return f"<table>{cells}</table>"
@@ -666,6 +781,24 @@ def write_report(run_dir: str | Path) -> Path:
     pairs_png = _pairs_figure(run, dem_summary.get("gsd_m", math.nan))
     if pairs_png:
         parts.append(_img(pairs_png, "DEM error of each stereo pair"))
+    science = summary.get("science")
+    science_path = run / "science.json"
+    if science and science_path.is_file():
+        try:
+            doc = json.loads(science_path.read_text(encoding="utf-8"))
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{science_path}: not valid JSON ({exc})") from None
+        parts += ["<h2>Science richness</h2>", f"<p>{html.escape(_science_text(science))}</p>"]
+        png = _richness_figure(doc)
+        if png:
+            parts.append(_img(png, "richness along the track and the cycle's time used"))
+        png = _extremes_figure(run, doc)
+        if png:
+            parts += [
+                _img(png, "highest- and lowest-rated frames with their segmentations"),
+                '<p class="note">Top: the frame; bottom: the on-board DEM under it (shaded '
+                "relief and height) with what the deeper levels found.</p>",
+            ]
     downlink = summary.get("downlink")
     if downlink:
         parts += ["<h2>Store and downlink</h2>", f"<p>{html.escape(_downlink_text(downlink))}</p>"]

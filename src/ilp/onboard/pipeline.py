@@ -14,8 +14,12 @@ relative chain with absolute fixes of the mosaic, one each ``fix_track_m`` of tr
 (the last ``dem_lag`` frames of one, whose pairs were not yet in the mosaic, open the next), and
 each fix gives the position (x, y) and the altitude of the window's middle frame, its
 covariance widened for the drift within the window (``fix_drift_frac``) and the reference's
-own vertical error (``reference_sigma_z_m``). Richness and the downlink plug in here as they
-are built.
+own vertical error (``reference_sigma_z_m``). With a richness model (``science_model``) it
+assesses each frame's science on the mosaic under it
+(:class:`ilp.onboard.science.assess.ScienceStage`), in the time the cycle leaves on the flight
+computer after the other stages: each step's wall time times ``processor_slowdown`` is what
+the step would take on board, and the science levels chosen must fit in what is left of the
+cycle. Every step reports that on-board time and whether it overran its cycle.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ from ilp.onboard.nav.bundle import AltimeterModel, BundleConfig
 from ilp.onboard.nav.fusion import FusedPose, FusionConfig, PoseFusion, PositionFix
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.nav.relative import NavStep, RelativeNavigator
+from ilp.onboard.science.assess import LEVELS, PRIORS_S, Assessment, RichnessModel, ScienceStage
+from ilp.onboard.science.budget import TimeModel
 from ilp.onboard.sensors import Frame, check_frame
 
 __all__ = ["AbsoluteFix", "FrameResult", "Pipeline", "PipelineConfig"]
@@ -117,6 +123,13 @@ class PipelineConfig:
     fusion : FusionConfig, optional
         Noise models of the fusion; its prior on the first pose should say how well the
         mission knows ``initial_pose``.
+    science_model : RichnessModel, optional
+        The richness rule bases; with them (and a DEM) each frame's science is assessed.
+    processor_slowdown : float
+        The flight computer's slowness against the machine the loop runs on (``≥ 1``): the
+        time model scales measured costs by it.
+    bits : int
+        Significant bits of the frames' samples (the image texture level normalises by it).
     """
 
     overlap: float
@@ -140,6 +153,9 @@ class PipelineConfig:
     fix_search_min_m: float = 3_000.0
     locate: LocateConfig | None = None
     fusion: FusionConfig | None = None
+    science_model: RichnessModel | None = None
+    processor_slowdown: float = 1.0
+    bits: int = 12
 
     def __post_init__(self) -> None:
         if not 0.0 <= self.overlap < 1.0:
@@ -174,6 +190,12 @@ class PipelineConfig:
                 raise InputError(f"{name} must be a finite number >= 0, got {value}")
         if not 1 <= self.pyramid_levels <= 8:
             raise InputError(f"pyramid_levels must be in 1..8, got {self.pyramid_levels}")
+        if not (math.isfinite(self.processor_slowdown) and self.processor_slowdown >= 1.0):
+            raise InputError(f"processor_slowdown must be >= 1, got {self.processor_slowdown}")
+        if not 1 <= self.bits <= 16:
+            raise InputError(f"bits must be in 1..16, got {self.bits}")
+        if self.science_model is not None and self.dem_cell_m is None:
+            raise InputError("the science assessment (science_model) needs the DEM: dem_cell_m")
 
 
 @dataclass(frozen=True, eq=False)
@@ -284,6 +306,10 @@ class FrameResult:
     storage; ``timings_s`` the time of each stage (``pyramid_s``, ``navigation_s``,
     ``stereo_s``, ``grid_s``, ``mosaic_s``, ``fix_s``); ``fused`` the fused estimate (with a
     reference DEM) and ``fix`` the absolute-fix attempt made in this step, if any.
+    ``science`` holds the science assessments made in this step (of earlier frames, whose
+    DEM tiles are complete; a frame pushed out of the queue unassessed too), ``onboard_s`` the
+    step's time on the flight computer (wall time × the processor's slowdown) and ``overran``
+    whether that exceeded ``cycle_s``.
     """
 
     index: int
@@ -298,6 +324,9 @@ class FrameResult:
     timings_s: dict[str, float] = field(default_factory=dict)
     fused: FusedPose | None = None
     fix: AbsoluteFix | None = None
+    science: tuple[Assessment, ...] = ()
+    onboard_s: float = 0.0
+    overran: bool = False
 
     @property
     def estimate(self) -> Pose | None:
@@ -349,6 +378,14 @@ class Pipeline:
         self._window = _FixWindow(config.fix_track_m, config.dem_lag)
         #: The fixes' match settings; each search sets its own radius (at most this one's).
         self._locate = config.locate or LocateConfig()
+        self.science = None
+        if config.science_model is not None and self.dem is not None:
+            self.science = ScienceStage(
+                camera,
+                config.science_model,
+                TimeModel(LEVELS, PRIORS_S, slowdown=config.processor_slowdown),
+                config.bits,
+            )
 
     def step(self, frame: Frame) -> FrameResult:
         """Process one frame and say when to take the next.
@@ -359,7 +396,8 @@ class Pipeline:
             If the frame is malformed (see :func:`ilp.onboard.sensors.check_frame`).
         """
         check_frame(frame)
-        t0 = time.perf_counter()
+        t_step = time.perf_counter()
+        t0 = t_step
         pyramid = tuple(image_pyramid(frame.image, self.config.pyramid_levels))
         timings = {"pyramid_s": time.perf_counter() - t0}
         nav: NavStep | None = None
@@ -400,6 +438,24 @@ class Pipeline:
             self._height_m, self.config.nominal_speed_mps, self.config.overlap
         )
         cycle = min(max(cycle, self.config.min_cycle_s), self.config.max_cycle_s)
+        slowdown = self.config.processor_slowdown
+        science: list[Assessment] = []
+        pose = None if nav is None else nav.pose
+        if self.science is not None and pose is not None and self.dem is not None:
+            t0 = time.perf_counter()
+            ground_z = float(pose.p_cam_in_world[2]) - self._height_m
+            pushed = self.science.add(frame.index, frame.image, pose, ground_z)
+            if pushed is not None:
+                science.append(pushed)
+            if pair is not None:
+                # The pair starting at its first frame is in: that frame's tile is complete.
+                self.science.mark_ready(pair.reference_index)
+            science += self.science.run(
+                self.dem.mosaic.window,
+                lambda: cycle - slowdown * (time.perf_counter() - t_step),
+            )
+            timings["science_s"] = time.perf_counter() - t0
+        onboard = slowdown * (time.perf_counter() - t_step)
         return FrameResult(
             index=frame.index,
             t_s=frame.t_s,
@@ -413,6 +469,9 @@ class Pipeline:
             timings_s=timings,
             fused=fused,
             fix=fix,
+            science=tuple(science),
+            onboard_s=onboard,
+            overran=onboard > cycle,
         )
 
     def _try_fix(self, nav: NavStep) -> AbsoluteFix | None:
@@ -494,3 +553,10 @@ class Pipeline:
         if self.dem is None:
             return []
         return self.dem.finish(self.navigator.poses if self.navigator is not None else None)
+
+    def finish_science(self) -> list[Assessment]:
+        """Assess every frame still waiting, at every level (after :meth:`finish`: the flight
+        is over, so there is no cycle to fit)."""
+        if self.science is None or self.dem is None:
+            return []
+        return self.science.flush(self.dem.mosaic.window)

@@ -126,6 +126,8 @@ TRANSITIONS: Mapping[str, frozenset[tuple[ProductState | None, ProductState]]] =
     "confirm": frozenset({(_S.SENT, _S.CONFIRMED), (_S.CONFIRMED, _S.CONFIRMED)}),
     # payload removed; guard: confirmed_bytes == size
     "delete": frozenset({(_S.CONFIRMED, _S.DELETED)}),
+    # the science assessment (or the ground) changed its priority; never once deleted
+    "prioritise": frozenset((s, s) for s in _ALL_STATES if s is not _S.DELETED),
     # records that change nothing: a put with other bytes, a refused confirmation
     "put_conflict": frozenset((s, s) for s in _ALL_STATES),
     "confirm_refused": frozenset((s, s) for s in _ALL_STATES),
@@ -1209,6 +1211,46 @@ class ProductStore:
             f"{pid}: the ground's SHA-256 of the first {n_bytes} bytes ({given}) is not the "
             f"stored prefix's ({actual}); not confirmed"
         )
+
+    def set_priority(
+        self,
+        product_id: str,
+        priority: float,
+        *,
+        t_utc: str,
+        reason: str = "science assessment",
+        op_key: str | None = None,
+    ) -> ProductRecord:
+        """Change a product's priority (its state, bytes and layers stay as they are).
+
+        The science assessment of a frame ends a few frames after the frame was stored; its
+        richness then replaces the provisional priority the frame was put with.
+
+        Raises
+        ------
+        IllegalTransition
+            The product is deleted.
+        InputError
+            The priority is not finite.
+        """
+        pid = self._check_id(product_id)
+        _check_time(t_utc, f"{pid}: t_utc")
+        if isinstance(priority, bool) or not math.isfinite(float(priority)):
+            raise InputError(f"{pid}: priority must be finite, got {priority!r}")
+        with self._write(pid) as cur:
+            rec = self._row(cur, pid)
+            if self._replayed(cur, pid, op_key):
+                return rec
+            self._event(
+                cur, pid, t_utc, "prioritise", rec.state, rec.state, rec.size,
+                rec.confirmed_bytes, reason, {"from": rec.priority, "to": float(priority)},
+                op_key,
+            )  # fmt: skip
+            cur.execute(
+                "UPDATE products SET priority = ?, updated_utc = ? WHERE product_id = ?",
+                (float(priority), t_utc, pid),
+            )
+            return self._row(cur, pid)
 
     def delete(
         self,

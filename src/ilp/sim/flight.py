@@ -46,6 +46,7 @@ from ilp.onboard.nav.bundle import AltimeterModel
 from ilp.onboard.nav.fusion import FusionConfig
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import FrameResult, Pipeline, PipelineConfig
+from ilp.onboard.science.assess import Assessment, RichnessModel
 from ilp.scenario import Scenario
 from ilp.sim.evaluate import footprint_completeness, mosaic_error, tile_error
 from ilp.sim.raycast import cast_rays
@@ -64,7 +65,9 @@ __all__ = [
 ]
 
 #: Per-stage timings of the on-board loop (FrameResult.timings_s), summed over the flight.
-_ONBOARD_STAGES = ("pyramid_s", "navigation_s", "stereo_s", "grid_s", "mosaic_s", "fix_s")
+_ONBOARD_STAGES = (
+    "pyramid_s", "navigation_s", "stereo_s", "grid_s", "mosaic_s", "fix_s", "science_s",
+)  # fmt: skip
 
 SUMMARY_SCHEMA = "ilp.run-summary"
 SUMMARY_SCHEMA_VERSION = 1
@@ -128,6 +131,10 @@ TRAJECTORY_COLUMNS = [
     "fix_search_dx_m",
     "fix_search_dy_m",
     "fix_search_radius_m",
+    "richness",
+    "science_levels",
+    "science_system",
+    "science_step",
 ]
 
 #: Spacing of the truth overview DEM written for the report, in camera footprints.
@@ -367,6 +374,66 @@ def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
     return row
 
 
+def _science_row(by_frame: dict[int, dict[str, Any]], a: Assessment, step: int | None) -> None:
+    """A frame's assessment into its trajectory row (``science_step`` empty: after the flight)."""
+    row = by_frame.get(a.frame)
+    if row is None:
+        return
+    row |= {
+        "richness": a.richness if math.isfinite(a.richness) else None,
+        "science_levels": "+".join(a.levels),
+        "science_system": a.system or "",
+        "science_step": step,
+    }
+
+
+def _science_summary(
+    assessments: list[tuple[Assessment, int]], steps: list[dict[str, Any]], slowdown: float
+) -> dict[str, Any]:
+    """The ``science`` section of summary.json (docs/run-folder.md)."""
+    rated = [a for a, _ in assessments if math.isfinite(a.richness)]
+    unrated: dict[str, int] = {}
+    for a, _ in assessments:
+        if not math.isfinite(a.richness):
+            why = a.reason or "no rule base had its inputs"
+            unrated[why] = unrated.get(why, 0) + 1
+    levels: dict[str, int] = {}
+    for a, step in assessments:
+        if a.levels and step >= 0:
+            key = "+".join(a.levels)
+            levels[key] = levels.get(key, 0) + 1
+    fractions = [st["onboard_s"] / st["cycle_s"] for st in steps if st["cycle_s"] > 0]
+    return {
+        "processor_slowdown": slowdown,
+        "frames_rated": len(rated),
+        "frames_unrated": unrated,
+        "rated_after_flight": sum(1 for a, step in assessments if step < 0 and a.levels),
+        "levels_in_flight": levels,
+        "richness": _stats([a.richness for a in rated]),
+        "steps_overran": sum(1 for st in steps if st["overran"]),
+        "onboard_fraction_of_cycle_max": max(fractions) if fractions else None,
+    }
+
+
+def _write_science(
+    path: Path,
+    assessments: list[tuple[Assessment, int]],
+    steps: list[dict[str, Any]],
+    slowdown: float,
+) -> None:
+    """science.json: every frame's assessment and the step that made it (-1: after the flight),
+    each step's time on the flight computer (docs/run-folder.md)."""
+    frames = [{**a.record(), "step": step} for a, step in assessments]
+    frames.sort(key=lambda r: r["frame"])
+    doc = {
+        "schema": "ilp.science",
+        "processor_slowdown": slowdown,
+        "frames": frames,
+        "steps": steps,
+    }
+    path.write_text(json.dumps(doc, allow_nan=False) + "\n", encoding="utf-8")
+
+
 def _fmt(value: Any) -> str:
     if value is None:
         return ""
@@ -545,6 +612,7 @@ def fly(
     start = world.truth()
     axis = altimeter_axis_cam(scenario.altimeter)
     onboard_mola = _uploaded_reference(world, start.p_cam_in_world, nominal_speed)
+    richness_model = RichnessModel.shipped()
     config = PipelineConfig(
         overlap=scenario.camera.overlap,
         nominal_speed_mps=max(nominal_speed, 1e-3),
@@ -563,6 +631,9 @@ def fly(
         reference_dem=onboard_mola,
         # The simulated mission knows its release pose (the navigator starts from it).
         fusion=FusionConfig(prior_sigma_position_m=1.0, prior_sigma_attitude_deg=0.05),
+        science_model=richness_model,
+        processor_slowdown=scenario.processor.slowdown,
+        bits=scenario.camera.bits,
     )
     pipeline = Pipeline(world.camera, config)
     downlink = None
@@ -575,6 +646,7 @@ def fly(
             nominal_speed,
             world.position_at,
             status,
+            richness_model,
         )
     footprint_half_m = 0.5 * max(world.camera.footprint_m(scenario.balloon.float_height_m))
     timings["setup_s"] = time.perf_counter() - t_start
@@ -582,6 +654,10 @@ def fly(
 
     planned = scenario.frames
     rows: list[dict[str, Any]] = []
+    by_frame: dict[int, dict[str, Any]] = {}
+    assessments: list[tuple[Assessment, int]] = []
+    #: Each step's time on the flight computer (measured, so not part of trajectory.csv).
+    steps: list[dict[str, Any]] = []
     pairs: list[dict[str, Any]] = []
     polygons: list[NDArray[np.float64]] = []
     t_next = 0.0
@@ -611,6 +687,7 @@ def fly(
         polygons.append(_footprint(acq, world))
         row = _row(acq, result, world)
         rows.append(row)
+        by_frame[row["frame"]] = row
         timings["io_s"] += time.perf_counter() - t0
         if result.dem is not None:
             t0 = time.perf_counter()
@@ -619,7 +696,21 @@ def fly(
         if downlink is not None:
             t0 = time.perf_counter()
             downlink.add_frame(row, frame.image, scenario.camera.bits, footprint_half_m)
+            for a in result.science:
+                downlink.set_richness(a, frame.t_s)
             timings["downlink_s"] += time.perf_counter() - t0
+        for a in result.science:
+            _science_row(by_frame, a, frame.index)
+            assessments.append((a, frame.index))
+        steps.append(
+            {
+                "frame": frame.index,
+                "cycle_s": result.cycle_s,
+                "onboard_s": result.onboard_s,
+                "science_s": result.timings_s.get("science_s", 0.0),
+                "overran": result.overran,
+            }
+        )
         if progress is not None:
             progress(len(rows), planned, row)
         t_next = result.next_trigger_s
@@ -635,6 +726,15 @@ def fly(
             timings[key] += value
         pairs.append(_pair_row(pair, rows, world))
     timings["dem_truth_s"] += time.perf_counter() - t1
+    t0 = time.perf_counter()
+    last = rows[-1]
+    for a in pipeline.finish_science():
+        if downlink is not None:
+            downlink.set_richness(a, last["t_s"])
+        _science_row(by_frame, a, None)
+        assessments.append((a, -1))
+    timings["science_s"] += time.perf_counter() - t0
+    _write_science(out / "science.json", assessments, steps, scenario.processor.slowdown)
     t0 = time.perf_counter()
     _write_csv(out / "trajectory.csv", TRAJECTORY_COLUMNS, rows)
     footprint_cell = max(world.camera.footprint_m(scenario.balloon.float_height_m)) / 200.0
@@ -677,6 +777,7 @@ def fly(
     timings["total_s"] = time.perf_counter() - t_start
     summary = _summary(scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings)
     summary["dem"] = dem
+    summary["science"] = _science_summary(assessments, steps, scenario.processor.slowdown)
     if downlink_summary is not None:
         summary["downlink"] = downlink_summary
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")

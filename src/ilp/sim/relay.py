@@ -24,8 +24,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from affine import Affine
 
 from ilp import orbit
+from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import MARS_EQUATORIAL_RADIUS_M, MARS_POLAR_RADIUS_M, MARS_RADIUS_M
 from ilp.onboard.downlink.link import (
@@ -40,6 +42,7 @@ from ilp.onboard.downlink.link import (
     run_pass,
 )
 from ilp.onboard.downlink.manager import Downlink
+from ilp.onboard.science.assess import Assessment, RichnessModel, assess
 from ilp.scenario import Scenario
 from ilp.sim.channel import Channel, ChannelConfig
 from ilp.streams import stream
@@ -350,8 +353,11 @@ class FlightDownlink:
     """The downlink through a simulated flight: store, on-board planning, relay passes.
 
     The flight calls :meth:`passes_until` before each frame (the passes whose AOS has come),
-    :meth:`add_frame` after it, and :meth:`finish` after the last one (the DEM tiles, then the
-    passes of the tail until everything is on the ground or ``tail_s`` has gone).
+    :meth:`add_frame` after it, :meth:`set_richness` when the on-board science has assessed a
+    frame (a few frames later), and :meth:`finish` after the last one (the DEM tiles, then the
+    passes of the tail until everything is on the ground or ``tail_s`` has gone). A frame is
+    stored with the richness of the last frame assessed (the ground it sees is next to that
+    frame's) until its own assessment replaces it.
 
     Parameters
     ----------
@@ -368,6 +374,9 @@ class FlightDownlink:
         be asked for times after the last frame, when the balloon drifts on).
     status : callable, optional
         Receives one line per pass.
+    model : RichnessModel, optional
+        The on-board richness rule bases (the DEM tiles are rated with them); the shipped ones
+        by default.
     """
 
     def __init__(
@@ -379,6 +388,7 @@ class FlightDownlink:
         speed_mps: float,
         true_site: Callable[[float], tuple[float, float, float]],
         status: Callable[[str], None] | None = None,
+        model: RichnessModel | None = None,
     ) -> None:
         from ilp.onboard.downlink.manager import DownlinkConfig
         from ilp.onboard.store import ProductStore
@@ -410,6 +420,9 @@ class FlightDownlink:
         self.estimate = (*start_site, epoch)
         self.occupancy: list[dict[str, Any]] = []
         self._now_s = 0.0
+        self.model = model or RichnessModel.shipped()
+        #: The richness a frame is stored with until its own assessment (the last one made).
+        self.provisional_richness = 0.5
 
     def _extend(self, until: datetime) -> None:
         """Predict passes (over the forecast track) at least to ``until``, a day at a time.
@@ -471,14 +484,11 @@ class FlightDownlink:
         footprint_half_m: float,
     ) -> None:
         """Store a frame's products (what the on-board knows: estimate, not truth)."""
-        from ilp.onboard.science.texture import texture_map
-
         when = _parse(row["utc"])
         utc = _iso(when)  # one format in the store, so its times compare as strings too
         self._now_s = float(row["t_s"])
         if row.get("est_lat_deg") is not None:
             self.estimate = (row["est_lat_deg"], row["est_lon_deg"], row["est_alt_m"], when)
-        tex = texture_map(image)
         est = {k: row.get(k) for k in ("est_x_m", "est_y_m", "est_alt_m", "est_lat_deg",
                                         "est_lon_deg", "est_qw", "est_qx", "est_qy", "est_qz",
                                         "fused_x_m", "fused_y_m", "fused_alt_m")}  # fmt: skip
@@ -487,15 +497,14 @@ class FlightDownlink:
             "altimeter_range_m": row["altimeter_range_m"],
             "exposure": row["exposure"],
             "nav_method": row["nav_method"],
-            "texture": float(tex.mean()),
         }
         fused = row.get("fused_x_m") is not None
         x = row.get("fused_x_m") if fused else row.get("est_x_m")
         y = row.get("fused_y_m") if fused else row.get("est_y_m")
         cells = [] if x is None or y is None else footprint_cells(x, y, footprint_half_m)
         self.downlink.add_frame(
-            row["frame"], utc, image, bits=bits, richness=float(tex.mean()), pose=est,
-            meta=meta, cells=cells, richness_map=tex,
+            row["frame"], utc, image, bits=bits, richness=self.provisional_richness, pose=est,
+            meta=meta, cells=cells,
         )  # fmt: skip
         relief = self.downlink.reliefs[-1] if self.downlink.reliefs else None
         if relief is not None and relief.truncated and self.status is not None:
@@ -504,6 +513,15 @@ class FlightDownlink:
                 f"dropped from {relief.truncated} products (no frame dropped)"
             )
         self._log(when)
+
+    def set_richness(self, assessment: Assessment, t_s: float) -> None:
+        """A frame's science assessment, made at flight time ``t_s``: its richness and ROI
+        weights replace the provisional ones (an unassessed frame keeps them)."""
+        if not math.isfinite(assessment.richness):
+            return
+        utc = _iso(self.epoch + timedelta(seconds=t_s))
+        self.downlink.set_richness(assessment.frame, utc, assessment.richness, assessment.roi)
+        self.provisional_richness = assessment.richness
 
     def finish(self, end: datetime, dem_path: Path | None, last_frame: int) -> None:
         """Store the DEM tiles, then fly the tail's passes until nothing is left to send."""
@@ -526,6 +544,7 @@ class FlightDownlink:
             heights = src.read(1).astype(np.float32)
             nodata = src.nodata
             cell = abs(src.transform.a)
+            transform, crs = src.transform, src.crs
         if nodata is not None:
             heights[heights == nodata] = np.nan
         for r in range(0, heights.shape[0], size):
@@ -533,17 +552,13 @@ class FlightDownlink:
                 tile = heights[r : r + size, c : c + size]
                 if not np.isfinite(tile).any():
                     continue
-                # The tile's mean slope stands for its richness until the fuzzy scorer exists.
-                mean_slope = 0.0
-                if min(tile.shape) >= 2:
-                    gy, gx = np.gradient(tile.astype(np.float64), cell)
-                    slope = np.degrees(np.arctan(np.hypot(gx, gy)))
-                    if np.isfinite(slope).any():
-                        mean_slope = float(np.nanmean(slope))
+                # Rated at every science level: the flight is over, there is time.
+                dem = Dem(tile, transform @ Affine.translation(c, r), crs, float("nan"))
+                rated = assess(-1, dem, None, self.scenario.camera.bits, self.model)
+                richness = rated.richness if math.isfinite(rated.richness) else 0.0
                 self.downlink.add_dem_tile(
                     f"r{r // size:03d}c{c // size:03d}", utc, tile, frame=frame,
-                    richness=float(1.0 - math.exp(-mean_slope / 10.0)),
-                    meta={"row0": r, "col0": c, "cell_m": cell},
+                    richness=richness, meta={"row0": r, "col0": c, "cell_m": cell},
                 )  # fmt: skip
 
     def summary(self) -> dict[str, Any]:

@@ -16,7 +16,8 @@ def test_the_deepest_level_that_fits_is_chosen() -> None:
     assert model.choose(1.0).levels == LEVELS
     assert model.choose(0.2).levels == ("coarse", "ridges")
     assert model.choose(0.05).levels == ("coarse",)
-    assert model.choose(0.0).levels == ("coarse",)  # the coarse level always runs
+    assert model.choose(0.009).levels == ()  # not even the coarse level: the frame waits
+    assert model.choose(0.0).levels == ()
 
 
 def test_measured_costs_replace_the_priors_and_the_slowdown_scales_them() -> None:
@@ -42,7 +43,7 @@ def test_with_a_slow_processor_the_chosen_levels_never_overrun() -> None:
             cost = mean[name] * rng.lognormal(0.0, 0.3)
             model.record(name, cost)
             spent += cost * slowdown
-        overruns += spent > left and len(choice.levels) > 1
+        overruns += spent > left
         depth.append(len(choice.levels))
     assert overruns == 0
     assert 1 < np.mean(depth) < 3  # deeper levels run when the cycle allows

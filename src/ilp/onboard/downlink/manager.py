@@ -241,6 +241,33 @@ class Downlink:
         if not replay:
             self.relieve(utc)
 
+    def set_richness(
+        self,
+        frame: int,
+        utc: str,
+        richness: float,
+        richness_map: NDArray[np.float64] | None = None,
+    ) -> None:
+        """The frame's science assessment: its richness replaces the priority it was stored
+        with, and its map weights its tiles if the frame is not encoded yet (the store's
+        ``prioritise`` event records the change; a replay changes nothing).
+
+        Raises
+        ------
+        InputError
+            The richness is not in [0, 1].
+        UnknownProduct
+            The frame is not in the store.
+        """
+        if not 0.0 <= richness <= 1.0:
+            raise InputError(f"frame {frame}: richness must be in [0, 1], got {richness}")
+        pid = image_id(frame)
+        rec = self.store.get(pid)
+        if richness_map is not None and rec.state is ProductState.ACQUIRED:
+            self._roi[pid] = np.asarray(richness_map, float)
+        if rec.state is not ProductState.DELETED and rec.priority != richness:
+            self.store.set_priority(pid, richness, t_utc=utc, op_key=f"{pid}/science")
+
     def _has(self, pid: str) -> bool:
         try:
             self.store.get(pid)

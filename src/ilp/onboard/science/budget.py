@@ -5,8 +5,8 @@ frame. :class:`TimeModel` keeps, per level, the recent costs measured on this co
 predicts a level's cost on the flight computer as a high quantile of them times the
 scenario's processor factor (``processor.slowdown``) times a safety margin. :meth:`choose`
 takes the deepest level whose predicted cumulative cost fits the time left in the frame
-cycle; the coarse level is always run (it is what the downlink needs at the least), and a
-level never measured yet is predicted from its prior.
+cycle; when not even the first (coarse) level fits, it chooses none and the frame waits for
+a cycle with time to spare. A level never measured yet is predicted from its prior.
 
 Hand-written because it is a few lines of bookkeeping specific to this loop.
 """
@@ -28,8 +28,9 @@ __all__ = ["LevelChoice", "TimeModel"]
 class LevelChoice:
     """What :meth:`TimeModel.choose` decided.
 
-    ``levels`` are the levels to run, in order (the first always); ``predicted_s`` their
-    predicted cumulative cost on the flight computer; ``time_left_s`` the time there was.
+    ``levels`` are the levels to run, in order (empty when not even the first fits);
+    ``predicted_s`` their predicted cumulative cost on the flight computer; ``time_left_s``
+    the time there was.
     """
 
     levels: tuple[str, ...]
@@ -104,9 +105,9 @@ class TimeModel:
 
     def choose(self, time_left_s: float) -> LevelChoice:
         """The deepest levels whose predicted cumulative cost fits ``time_left_s``."""
-        chosen = [self.levels[0]]
-        total = self.predict_s(self.levels[0])
-        for name in self.levels[1:]:
+        chosen: list[str] = []
+        total = 0.0
+        for name in self.levels:
             cost = self.predict_s(name)
             if total + cost > time_left_s:
                 break

@@ -18,6 +18,8 @@ of the DEM's), so the coarse level's cost does not grow with the camera's resolu
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from affine import Affine
@@ -27,7 +29,7 @@ from ilp import morphometry
 from ilp.dem import Dem
 from ilp.errors import InputError
 
-__all__ = ["COARSE_FEATURES", "coarse_features", "decimate"]
+__all__ = ["COARSE_FEATURES", "Coarse", "coarse_features", "coarse_level", "decimate"]
 
 #: The names of the coarse feature vector, in order.
 COARSE_FEATURES = (
@@ -67,15 +69,35 @@ def decimate(dem: Dem, max_cells: int) -> Dem:
     return Dem(mean, dem.transform @ Affine.scale(k), dem.crs, None)
 
 
-def coarse_features(
+@dataclass(frozen=True)
+class Coarse:
+    """The coarse level of a tile: its feature vector and the maps it came from.
+
+    ``dem`` is the decimated tile; ``classes`` its terrain classes (codes of
+    :class:`ilp.morphometry.FeatureMap`, 0 no data) and ``slope_deg`` its slope (NaN where no
+    fit), both on the decimated grid; ``None`` when the tile has no valid window.
+    """
+
+    features: dict[str, float]
+    dem: Dem
+    classes: NDArray[np.uint8] | None
+    slope_deg: NDArray[np.float64] | None
+
+
+def coarse_features(dem: Dem, **kwargs: Any) -> dict[str, float]:
+    """The coarse feature vector of a DEM tile: :func:`coarse_level`'s ``features``."""
+    return coarse_level(dem, **kwargs).features
+
+
+def coarse_level(
     dem: Dem,
     *,
     max_cells: int = 256,
     size: int = 3,
     slope_tolerance_deg: float = 1.0,
     curvature_tolerance: float = 1e-4,
-) -> dict[str, float]:
-    """The coarse feature vector of a DEM tile (see the module docstring).
+) -> Coarse:
+    """The coarse level of a DEM tile (see the module docstring).
 
     Parameters
     ----------
@@ -90,8 +112,9 @@ def coarse_features(
 
     Returns
     -------
-    dict of str to float
-        :data:`COARSE_FEATURES`; NaN for statistics of a tile with no valid window.
+    Coarse
+        ``features`` holds :data:`COARSE_FEATURES`, NaN for statistics of a tile with no
+        valid window.
     """
     small = decimate(dem, max_cells)
     z = small.as_float()
@@ -99,7 +122,7 @@ def coarse_features(
     out = dict.fromkeys(COARSE_FEATURES, math.nan)
     out["valid_fraction"] = float(valid.mean()) if z.size else 0.0
     if valid.sum() < size * size:
-        return out
+        return Coarse(out, small, None, None)
     fmap = morphometry.features(
         small, size=size, slope_tolerance=slope_tolerance_deg,
         curvature_tolerance=curvature_tolerance,
@@ -119,4 +142,4 @@ def coarse_features(
         out["roughness_m"] = float(np.sqrt(np.mean(residual**2))) if residual.size else math.nan
     lo, hi = np.percentile(z[valid], [2, 98])
     out["relief_m"] = float(hi - lo)
-    return out
+    return Coarse(out, small, classes, slope)

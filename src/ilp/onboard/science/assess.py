@@ -1,0 +1,414 @@
+"""The science assessment of a frame: its levels, its richness, and the stage in the frame loop.
+
+:func:`assess` runs the levels asked for on a frame's DEM tile (and image) and maps the
+feature vector to a richness in [0, 1] with a Takagi–Sugeno system of :class:`RichnessModel`:
+of the shipped rule bases (``ilp/data/science/richness-*.yaml``), the one with the most inputs
+that the levels run have all given.
+
+:class:`ScienceStage` is the part of the on-board loop that decides, frame by frame, how deep
+the assessment may go. A frame's DEM tile is the mosaic under its footprint, which is complete
+only once the stereo pair that starts at the frame is in the mosaic (``dem_lag`` frames later),
+so frames wait in a short queue; each cycle, in the time left after the other stages, the stage
+assesses the waiting frames oldest first, each at the deepest levels the
+:class:`~ilp.onboard.science.budget.TimeModel` predicts will fit (level by level: it stops
+when the next level's predicted cost no longer fits what is really left), and records each
+level's measured cost. A frame the queue cannot hold any longer leaves it unassessed (its
+provisional priority stays); so does one whose tile has too few measured cells.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from ilp.camera import CameraModel
+from ilp.dem import Dem
+from ilp.errors import InputError
+from ilp.onboard.nav.pose import Pose
+from ilp.onboard.science.budget import TimeModel
+from ilp.onboard.science.features import Coarse, coarse_level
+from ilp.onboard.science.fuzzy import TSSystem, load_system
+
+__all__ = [
+    "LEVELS",
+    "PRIORS_S",
+    "Assessment",
+    "RichnessModel",
+    "ScienceStage",
+    "assess",
+    "frame_bounds",
+]
+
+#: The levels of the assessment, shallowest first.
+LEVELS: tuple[str, ...] = ("coarse",)
+#: Each level's cost on the development machine before any is measured, seconds (the
+#: benchmark's medians rounded up, benchmarks/bench_science.py).
+PRIORS_S: tuple[float, ...] = (0.02,)
+#: Tiles with fewer measured cells than this share are not assessed.
+_MIN_VALID = 0.2
+#: Side of the codec's region-of-interest tiles, pixels (ilp.onboard.downlink.manager).
+_ROI_TILE_PX = 256
+#: Slope at which a cell's interest reaches 1 − 1/e, degrees (the ROI weights).
+_ROI_SLOPE_DEG = 10.0
+
+
+@dataclass(frozen=True)
+class Assessment:
+    """The science assessment of one frame.
+
+    Attributes
+    ----------
+    frame : int
+        Frame index.
+    richness : float
+        In [0, 1]; NaN when the frame was not assessed (``levels`` empty) or no rule base had
+        its inputs.
+    levels : tuple of str
+        The levels run, in order.
+    system : str or None
+        The rule base that gave the richness.
+    features : dict of str to float
+        The feature vector of the levels run.
+    timings_s : dict of str to float
+        Measured cost of each level run on this computer, seconds.
+    products : dict of str to object
+        Each level's result (its geometry and maps).
+    roi : ndarray or None
+        Region-of-interest weight of each 256-px tile of the image, rows × columns.
+    reason : str
+        Why the frame was not assessed (empty when it was).
+    bounds : tuple of float or None
+        The rectangle (x_min, y_min, x_max, y_max) of the DEM tile, map metres.
+    """
+
+    frame: int
+    richness: float
+    levels: tuple[str, ...]
+    system: str | None
+    features: dict[str, float]
+    timings_s: dict[str, float]
+    products: dict[str, Any] = field(default_factory=dict)
+    roi: NDArray[np.float64] | None = None
+    reason: str = ""
+    bounds: tuple[float, float, float, float] | None = None
+
+    def record(self) -> dict[str, Any]:
+        """A JSON-ready record (NaN as ``None``): the numbers, the geometry of each level."""
+        geometry = {}
+        for name, product in self.products.items():
+            to_json = getattr(product, "geometry", None)
+            if callable(to_json):
+                geometry[name] = to_json()
+        return {
+            "frame": self.frame,
+            "richness": _finite(self.richness),
+            "levels": list(self.levels),
+            "system": self.system,
+            "reason": self.reason,
+            "features": {k: _finite(v) for k, v in self.features.items()},
+            "timings_s": dict(self.timings_s),
+            "geometry": geometry,
+            "roi": None if self.roi is None else np.round(self.roi, 4).tolist(),
+            "bounds": None if self.bounds is None else [round(v, 3) for v in self.bounds],
+        }
+
+
+def _finite(value: float) -> float | None:
+    return float(value) if math.isfinite(value) else None
+
+
+class RichnessModel:
+    """The rule bases that map a feature vector to a richness.
+
+    Parameters
+    ----------
+    systems : mapping of str to TSSystem
+        By name; each is used when every one of its inputs is known.
+    """
+
+    def __init__(self, systems: Mapping[str, TSSystem]) -> None:
+        if not systems:
+            raise InputError("a richness model needs at least one rule base")
+        self.systems = dict(systems)
+
+    @classmethod
+    def shipped(cls) -> RichnessModel:
+        """The rule bases shipped with ILP (``ilp/data/science/richness-*.yaml``)."""
+        folder = resources.files("ilp") / "data" / "science"
+        systems = {}
+        for entry in sorted(folder.iterdir(), key=lambda e: e.name):
+            name = entry.name
+            if name.startswith("richness-") and name.endswith(".yaml"):
+                systems[name[len("richness-") : -len(".yaml")]] = load_system(str(entry))
+        return cls(systems)
+
+    def richness(self, features: Mapping[str, float]) -> tuple[float, str | None]:
+        """The richness and the name of the rule base that gave it (NaN, None: none could)."""
+        known = {k for k, v in features.items() if math.isfinite(v)}
+        usable = [
+            (len(s.inputs), name) for name, s in self.systems.items() if set(s.inputs) <= known
+        ]
+        for _, name in sorted(usable, reverse=True):
+            value = float(
+                self.systems[name]({k: features[k] for k in self.systems[name].inputs})[0]
+            )
+            if math.isfinite(value):
+                return min(max(value, 0.0), 1.0), name
+        return math.nan, None
+
+
+def _run_level(
+    name: str, dem: Dem, image: NDArray[Any] | None, bits: int, done: Mapping[str, Any]
+) -> tuple[dict[str, float], Any]:
+    if name == "coarse":
+        coarse = coarse_level(dem)
+        return coarse.features, coarse
+    raise InputError(f"unknown science level {name!r}; the levels are {list(LEVELS)}")
+
+
+def assess(
+    frame: int,
+    dem: Dem,
+    image: NDArray[Any] | None,
+    bits: int,
+    model: RichnessModel,
+    levels: Sequence[str] = LEVELS,
+) -> Assessment:
+    """Run ``levels`` (in the order of :data:`LEVELS`) on a tile and rate it.
+
+    Raises
+    ------
+    InputError
+        An unknown level.
+    """
+    unknown = [name for name in levels if name not in LEVELS]
+    if unknown:
+        raise InputError(f"unknown science levels {unknown}; the levels are {list(LEVELS)}")
+    stage = _Runner(dem, image, bits)
+    for name in LEVELS:
+        if name in levels:
+            stage.run(name)
+    return stage.result(frame, model)
+
+
+class _Runner:
+    """The levels run so far on one tile."""
+
+    def __init__(self, dem: Dem, image: NDArray[Any] | None, bits: int) -> None:
+        self.dem, self.image, self.bits = dem, image, bits
+        self.features: dict[str, float] = {}
+        self.products: dict[str, Any] = {}
+        self.timings: dict[str, float] = {}
+
+    def run(self, name: str) -> float:
+        t0 = time.perf_counter()
+        feats, product = _run_level(name, self.dem, self.image, self.bits, self.products)
+        cost = time.perf_counter() - t0
+        self.features |= feats
+        self.products[name] = product
+        self.timings[name] = cost
+        return cost
+
+    def result(self, frame: int, model: RichnessModel) -> Assessment:
+        value, system = model.richness(self.features)
+        return Assessment(frame, value, tuple(self.products), system, dict(self.features),
+                          dict(self.timings), dict(self.products))  # fmt: skip
+
+
+def frame_bounds(
+    camera: CameraModel, pose: Pose, ground_z_m: float
+) -> tuple[float, float, float, float]:
+    """The rectangle (x_min, y_min, x_max, y_max) holding a frame's footprint on the plane
+    ``z = ground_z_m`` (the image border's rays, 8 per side).
+
+    Raises
+    ------
+    InputError
+        If a border ray does not reach the plane below the camera.
+    """
+    ground = _ground_points(camera, pose, ground_z_m, _border_pixels(camera))
+    return (float(ground[:, 0].min()), float(ground[:, 1].min()),
+            float(ground[:, 0].max()), float(ground[:, 1].max()))  # fmt: skip
+
+
+def _border_pixels(camera: CameraModel, n: int = 8) -> NDArray[np.float64]:
+    """Points along the image's outer edge (pixel centres are integers: the edge is at −½)."""
+    w, h = camera.shape[1], camera.shape[0]
+    t = np.linspace(0.0, 1.0, n + 1)[:-1]
+    u = np.concatenate([t * w, np.full(n, float(w)), (1 - t) * w, np.zeros(n)]) - 0.5
+    v = np.concatenate([np.zeros(n), t * h, np.full(n, float(h)), (1 - t) * h]) - 0.5
+    return np.stack([u, v], axis=1)
+
+
+def _ground_points(
+    camera: CameraModel, pose: Pose, ground_z_m: float, uv: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    rays = camera.rays(uv) @ np.asarray(pose.R_world_from_cam).T
+    p = np.asarray(pose.p_cam_in_world, dtype=np.float64)
+    down = rays[:, 2]
+    if not np.all(down < -1e-6) or not p[2] > ground_z_m:
+        raise InputError(
+            f"the frame's footprint does not reach the ground at z = {ground_z_m:.1f} m "
+            f"(camera at z = {p[2]:.1f} m)"
+        )
+    s = (ground_z_m - p[2]) / down
+    return p[None, :2] + s[:, None] * rays[:, :2]
+
+
+def _roi_weights(
+    coarse: Coarse, camera: CameraModel, pose: Pose, ground_z_m: float
+) -> NDArray[np.float64] | None:
+    """Each 256-px image tile's interest: the mean of 1 − exp(−slope/10°) over its ground.
+
+    The slope map of the coarse level, blurred over about a tile's ground size, is sampled at
+    the ground point of every pixel of a 4 × 4 grid inside each tile.
+    """
+    if coarse.slope_deg is None:
+        return None
+    interest = 1.0 - np.exp(-np.nan_to_num(coarse.slope_deg, nan=0.0) / _ROI_SLOPE_DEG)
+    rows, cols = camera.shape
+    tr, tc = -(-rows // _ROI_TILE_PX), -(-cols // _ROI_TILE_PX)
+    k = 4
+    uu = (np.arange(tc * k) + 0.5) * (cols / (tc * k))
+    vv = (np.arange(tr * k) + 0.5) * (rows / (tr * k))
+    u, v = np.meshgrid(uu, vv)
+    ground = _ground_points(camera, pose, ground_z_m, np.stack([u.ravel(), v.ravel()], 1))
+    inv = ~coarse.dem.transform
+    x, y = ground[:, 0], ground[:, 1]
+    col = inv.a * x + inv.b * y + inv.c
+    row = inv.d * x + inv.e * y + inv.f
+    cell = abs(coarse.dem.transform.a)
+    blur = max(1.0, 0.25 * _ROI_TILE_PX * _gsd(camera, pose, ground_z_m) / cell)
+    smooth = cv2.GaussianBlur(interest.astype(np.float32), (0, 0), blur)
+    r = np.clip(np.asarray(row, int), 0, smooth.shape[0] - 1)
+    c = np.clip(np.asarray(col, int), 0, smooth.shape[1] - 1)
+    samples = smooth[r, c].reshape(tr, k, tc, k).mean(axis=(1, 3)).astype(np.float64)
+    return samples if np.any(samples > 0) else None
+
+
+def _gsd(camera: CameraModel, pose: Pose, ground_z_m: float) -> float:
+    """Ground size of a pixel at the image centre, metres."""
+    return camera.gsd_m(float(pose.p_cam_in_world[2]) - ground_z_m)
+
+
+@dataclass
+class _Waiting:
+    frame: int
+    image: NDArray[Any]
+    pose: Pose
+    ground_z_m: float
+    bounds: tuple[float, float, float, float]
+
+
+class ScienceStage:
+    """The assessment in the frame loop, within the time each cycle leaves (module docstring).
+
+    Parameters
+    ----------
+    camera : CameraModel
+    model : RichnessModel
+    time_model : TimeModel
+        Over :data:`LEVELS`, with the processor's slowdown.
+    bits : int
+        Significant bits of the frames.
+    max_waiting : int
+        Frames the queue holds; the oldest leaves unassessed when a new one would exceed it.
+    """
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        model: RichnessModel,
+        time_model: TimeModel,
+        bits: int,
+        max_waiting: int = 8,
+    ) -> None:
+        if tuple(time_model.levels) != LEVELS:
+            raise InputError(f"the time model's levels must be {list(LEVELS)}")
+        if max_waiting < 1:
+            raise InputError(f"max_waiting must be >= 1, got {max_waiting}")
+        self.camera, self.model, self.time_model = camera, model, time_model
+        self.bits = int(bits)
+        self.max_waiting = int(max_waiting)
+        self._waiting: deque[_Waiting] = deque()
+        #: Frames up to this index have their whole DEM tile in the mosaic.
+        self._ready_through = -1
+
+    @property
+    def waiting(self) -> list[int]:
+        """The frames waiting for their assessment."""
+        return [w.frame for w in self._waiting]
+
+    def add(
+        self, frame: int, image: NDArray[Any], pose: Pose, ground_z_m: float
+    ) -> Assessment | None:
+        """Queue a localised frame; returns the frame pushed out unassessed, if any."""
+        bounds = frame_bounds(self.camera, pose, ground_z_m)
+        self._waiting.append(_Waiting(frame, image, pose, ground_z_m, bounds))
+        if len(self._waiting) > self.max_waiting:
+            old = self._waiting.popleft()
+            return _skipped(old.frame, "no time in the cycles it waited")
+        return None
+
+    def mark_ready(self, through_frame: int) -> None:
+        """Frames up to ``through_frame`` have every pair over them in the mosaic."""
+        self._ready_through = max(self._ready_through, int(through_frame))
+
+    def run(
+        self,
+        window: Callable[[tuple[float, float, float, float]], Dem],
+        time_left_s: Callable[[], float],
+    ) -> list[Assessment]:
+        """Assess the ready frames, oldest first, while the cycle has time (flight seconds).
+
+        ``window`` reads the mosaic over a rectangle; ``time_left_s`` says how much of the
+        cycle is left on the flight computer now.
+        """
+        out: list[Assessment] = []
+        while self._waiting and self._waiting[0].frame <= self._ready_through:
+            if not self.time_model.choose(time_left_s()).levels:
+                break
+            out.append(self._assess(self._waiting.popleft(), window, time_left_s))
+        return out
+
+    def flush(self, window: Callable[[tuple[float, float, float, float]], Dem]) -> list[Assessment]:
+        """Every waiting frame at every level (the flight is over: no cycle to fit)."""
+        out = [self._assess(w, window, None) for w in self._waiting]
+        self._waiting.clear()
+        return out
+
+    def _assess(
+        self,
+        w: _Waiting,
+        window: Callable[[tuple[float, float, float, float]], Dem],
+        time_left_s: Callable[[], float] | None,
+    ) -> Assessment:
+        dem = window(w.bounds)
+        valid = float(np.isfinite(dem.as_float()).mean()) if dem.as_float().size else 0.0
+        if valid < _MIN_VALID:
+            return _skipped(w.frame, f"only {valid:.0%} of its DEM tile is measured")
+        runner = _Runner(dem, w.image, self.bits)
+        for name in LEVELS:
+            if time_left_s is not None:
+                if self.time_model.predict_s(name) > time_left_s():
+                    break
+            self.time_model.record(name, runner.run(name))
+        result = runner.result(w.frame, self.model)
+        coarse = result.products.get("coarse")
+        roi = None
+        if isinstance(coarse, Coarse):
+            roi = _roi_weights(coarse, self.camera, w.pose, w.ground_z_m)
+        return replace(result, roi=roi, bounds=w.bounds)
+
+
+def _skipped(frame: int, reason: str) -> Assessment:
+    return Assessment(frame, math.nan, (), None, {}, {}, {}, None, reason)
