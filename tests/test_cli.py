@@ -292,3 +292,43 @@ def test_terrain_locate_bad_inputs_are_clean_errors(
     assert main(["terrain", "locate", str(local), str(far), "--search-radius", "5000"]) == 2
     errtext = capsys.readouterr().err
     assert "no overlap" in errtext and "Traceback" not in errtext
+
+
+def test_science_richness_json_matches_the_library(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import numpy as np
+    from PIL import Image
+
+    from ilp.dem import read_dem
+    from ilp.onboard.science.assess import LEVELS, RichnessModel, assess
+
+    assert main(["science", "richness", str(ROUGH), "--level", "coarse", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    want = assess(0, read_dem(ROUGH), None, 12, RichnessModel.shipped(), ("coarse",))
+    assert doc["levels"] == ["coarse"] and doc["system"] == want.system
+    assert doc["richness"] == pytest.approx(want.richness)
+    assert doc["features"] == pytest.approx(want.features, nan_ok=True)
+    image = tmp_path / "frame.png"
+    rng = np.random.default_rng(1)
+    Image.fromarray(rng.integers(0, 4096, (256, 256)).astype(np.uint16)).save(image)
+    assert main(["science", "richness", str(ROUGH), "--image", str(image), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["levels"] == list(LEVELS) and 0.0 <= doc["richness"] <= 1.0
+    assert main(["science", "richness", str(ROUGH)]) == 0
+    assert "richness" in capsys.readouterr().out
+
+
+def test_science_richness_bad_input_is_one_message(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert main(["science", "richness", str(ROUGH), "--level", "deep"]) != 0
+    err = capsys.readouterr().err
+    assert "--levelmustbecoarseorfull" in _flat(err) and "Traceback" not in err
+    assert main(["science", "richness", str(tmp_path / "none.tif")]) != 0
+    assert "nosuchfile" in _flat(capsys.readouterr().err)
+    bad = tmp_path / "bad.png"
+    bad.write_bytes(b"not an image")
+    assert main(["science", "richness", str(ROUGH), "--image", str(bad)]) != 0
+    err = capsys.readouterr().err
+    assert "cannotreadtheimage" in _flat(err) and "Traceback" not in err
