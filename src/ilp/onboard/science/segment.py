@@ -1,0 +1,1570 @@
+"""The deeper levels of the science assessment: ridges, craters and channels, image texture.
+
+Three levels, each scheduled on its own by the time model (:data:`FULL_LEVELS`), each
+returning a frozen result with a ``features`` dict (names in :data:`RIDGE_FEATURES`,
+:data:`SEGMENT_FEATURES`, :data:`TEXTURE_FEATURES`; NaN where a figure cannot be computed)
+and its geometry:
+
+``ridges`` (:func:`extract_ridges`)
+    Crest lines (crater rims, scarps, wrinkle ridges) from the Hessian of the Gaussian-smoothed
+    heights: a cell is a crest where the most negative principal curvature exceeds a threshold
+    set from the DEM's own noise, and the height has its maximum across the crest inside the
+    cell (Steger's line criterion). The crest cells are thinned to one-cell lines and traced
+    into polylines in map coordinates, each with its length and prominence (crest height above
+    the mean of its two flanks).
+``segments`` (:func:`segment`)
+    Joins the cells by their spatial relations. Craters: from every closed depression (a local
+    minimum of the smoothed heights) rays are cast to the first crest cell; a circle is fitted
+    to the hits (algebraic Kåsa fit, trimmed, refined by Gauss–Newton on the geometric
+    distance), re-cast from the fitted centre and refitted; a fit is a crater when its rim is
+    closed enough, round enough, holds the seed and stands high enough above its floor.
+    Channels: valley cells (the mirror of the crest detector, at a channel's scale) of
+    elongated connected shape, thinned and traced along their axis, joined across short gaps.
+``texture`` (:func:`image_texture`)
+    Statistics of the frame's image normalised by its significant bits: robust contrast,
+    histogram entropy, gradient energy and the heterogeneity of the per-block local contrast
+    (:func:`ilp.onboard.science.texture.texture_map`).
+
+Everything works on the grid's cells (rows, cols) and reports in map units through the DEM's
+transform (x east, y north, metres for the on-board mosaic).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numba
+import numpy as np
+from affine import Affine
+from numpy.typing import NDArray
+from scipy.spatial import cKDTree
+
+from ilp.dem import Dem
+from ilp.errors import InputError
+from ilp.onboard.science.features import decimate
+from ilp.onboard.science.texture import texture_map
+
+__all__ = [
+    "FULL_LEVELS",
+    "RIDGE_FEATURES",
+    "SEGMENT_FEATURES",
+    "TEXTURE_FEATURES",
+    "Channels",
+    "CraterFits",
+    "Ridges",
+    "Segmentation",
+    "Texture",
+    "estimate_noise",
+    "extract_ridges",
+    "image_texture",
+    "segment",
+]
+
+#: The deeper levels, in the order the time model schedules them after the coarse one.
+FULL_LEVELS = ("ridges", "segments", "texture")
+
+#: Ridge-level features (see :func:`extract_ridges`).
+RIDGE_FEATURES = (
+    "ridge_count",
+    "ridge_length_km",
+    "ridge_density_km_per_km2",
+    "ridge_prominence_m",
+    "ridge_prominence_p90_m",
+    "scarp_share",
+    "ridge_orientation_coherence",
+    "dem_noise_m",
+)
+
+#: Segment-level features (see :func:`segment`).
+SEGMENT_FEATURES = (
+    "crater_count",
+    "crater_density_per_km2",
+    "crater_largest_d_m",
+    "crater_median_d_m",
+    "crater_depth_ratio",
+    "crater_area_share",
+    "crater_completeness",
+    "channel_count",
+    "channel_length_km",
+    "channel_density_km_per_km2",
+    "channel_width_m",
+    "channel_depth_m",
+    "channel_sinuosity",
+)
+
+#: Texture-level features (see :func:`image_texture`).
+TEXTURE_FEATURES = (
+    "tex_contrast",
+    "tex_entropy_bits",
+    "tex_gradient_rms",
+    "tex_local_contrast",
+    "tex_heterogeneity",
+    "tex_busy_share",
+    "tex_saturated_share",
+)
+
+_N_RAYS = 48
+
+
+# ------------------------------------------------------------------------------------------
+# Results
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Ridges:
+    """Crest lines of a DEM tile.
+
+    Parameters
+    ----------
+    features : dict of str to float
+        :data:`RIDGE_FEATURES`.
+    lines_xy_m : tuple of ndarray of shape (n, 2)
+        Each crest polyline's vertices (x, y) in map units: the traced cells averaged over ±2
+        vertices (:func:`_smooth_line`), so a line runs its own course, not the cell staircase.
+    length_m : ndarray of shape (n_lines,)
+        Each line's length, map units.
+    prominence_m : ndarray of shape (n_lines,)
+        Each line's mean crest height above the mean of its two flanks, height units.
+    scarp : ndarray of shape (n_lines,), bool
+        True where the line is a scarp: the flanks differ by more than twice the prominence.
+    crest : ndarray of shape (rows, cols), bool
+        The thinned crest cells of the analysed grid (all of them, before the length filter).
+    transform : Affine
+        The analysed grid's transform (the DEM's, or its decimation's).
+    noise_m : float
+        The height noise the thresholds were set from (given, or :func:`estimate_noise`).
+    """
+
+    features: dict[str, float]
+    lines_xy_m: tuple[NDArray[np.float64], ...]
+    length_m: NDArray[np.float64]
+    prominence_m: NDArray[np.float64]
+    scarp: NDArray[np.bool_]
+    crest: NDArray[np.bool_]
+    transform: Affine
+    noise_m: float
+
+
+@dataclass(frozen=True)
+class CraterFits:
+    """Craters found as circles fitted to rim crests; arrays of shape (n,).
+
+    Parameters
+    ----------
+    x_m, y_m : ndarray
+        Centre, map units.
+    diameter_m : ndarray
+        Rim-crest diameter, map units.
+    depth_m : ndarray
+        Rim crest (median over the rim) minus the floor (lowest height inside 0.3 R).
+    rim_height_m : ndarray
+        Rim crest above the median height of the ring at 2 R (NaN where that ring is off the
+        tile).
+    rms_m : ndarray
+        RMS distance of the kept rim points from the circle, map units.
+    completeness : ndarray
+        Share of the rim's angular sectors (48) holding a kept rim point, in [0, 1].
+    """
+
+    x_m: NDArray[np.float64]
+    y_m: NDArray[np.float64]
+    diameter_m: NDArray[np.float64]
+    depth_m: NDArray[np.float64]
+    rim_height_m: NDArray[np.float64]
+    rms_m: NDArray[np.float64]
+    completeness: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return int(self.x_m.size)
+
+
+@dataclass(frozen=True)
+class Channels:
+    """Channels traced along their axis.
+
+    Parameters
+    ----------
+    lines_xy_m : tuple of ndarray of shape (n, 2)
+        Each channel's axis (x, y), map units.
+    length_m, width_m, depth_m : ndarray of shape (n_channels,)
+        Length along the axis, mean width of the valley cells (area / length) and mean depth
+        (mean of the two banks minus the axis height), map and height units.
+    """
+
+    lines_xy_m: tuple[NDArray[np.float64], ...]
+    length_m: NDArray[np.float64]
+    width_m: NDArray[np.float64]
+    depth_m: NDArray[np.float64]
+
+    def __len__(self) -> int:
+        return len(self.lines_xy_m)
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Craters and channels of a DEM tile.
+
+    Parameters
+    ----------
+    features : dict of str to float
+        :data:`SEGMENT_FEATURES`.
+    craters : CraterFits
+    channels : Channels
+    """
+
+    features: dict[str, float]
+    craters: CraterFits
+    channels: Channels
+
+
+@dataclass(frozen=True)
+class Texture:
+    """Texture statistics of a frame's image.
+
+    Parameters
+    ----------
+    features : dict of str to float
+        :data:`TEXTURE_FEATURES`.
+    block_map : ndarray of shape (rows // block_px, cols // block_px)
+        Local contrast score of each block in [0, 1) (empty for an image smaller than a block).
+    block_px : int
+        The blocks' side, pixels.
+    """
+
+    features: dict[str, float]
+    block_map: NDArray[np.float64] = field(repr=False)
+    block_px: int
+
+
+# ------------------------------------------------------------------------------------------
+# Shared grid operations
+# ------------------------------------------------------------------------------------------
+
+
+def _check_dem(dem: object, name: str = "dem") -> Dem:
+    if not isinstance(dem, Dem):
+        raise InputError(f"{name} must be an ilp.dem.Dem, got {type(dem).__name__}")
+    if not (
+        np.issubdtype(dem.array.dtype, np.floating) or np.issubdtype(dem.array.dtype, np.integer)
+    ):
+        raise InputError(f"{name} heights must be numeric, got dtype {dem.array.dtype}")
+    return dem
+
+
+def _check_positive(name: str, value: float) -> float:
+    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
+
+
+def _filled(z: NDArray[np.float64], sigma: float) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+    """Heights smoothed by a Gaussian of ``sigma`` cells, gaps filled by normalised convolution.
+
+    Returns the smoothed heights and the cells whose kernel saw at least half valid weight
+    (elsewhere a result means nothing).
+    """
+    valid = np.isfinite(z)
+    ref = float(np.mean(z[valid])) if valid.any() else 0.0
+    f = np.where(valid, z - ref, 0.0).astype(np.float32)
+    w = valid.astype(np.float32)
+    num = cv2.GaussianBlur(f, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    den = cv2.GaussianBlur(w, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    ok = den >= 0.5
+    out = np.where(ok, num / np.maximum(den, 1e-6), 0.0).astype(np.float32) + np.float32(ref)
+    return out, ok
+
+
+def _hessian(
+    zs: NDArray[np.float32],
+) -> tuple[NDArray[np.float32], ...]:
+    """First and second central differences (per cell) of a smoothed grid: gx, gy, hxx, hyy, hxy.
+
+    x runs along the columns, y along the rows (down).
+    """
+    gx = np.zeros_like(zs)
+    gy = np.zeros_like(zs)
+    hxx = np.zeros_like(zs)
+    hyy = np.zeros_like(zs)
+    hxy = np.zeros_like(zs)
+    gx[:, 1:-1] = 0.5 * (zs[:, 2:] - zs[:, :-2])
+    gy[1:-1, :] = 0.5 * (zs[2:, :] - zs[:-2, :])
+    hxx[:, 1:-1] = zs[:, 2:] - 2.0 * zs[:, 1:-1] + zs[:, :-2]
+    hyy[1:-1, :] = zs[2:, :] - 2.0 * zs[1:-1, :] + zs[:-2, :]
+    hxy[1:-1, 1:-1] = 0.25 * (zs[2:, 2:] - zs[2:, :-2] - zs[:-2, 2:] + zs[:-2, :-2])
+    return gx, gy, hxx, hyy, hxy
+
+
+def _curvature_noise(sigma: float) -> float:
+    """Standard deviation of the smoothed second difference for unit white height noise.
+
+    The operator (Gaussian, then the central second difference) is linear: its response to
+    white noise has the standard deviation of the norm of its kernel, found from a delta.
+    """
+    n = 2 * math.ceil(4 * sigma) + 9
+    delta = np.zeros((n, n), np.float32)
+    delta[n // 2, n // 2] = 1.0
+    k = cv2.GaussianBlur(delta, (0, 0), sigma, borderType=cv2.BORDER_CONSTANT)
+    d2 = k[:, 2:] - 2.0 * k[:, 1:-1] + k[:, :-2]
+    return float(np.sqrt(np.sum(d2.astype(np.float64) ** 2)))
+
+
+def estimate_noise(dem: Dem) -> float:
+    """Robust estimate of a DEM's white height noise σ, height units.
+
+    The residual of each cell about the mean of its four neighbours has σ √1.25 for white
+    noise; its median absolute deviation (× 1.4826) is robust to relief and to outliers. Relief
+    finer than two cells adds to it, so the figure is an upper bound on rough terrain.
+
+    Parameters
+    ----------
+    dem : Dem
+
+    Returns
+    -------
+    float
+        σ, or NaN when fewer than 16 cells have four valid neighbours.
+    """
+    z = _check_dem(dem).as_float()
+    if z.shape[0] < 3 or z.shape[1] < 3:
+        return math.nan
+    # Every other row and column: a quarter of the cells are plenty for a median.
+    c = z[1:-1:2, 1:-1:2]
+    r = c - 0.25 * (z[:-2:2, 1:-1:2] + z[2::2, 1:-1:2] + z[1:-1:2, :-2:2] + z[1:-1:2, 2::2])
+    r = r[np.isfinite(r)]
+    if r.size < 16:
+        return math.nan
+    mad = float(np.median(np.abs(r - np.median(r))))
+    return 1.4826 * mad / math.sqrt(1.25)
+
+
+def _line_cells(
+    zs: NDArray[np.float32],
+    ok: NDArray[np.bool_],
+    sign: float,
+    threshold: float,
+    anisotropy: float,
+) -> tuple[NDArray[np.bool_], NDArray[np.float32], NDArray[np.float32]]:
+    """Crest (sign +1) or valley (sign −1) cells by Steger's criterion.
+
+    A cell is on the line where the principal curvature across it (of ``sign`` × heights,
+    crest negative) is below −``threshold`` (height units per cell²), exceeds ``anisotropy``
+    × |the one along| in size when ``anisotropy`` > 0, and the height's extremum across the
+    line lies inside the cell: the Newton step t = −(g·n) / (nᵀ H n) has |t nx|, |t ny| ≤ ½.
+    Returns the mask and the unit normal (nx along columns, ny along rows).
+    """
+    mask = np.zeros(zs.shape, np.bool_)
+    nx = np.zeros(zs.shape, np.float32)
+    ny = np.zeros(zs.shape, np.float32)
+    _line_scan(zs, ok, sign, threshold, anisotropy, mask, nx, ny)
+    return mask, nx, ny
+
+
+@numba.njit(cache=True, nogil=True)
+def _line_scan(
+    zs: NDArray[np.float32],
+    ok: NDArray[np.bool_],
+    sign: float,
+    threshold: float,
+    anisotropy: float,
+    mask: NDArray[np.bool_],
+    nx: NDArray[np.float32],
+    ny: NDArray[np.float32],
+) -> None:
+    """The cell loop of :func:`_line_cells`: central differences, eigen-pair, Newton step."""
+    rows, cols = zs.shape
+    for r in range(1, rows - 1):
+        for c in range(1, cols - 1):
+            z0 = sign * zs[r, c]
+            ze = sign * zs[r, c + 1]
+            zw = sign * zs[r, c - 1]
+            zn = sign * zs[r - 1, c]
+            zsu = sign * zs[r + 1, c]
+            gx = 0.5 * (ze - zw)
+            gy = 0.5 * (zsu - zn)
+            hxx = ze - 2.0 * z0 + zw
+            hyy = zsu - 2.0 * z0 + zn
+            hxy = 0.25 * sign * (zs[r + 1, c + 1] - zs[r + 1, c - 1] - zs[r - 1, c + 1]
+                                 + zs[r - 1, c - 1])  # fmt: skip
+            half = 0.5 * (hxx + hyy)
+            disc = math.sqrt(0.25 * (hxx - hyy) ** 2 + hxy * hxy)
+            lam = half - disc
+            # λ_max's eigenvector is at ½ atan2(2 hxy, hxx − hyy); λ_min's is normal to it.
+            th = 0.5 * math.atan2(2.0 * hxy, hxx - hyy)
+            ux = -math.sin(th)
+            uy = math.cos(th)
+            nx[r, c] = ux
+            ny[r, c] = uy
+            if not ok[r, c] or -lam <= threshold:
+                continue
+            if anisotropy > 0.0 and -lam <= anisotropy * abs(half + disc):
+                continue
+            t = -(gx * ux + gy * uy) / lam
+            if abs(t * ux) <= 0.5 and abs(t * uy) <= 0.5:
+                mask[r, c] = True
+
+
+@numba.njit(cache=True, nogil=True)
+def _thin(img: NDArray[np.uint8]) -> None:
+    """Zhang–Suen thinning in place (by hand: OpenCV's is in contrib, absent from headless)."""
+    rows, cols = img.shape
+    changed = True
+    marks = np.empty((rows * cols, 2), np.int64)
+    while changed:
+        changed = False
+        for step in range(2):
+            n = 0
+            for r in range(1, rows - 1):
+                for c in range(1, cols - 1):
+                    if img[r, c] == 0:
+                        continue
+                    p2 = img[r - 1, c]
+                    p3 = img[r - 1, c + 1]
+                    p4 = img[r, c + 1]
+                    p5 = img[r + 1, c + 1]
+                    p6 = img[r + 1, c]
+                    p7 = img[r + 1, c - 1]
+                    p8 = img[r, c - 1]
+                    p9 = img[r - 1, c - 1]
+                    b = p2 + p3 + p4 + p5 + p6 + p7 + p8 + p9
+                    if b < 2 or b > 6:
+                        continue
+                    a = (
+                        (p2 == 0 and p3 == 1)
+                        + (p3 == 0 and p4 == 1)
+                        + (p4 == 0 and p5 == 1)
+                        + (p5 == 0 and p6 == 1)
+                        + (p6 == 0 and p7 == 1)
+                        + (p7 == 0 and p8 == 1)
+                        + (p8 == 0 and p9 == 1)
+                        + (p9 == 0 and p2 == 1)
+                    )
+                    if a != 1:
+                        continue
+                    if step == 0:
+                        if p2 * p4 * p6 != 0 or p4 * p6 * p8 != 0:
+                            continue
+                    elif p2 * p4 * p8 != 0 or p2 * p6 * p8 != 0:
+                        continue
+                    marks[n, 0] = r
+                    marks[n, 1] = c
+                    n += 1
+            for k in range(n):
+                img[marks[k, 0], marks[k, 1]] = 0
+            if n > 0:
+                changed = True
+
+
+_DR = np.array([-1, 0, 1, 0, -1, -1, 1, 1], np.int64)  # 4-neighbours first
+_DC = np.array([0, 1, 0, -1, -1, 1, 1, -1], np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _trace(img: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Polylines of a one-cell skeleton: flat (row, col) points and start offsets.
+
+    Chains run between end points (one branch) and junctions (three or more); junction
+    cells end every chain that meets them and are shared; closed loops are traced from any
+    cell left over. Along a chain the 4-neighbours are taken before the diagonal ones, so a
+    staircase is walked cell by cell.
+    """
+    rows, cols = img.shape
+    # Branches of a cell: the 0 -> 1 transitions around its eight neighbours (the crossing
+    # number), not their count: a staircase corner of a thinned line has three neighbours
+    # but two branches.
+    nb = np.zeros((rows, cols), np.int64)
+    ring_r = np.array([-1, -1, 0, 1, 1, 1, 0, -1], np.int64)
+    ring_c = np.array([0, 1, 1, 1, 0, -1, -1, -1], np.int64)
+    total = 0
+    for r in range(1, rows - 1):
+        for c in range(1, cols - 1):
+            if img[r, c]:
+                total += 1
+                for k in range(8):
+                    a = img[r + ring_r[k], c + ring_c[k]]
+                    b = img[r + ring_r[(k + 1) % 8], c + ring_c[(k + 1) % 8]]
+                    if a == 0 and b != 0:
+                        nb[r, c] += 1
+    # Every chain but junction-to-junction steps (not traced) sees a new cell: at most
+    # ``total`` chains of at most ``total + 1`` points in all, plus their shared starts.
+    pts = np.empty((3 * total + 16, 2), np.int64)
+    offs = np.empty(total + 2, np.int64)
+    seen = np.zeros((rows, cols), np.uint8)
+    n_pts = 0
+    n_lines = 0
+    for sweep in range(2):
+        for r0 in range(1, rows - 1):
+            for c0 in range(1, cols - 1):
+                if img[r0, c0] == 0:
+                    continue
+                if sweep == 0 and (nb[r0, c0] == 2 or nb[r0, c0] == 0):
+                    continue  # first chains from ends and junctions only
+                if sweep == 1 and seen[r0, c0]:
+                    continue
+                # Start as many chains here as there are unseen non-junction neighbours.
+                for k0 in range(8):
+                    r1 = r0 + _DR[k0]
+                    c1 = c0 + _DC[k0]
+                    if img[r1, c1] == 0 or seen[r1, c1]:
+                        continue
+                    if nb[r1, c1] >= 3 and nb[r0, c0] >= 3:
+                        continue
+                    offs[n_lines] = n_pts
+                    pts[n_pts, 0] = r0
+                    pts[n_pts, 1] = c0
+                    n_pts += 1
+                    if nb[r0, c0] < 3:
+                        seen[r0, c0] = 1
+                    r, c = r1, c1
+                    while True:
+                        pts[n_pts, 0] = r
+                        pts[n_pts, 1] = c
+                        n_pts += 1
+                        if nb[r, c] >= 3:
+                            break
+                        seen[r, c] = 1
+                        nxt = -1
+                        for k in range(8):
+                            rr = r + _DR[k]
+                            cc = c + _DC[k]
+                            if img[rr, cc] and not seen[rr, cc]:
+                                if nb[rr, cc] >= 3 and not (rr == r0 and cc == c0):
+                                    nxt = k
+                                    break
+                                if nxt < 0:
+                                    nxt = k
+                        if nxt < 0:
+                            break
+                        r += _DR[nxt]
+                        c += _DC[nxt]
+                        if r == r0 and c == c0:
+                            pts[n_pts, 0] = r
+                            pts[n_pts, 1] = c
+                            n_pts += 1
+                            break
+                    n_lines += 1
+                if sweep == 1:
+                    seen[r0, c0] = 1
+    offs[n_lines] = n_pts
+    return pts[:n_pts].copy(), offs[: n_lines + 1].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _smooth_chains(
+    pts: NDArray[np.int64], offs: NDArray[np.int64], half: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`_smooth_line` of every chain of a trace, with segment and chain lengths.
+
+    Returns the smoothed points (the trace's layout), the length of the segment from each
+    point to the next of its chain (0 at a chain's last point) and each chain's length.
+    """
+    n = pts.shape[0]
+    out = np.empty((n, 2))
+    seg = np.zeros(n)
+    length = np.zeros(offs.size - 1)
+    for k in range(offs.size - 1):
+        a, b = offs[k], offs[k + 1]
+        m = b - a
+        for i in range(a, b):
+            if m < 2 * half + 1 or i == a or i == b - 1:
+                out[i, 0] = pts[i, 0]
+                out[i, 1] = pts[i, 1]
+                continue
+            sr = 0.0
+            sc = 0.0
+            for j in range(i - half, i + half + 1):
+                jj = min(max(j, a), b - 1)
+                sr += pts[jj, 0]
+                sc += pts[jj, 1]
+            out[i, 0] = sr / (2 * half + 1)
+            out[i, 1] = sc / (2 * half + 1)
+        for i in range(a, b - 1):
+            seg[i] = math.hypot(out[i + 1, 0] - out[i, 0], out[i + 1, 1] - out[i, 1])
+            length[k] += seg[i]
+    return out, seg, length
+
+
+def _sample(
+    img: NDArray[np.float32], rows: NDArray[np.float64], cols: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Bilinear samples of a grid at fractional (row, col), clamped to the grid."""
+    n = int(np.size(rows))
+    if n == 0:
+        return np.zeros(0)
+    width = 1024  # cv2.remap's maps must stay well under 32767 columns
+    m = -(-n // width) * width
+    mx = np.zeros(m, np.float32)
+    my = np.zeros(m, np.float32)
+    mx[:n] = np.ravel(cols)
+    my[:n] = np.ravel(rows)
+    out = cv2.remap(
+        img, mx.reshape(-1, width), my.reshape(-1, width), cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    )  # fmt: skip
+    return np.asarray(out, np.float64).ravel()[:n]
+
+
+def _to_xy(transform: Affine, rc: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(row, col) cell indices to (x, y) of the cell centres."""
+    x = transform.c + (rc[:, 1] + 0.5) * transform.a
+    y = transform.f + (rc[:, 0] + 0.5) * transform.e
+    return np.stack([x, y], axis=1)
+
+
+def _polyline_length(rc: NDArray[np.float64]) -> float:
+    return float(np.sum(np.hypot(*np.diff(rc, axis=0).T))) if len(rc) > 1 else 0.0
+
+
+def _grid(dem: Dem, max_cells: int) -> Dem:
+    if isinstance(max_cells, bool) or not isinstance(max_cells, int) or max_cells < 8:
+        raise InputError(f"max_cells must be an integer >= 8, got {max_cells!r}")
+    return decimate(dem, max_cells)
+
+
+# ------------------------------------------------------------------------------------------
+# Level 1: ridges
+# ------------------------------------------------------------------------------------------
+
+
+def extract_ridges(
+    dem: Dem,
+    *,
+    max_cells: int = 512,
+    sigma_cells: tuple[float, ...] = (1.5, 3.0),
+    noise_m: float | None = None,
+    snr: float = 4.0,
+    min_length_cells: float = 5.0,
+    flank_sigmas: float = 2.0,
+) -> Ridges:
+    """Crest lines of a DEM tile: crater rims, scarps, wrinkle ridges.
+
+    Parameters
+    ----------
+    dem : Dem
+        The DEM under the frame; NaN (or nodata) where nothing was measured.
+    max_cells : int
+        The tile is averaged down to at most this many cells on a side first
+        (:func:`ilp.onboard.science.features.decimate`).
+    sigma_cells : tuple of float
+        The scales: Gaussian smoothing before the Hessian, cells of the analysed grid. The
+        crests of all scales are united (the fine scale finds small rims, the coarse one the
+        low, broad rims of degraded craters that noise hides at the fine scale).
+    noise_m : float, optional
+        White height noise σ of the DEM; estimated by :func:`estimate_noise` when not given.
+    snr : float
+        A crest's curvature must exceed ``snr`` times the curvature noise σ leaves after the
+        smoothing (and 0.02 height units per cell² at least).
+    min_length_cells : float
+        Lines shorter than this (cells) are not reported.
+    flank_sigmas : float
+        Distance across the crest, in the detecting scale's σ, at which the flanks are
+        sampled for the prominence.
+
+    Returns
+    -------
+    Ridges
+        The features :data:`RIDGE_FEATURES`:
+
+        ``ridge_count``
+            Number of crest lines kept.
+        ``ridge_length_km``
+            Their total length, km.
+        ``ridge_density_km_per_km2``
+            Length per valid area (km / km²).
+        ``ridge_prominence_m``, ``ridge_prominence_p90_m``
+            Length-weighted mean and 90th percentile of the lines' prominences, m.
+        ``scarp_share``
+            Share of the length on scarps (flanks differing by over twice the prominence).
+        ``ridge_orientation_coherence``
+            Length-weighted resultant of the doubled segment azimuths, in [0, 1]: 0 for no
+            preferred strike (crater rims), 1 for parallel lines (wrinkle ridges).
+        ``dem_noise_m``
+            The noise σ the thresholds used.
+    """
+    dem = _check_dem(dem)
+    scales = tuple(sigma_cells)
+    if not scales:
+        raise InputError("sigma_cells must hold at least one scale")
+    scales = tuple(sorted(_check_positive("sigma_cells", v) for v in scales))
+    snr = _check_positive("snr", snr)
+    flank_sigmas = _check_positive("flank_sigmas", flank_sigmas)
+    grid = _grid(dem, max_cells)
+    z = grid.as_float()
+    res = grid.resolution[0]
+    feats = dict.fromkeys(RIDGE_FEATURES, math.nan)
+    sigma = estimate_noise(grid) if noise_m is None else _check_positive("noise_m", noise_m)
+    feats["dem_noise_m"] = sigma
+    empty = Ridges(feats, (), np.zeros(0), np.zeros(0), np.zeros(0, bool),
+                   np.zeros(z.shape, bool), grid.transform, sigma)  # fmt: skip
+    valid = np.isfinite(z)
+    if valid.sum() < 16 or min(z.shape) < 5:
+        return empty
+    noise = sigma if math.isfinite(sigma) else 0.0
+    mask = np.zeros(z.shape, bool)
+    nx = np.zeros(z.shape, np.float32)
+    ny = np.zeros(z.shape, np.float32)
+    flank = np.zeros(z.shape, np.float32)
+    zs = np.zeros(z.shape, np.float32)
+    for k, sig in enumerate(scales):
+        zk, ok = _filled(z, sig)
+        if k == 0:
+            zs = zk
+        threshold = max(snr * noise * _curvature_noise(sig), 0.02 / sig**2)
+        mk, nxk, nyk = _line_cells(zk, ok & valid, 1.0, threshold, 0.0)
+        new = mk & ~mask
+        nx[new], ny[new], flank[new] = nxk[new], nyk[new], flank_sigmas * sig
+        mask |= mk
+    skel = mask.astype(np.uint8)
+    _thin(skel)
+    pts, offs = _trace(skel)
+    area_km2 = float(valid.sum()) * res * res / 1e6
+    sm, seg_len, chain_len = _smooth_chains(pts, offs, 2)
+    keep = chain_len >= min_length_cells
+    # Per-point quantities of all chains at once; chains are summed with reduceat.
+    r, c = pts[:, 0], pts[:, 1]
+    ux, uy = nx[r, c].astype(np.float64), ny[r, c].astype(np.float64)
+    d = flank[r, c].astype(np.float64)
+    crest = zs[r, c].astype(np.float64)
+    side_a = _sample(zs, r + d * uy, c + d * ux)
+    side_b = _sample(zs, r - d * uy, c - d * ux)
+    counts = np.diff(offs)
+    starts = offs[:-1]
+    nonempty = counts > 0
+    keep &= nonempty
+    prom_all = np.zeros(counts.size)
+    asym_all = np.zeros(counts.size)
+    if pts.shape[0]:
+        idx = starts[nonempty]
+        prom_all[nonempty] = np.add.reduceat(crest - 0.5 * (side_a + side_b), idx)
+        asym_all[nonempty] = np.add.reduceat(np.abs(side_a - side_b), idx)
+    prom_all /= np.maximum(counts, 1)
+    asym_all /= np.maximum(counts, 1)
+    kept = np.flatnonzero(keep)
+    xy_all = _to_xy(grid.transform, sm)
+    lines = [xy_all[offs[k] : offs[k + 1]] for k in kept]
+    length = chain_len[kept] * res
+    prom_a = prom_all[kept]
+    scarp_a = asym_all[kept] > 2.0 * prom_a
+    # Segment azimuths of the kept chains (segment i joins points i and i + 1 of a chain).
+    point_chain = np.repeat(np.arange(counts.size), counts)
+    seg_ok = keep[point_chain] & (seg_len > 0)
+    dsm = np.diff(sm, axis=0, append=sm[-1:]) if sm.shape[0] else np.zeros((0, 2))
+    angles = np.arctan2(dsm[seg_ok, 0], dsm[seg_ok, 1])
+    weights = seg_len[seg_ok]
+    feats["ridge_count"] = float(len(lines))
+    feats["ridge_length_km"] = float(length.sum() / 1000.0)
+    feats["ridge_density_km_per_km2"] = feats["ridge_length_km"] / area_km2
+    if lines:
+        feats["ridge_prominence_m"] = float(np.sum(prom_a * length) / length.sum())
+        order = np.argsort(prom_a)
+        cum = np.cumsum(length[order]) / length.sum()
+        feats["ridge_prominence_p90_m"] = float(prom_a[order][np.searchsorted(cum, 0.9)])
+        feats["scarp_share"] = float(length[scarp_a].sum() / length.sum())
+        a2 = 2.0 * angles
+        w = weights
+        feats["ridge_orientation_coherence"] = float(
+            math.hypot(np.sum(w * np.cos(a2)), np.sum(w * np.sin(a2))) / w.sum()
+        )
+    return Ridges(feats, tuple(lines), length, prom_a, scarp_a, skel.astype(bool),
+                  grid.transform, sigma)  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------
+# Level 2: craters and channels
+# ------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _bilinear(img: NDArray[np.float32], r: float, c: float) -> float:
+    rows, cols = img.shape
+    r = min(max(r, 0.0), rows - 1.000001)
+    c = min(max(c, 0.0), cols - 1.000001)
+    i = int(r)
+    j = int(c)
+    fr = r - i
+    fc = c - j
+    return (
+        img[i, j] * (1 - fr) * (1 - fc)
+        + img[i, j + 1] * (1 - fr) * fc
+        + img[i + 1, j] * fr * (1 - fc)
+        + img[i + 1, j + 1] * fr * fc
+    )
+
+
+@numba.njit(cache=True, nogil=True)
+def _kink(zr: NDArray[np.float32], r0: float, c0: float, dr: float, dc: float, sb: float) -> float:
+    """Where the lines fitted to the inner and the outer flank around ``sb`` cross (ray units).
+
+    Each line is the least-squares fit of the samples 0.75 to 2.5 cells from ``sb``; returns
+    ``sb`` when the flanks do not form a crest.
+    """
+    sums = np.zeros((2, 5))  # n, Σt, Σt², Σz, Σtz per side
+    t = 0.75
+    while t <= 2.5:
+        for side in range(2):
+            u = sb - t if side == 0 else sb + t
+            if u < 0.5:
+                continue
+            v = _bilinear(zr, r0 + u * dr, c0 + u * dc)
+            sums[side, 0] += 1.0
+            sums[side, 1] += u
+            sums[side, 2] += u * u
+            sums[side, 3] += v
+            sums[side, 4] += u * v
+        t += 0.25
+    k = np.zeros(2)
+    b = np.zeros(2)
+    for side in range(2):
+        n, st, stt, sz, stz = sums[side]
+        den = n * stt - st * st
+        if n < 3 or den <= 1e-12:
+            return sb
+        k[side] = (n * stz - st * sz) / den
+        b[side] = (sz - k[side] * st) / n
+    if not (k[0] > 0.0 and k[1] < 0.0):
+        return sb
+    return (b[1] - b[0]) / (k[0] - k[1])
+
+
+@numba.njit(cache=True, nogil=True)
+def _cast(
+    zs: NDArray[np.float32],
+    zr: NDArray[np.float32],
+    ok: NDArray[np.bool_],
+    hit: NDArray[np.uint8],
+    r0: float,
+    c0: float,
+    r_max: float,
+    ys: NDArray[np.float64],
+    xs: NDArray[np.float64],
+) -> int:
+    """Cast the rays from (r0, c0) to the first crest cell; rim points written to ys, xs.
+
+    Each hit is refined to the highest point of ``zr`` (lightly smoothed heights) within ±1.5
+    cells along the ray. Returns the number of rays that hit.
+    """
+    rows, cols = zs.shape
+    n = 0
+    z0 = _bilinear(zs, r0, c0)
+    for k in range(_N_RAYS):
+        th = 2.0 * math.pi * k / _N_RAYS
+        dr = math.sin(th)
+        dc = math.cos(th)
+        s = 1.5
+        while s <= r_max:
+            rr = r0 + s * dr
+            cc = c0 + s * dc
+            i = int(rr + 0.5)
+            j = int(cc + 0.5)
+            if i < 0 or j < 0 or i >= rows or j >= cols or not ok[i, j]:
+                s = r_max + 1.0
+                break
+            if hit[i, j]:
+                break
+            s += 0.5
+        if s > r_max:
+            continue
+        best = -1e30
+        sb = s
+        t = s - 1.5
+        while t <= s + 1.5:
+            v = _bilinear(zr, r0 + t * dr, c0 + t * dc)
+            if v > best:
+                best = v
+                sb = t
+            t += 0.25
+        if best <= z0:
+            continue
+        # Sub-cell crest: the crossing of the lines fitted to the two flanks (the highest
+        # sample leans to the gentler flank, half a cell on average).
+        sk = _kink(zr, r0, c0, dr, dc, sb)
+        if abs(sk - sb) <= 1.0:
+            sb = sk
+        ys[n] = r0 + sb * dr
+        xs[n] = c0 + sb * dc
+        n += 1
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _fit_circle(
+    ys: NDArray[np.float64],
+    xs: NDArray[np.float64],
+    n: int,
+    keep: NDArray[np.bool_],
+    r0: float,
+    c0: float,
+) -> tuple[float, float, float, float, int]:
+    """Trimmed circle fit: Kåsa, drop far points, Gauss–Newton on the geometric distance.
+
+    The first trim is about the median distance from the rays' origin (r0, c0), so that a
+    few rays that ran past a gap in the rim to another crest cannot pull the algebraic fit.
+    Returns (row, col, radius, rms, kept); radius −1 when the fit fails.
+    """
+    dist = np.empty(n)
+    for i in range(n):
+        dist[i] = math.hypot(ys[i] - r0, xs[i] - c0)
+    med = np.median(dist)
+    for i in range(n):
+        keep[i] = abs(dist[i] - med) <= max(1.5, 0.25 * med)
+    cy = cx = rad = 0.0
+    for _ in range(2):
+        # Kåsa: x² + y² + D x + E y + F = 0 by linear least squares (normal equations).
+        a = np.zeros((3, 3))
+        b = np.zeros(3)
+        m = 0
+        for i in range(n):
+            if not keep[i]:
+                continue
+            v = np.array([xs[i], ys[i], 1.0])
+            w = -(xs[i] * xs[i] + ys[i] * ys[i])
+            for p in range(3):
+                b[p] += v[p] * w
+                for q in range(3):
+                    a[p, q] += v[p] * v[q]
+            m += 1
+        if m < 5:
+            return 0.0, 0.0, -1.0, 0.0, 0
+        if abs(np.linalg.det(a)) < 1e-9:
+            return 0.0, 0.0, -1.0, 0.0, 0
+        sol = np.linalg.solve(a, b)
+        cx = -0.5 * sol[0]
+        cy = -0.5 * sol[1]
+        r2 = cx * cx + cy * cy - sol[2]
+        if r2 <= 0:
+            return 0.0, 0.0, -1.0, 0.0, 0
+        rad = math.sqrt(r2)
+        # Trim: keep points within max(1.5 cells, 0.15 R) of the circle (median-centred).
+        res = np.empty(n)
+        for i in range(n):
+            res[i] = math.hypot(xs[i] - cx, ys[i] - cy) - rad
+        tol = max(1.5, 0.15 * rad)
+        for i in range(n):
+            keep[i] = abs(res[i]) <= tol
+    # Geometric refinement: minimise Σ (|p - c| - R)² over (cx, cy, R).
+    for _ in range(5):
+        jtj = np.zeros((3, 3))
+        jtr = np.zeros(3)
+        for i in range(n):
+            if not keep[i]:
+                continue
+            dx = xs[i] - cx
+            dy = ys[i] - cy
+            di = math.hypot(dx, dy)
+            if di < 1e-9:
+                continue
+            g = np.array([-dx / di, -dy / di, -1.0])
+            ri = di - rad
+            for p in range(3):
+                jtr[p] += g[p] * ri
+                for q in range(3):
+                    jtj[p, q] += g[p] * g[q]
+        if abs(np.linalg.det(jtj)) < 1e-12:
+            break
+        step = np.linalg.solve(jtj, jtr)
+        cx -= step[0]
+        cy -= step[1]
+        rad -= step[2]
+        if abs(step[0]) + abs(step[1]) + abs(step[2]) < 1e-4:
+            break
+    ss = 0.0
+    m = 0
+    for i in range(n):
+        if keep[i]:
+            e = math.hypot(xs[i] - cx, ys[i] - cy) - rad
+            ss += e * e
+            m += 1
+    if m == 0 or rad <= 0:
+        return 0.0, 0.0, -1.0, 0.0, 0
+    return cy, cx, rad, math.sqrt(ss / m), m
+
+
+@numba.njit(cache=True, nogil=True)
+def _craters(
+    zs: NDArray[np.float32],
+    zd: NDArray[np.float32],
+    ok: NDArray[np.bool_],
+    hit: NDArray[np.uint8],
+    seeds: NDArray[np.int64],
+    r_min: float,
+    r_max: float,
+    min_completeness: float,
+    max_rms: float,
+    min_depth: float,
+    min_depth_ratio: float,
+) -> NDArray[np.float64]:
+    """Crater fits from seeds.
+
+    Rows of (row, col, R, depth, rim_height, rms, completeness, score), cells and heights.
+    """
+    out = np.empty((seeds.shape[0], 8))
+    ys = np.empty(_N_RAYS)
+    xs = np.empty(_N_RAYS)
+    keep = np.empty(_N_RAYS, np.bool_)
+    sect = np.zeros(_N_RAYS, np.uint8)
+    rows, cols = zs.shape
+    m = 0
+    for s in range(seeds.shape[0]):
+        sr = float(seeds[s, 0])
+        sc = float(seeds[s, 1])
+        r0, c0 = sr, sc
+        rad = -1.0
+        rms = 0.0
+        kept = 0
+        n = 0
+        for _ in range(2):
+            n = _cast(zs, zd, ok, hit, r0, c0, r_max, ys, xs)
+            if n < min_completeness * _N_RAYS:
+                rad = -1.0
+                break
+            r0, c0, rad, rms, kept = _fit_circle(ys, xs, n, keep, r0, c0)
+            if rad < 0 or r0 < 0 or c0 < 0 or r0 > rows - 1 or c0 > cols - 1:
+                rad = -1.0
+                break
+        if rad < r_min or rad > r_max:
+            continue
+        if math.hypot(r0 - sr, c0 - sc) > 0.5 * rad or rms > max_rms * rad + 0.5:
+            continue
+        for k in range(_N_RAYS):
+            sect[k] = 0
+        for i in range(n):
+            if keep[i]:
+                a = math.atan2(ys[i] - r0, xs[i] - c0)
+                k = int((a + math.pi) / (2 * math.pi) * _N_RAYS) % _N_RAYS
+                sect[k] = 1
+        comp = 0.0
+        for k in range(_N_RAYS):
+            comp += sect[k]
+        comp /= _N_RAYS
+        if comp < min_completeness:
+            continue
+        # Rim: median over the kept rim points of the highest height within ±1 cell radially.
+        rim_v = np.empty(kept)
+        q = 0
+        for i in range(n):
+            if not keep[i]:
+                continue
+            dy = ys[i] - r0
+            dx = xs[i] - c0
+            d = math.hypot(dy, dx)
+            best = -1e30
+            t = -1.0
+            while t <= 1.0:
+                v = _bilinear(zd, r0 + (rad + t) * dy / d, c0 + (rad + t) * dx / d)
+                best = max(best, v)
+                t += 0.25
+            rim_v[q] = best
+            q += 1
+        rim = np.median(rim_v[:q])
+        floor = 1e30
+        rf = max(0.3 * rad, 1.0)
+        for i in range(int(r0 - rf), int(r0 + rf) + 2):
+            for j in range(int(c0 - rf), int(c0 + rf) + 2):
+                if 0 <= i < rows and 0 <= j < cols and ok[i, j]:
+                    if (i - r0) ** 2 + (j - c0) ** 2 <= rf * rf:
+                        floor = min(floor, zd[i, j])
+        if floor > 1e29:
+            continue
+        depth = rim - floor
+        if depth < min_depth or depth < min_depth_ratio * 2.0 * rad:
+            continue
+        ring = np.empty(_N_RAYS)
+        nr = 0
+        for k in range(_N_RAYS):
+            th = 2.0 * math.pi * k / _N_RAYS
+            rr = r0 + 2.0 * rad * math.sin(th)
+            cc = c0 + 2.0 * rad * math.cos(th)
+            if 0 <= rr <= rows - 1 and 0 <= cc <= cols - 1:
+                ring[nr] = _bilinear(zd, rr, cc)
+                nr += 1
+        rim_h = rim - np.median(ring[:nr]) if nr >= _N_RAYS // 2 else np.nan
+        out[m, 0] = r0
+        out[m, 1] = c0
+        out[m, 2] = rad
+        out[m, 3] = depth
+        out[m, 4] = rim_h
+        out[m, 5] = rms
+        out[m, 6] = comp
+        out[m, 7] = comp - rms / rad
+        m += 1
+    return out[:m].copy()
+
+
+def _suppress(fits: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Keep the best-scoring of fits that describe the same crater (close centres, radii)."""
+    order = np.argsort(-fits[:, 7], kind="stable")
+    kept: list[int] = []
+    for i in order:
+        r, c, rad = fits[i, 0], fits[i, 1], fits[i, 2]
+        dup = False
+        for j in kept:
+            rj = fits[j, 2]
+            if math.hypot(r - fits[j, 0], c - fits[j, 1]) < 0.5 * max(rad, rj) and (
+                0.7 < rad / rj < 1.0 / 0.7
+            ):
+                dup = True
+                break
+        if not dup:
+            kept.append(int(i))
+    return fits[kept]
+
+
+def _disc_share(fits: NDArray[np.float64], valid: NDArray[np.bool_]) -> float:
+    """Share of the valid cells inside at least one crater's rim circle."""
+    mask = np.zeros(valid.shape, np.uint8)
+    for r, c, rad in fits[:, :3]:
+        cv2.circle(mask, (round(c * 16), round(r * 16)), round(rad * 16), 1, -1, cv2.LINE_8, 4)
+    n = int(valid.sum())
+    return float((mask.astype(bool) & valid).sum() / n) if n else math.nan
+
+
+def _channels(
+    grid: Dem,
+    z: NDArray[np.float64],
+    noise: float,
+    sigma_cells: float,
+    snr: float,
+    min_length_cells: float,
+    min_elongation: float,
+    craters: NDArray[np.float64],
+) -> Channels:
+    """Valley cells of elongated connected shape, traced along their axis and joined."""
+    zs, ok = _filled(z, sigma_cells)
+    zd, _ = _filled(z, 1.0)
+    ok &= np.isfinite(z)
+    threshold = max(snr * noise * _curvature_noise(sigma_cells), 0.01)
+    hx = _hessian(-zs)
+    half_tr = 0.5 * (hx[2] + hx[3])
+    disc = np.sqrt(0.25 * (hx[2] - hx[3]) ** 2 + hx[4] ** 2)
+    lam_across, lam_along = half_tr - disc, half_tr + disc
+    region = (-lam_across > threshold) & (-lam_across > 2.0 * np.abs(lam_along)) & ok
+    axis, _, _ = _line_cells(zs, ok, -1.0, threshold, 2.0)
+    # Crater floors are bowls, not channels: leave out the cells inside found rims.
+    if craters.size:
+        inside = np.zeros(z.shape, np.uint8)
+        for r, c, rad in craters[:, :3]:
+            cv2.circle(inside, (round(c), round(r)), round(1.2 * rad), 1, -1)
+        region &= inside == 0
+        axis &= inside == 0
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(region.astype(np.uint8), connectivity=8)
+    skel = (axis & region).astype(np.uint8)
+    # Close one-cell breaks in the axis before thinning.
+    skel = np.asarray(cv2.dilate(skel, np.ones((3, 3), np.uint8)), np.uint8) & region
+    skel = skel.astype(np.uint8)
+    _thin(skel)
+    pts, offs = _trace(skel)
+    chains = [pts[offs[k] : offs[k + 1]].astype(np.float64) for k in range(offs.size - 1)]
+    chains = [c for c in chains if len(c) >= 3]
+    chains = _join(chains, gap=max(3.0 * sigma_cells, 4.0))
+    res = grid.resolution[0]
+    lines: list[NDArray[np.float64]] = []
+    lengths: list[float] = []
+    widths: list[float] = []
+    depths: list[float] = []
+    for rc in chains:
+        length = _polyline_length(rc)
+        if length < min_length_cells:
+            continue
+        r = rc[:, 0].astype(np.int64)
+        c = rc[:, 1].astype(np.int64)
+        labs = labels[r, c]
+        labs = labs[labs > 0]
+        if labs.size == 0:
+            continue
+        area = float(sum(stats[lab, cv2.CC_STAT_AREA] for lab in np.unique(labs)))
+        # Width: the region's area over the axis length, but not more than the regions the
+        # line crosses can hold (regions are shared by joined pieces).
+        width = min(area / max(length, 1.0), float(2 * sigma_cells * 4))
+        if length / max(width, 1.0) < min_elongation:
+            continue
+        sm = _smooth_line(rc)
+        length = _polyline_length(sm)
+        w_cells, depth = _cross_section(zd, sm, 1.5 * width + 2.0 * sigma_cells)
+        lines.append(_to_xy(grid.transform, sm))
+        lengths.append(length * res)
+        widths.append(w_cells * res)
+        depths.append(depth)
+    return Channels(tuple(lines), np.asarray(lengths), np.asarray(widths), np.asarray(depths))
+
+
+def _smooth_line(rc: NDArray[np.float64], half: int = 2) -> NDArray[np.float64]:
+    """A traced chain's vertices averaged over ±``half`` vertices, the ends kept.
+
+    The chain steps cell to cell (4-neighbours first), so its raw length overstates a
+    diagonal or curved line by up to √2; the running mean restores the line's own course.
+    """
+    n = len(rc)
+    if n < 2 * half + 1:
+        return rc
+    pad = np.concatenate([np.repeat(rc[:1], half, 0), rc, np.repeat(rc[-1:], half, 0)])
+    k = np.ones(2 * half + 1) / (2 * half + 1)
+    out = np.stack([np.convolve(pad[:, i], k, mode="valid") for i in range(2)], axis=1)
+    out[0], out[-1] = rc[0], rc[-1]
+    return out
+
+
+def _cross_section(
+    zd: NDArray[np.float32], rc: NDArray[np.float64], reach: float
+) -> tuple[float, float]:
+    """Width at half depth and depth of a valley from its median cross-profile.
+
+    Profiles are sampled across the axis (normal to the smoothed line) out to ±``reach``
+    cells at every vertex; their median (robust to side valleys and to the ends) gives the
+    bed (lowest value within a quarter of the reach), the banks (the highest value on each
+    side) and the width between the points where the profile crosses the mean of bed and
+    the lower bank. Returns (width in cells, depth in height units); NaN when unmeasurable.
+    """
+    if len(rc) < 3:
+        return math.nan, math.nan
+    tan = np.gradient(rc, axis=0)
+    tn = np.hypot(tan[:, 0], tan[:, 1])
+    tan /= np.maximum(tn, 1e-9)[:, None]
+    normal = np.stack([-tan[:, 1], tan[:, 0]], axis=1)  # (drow, dcol)
+    offs = np.arange(-reach, reach + 0.25, 0.5)
+    rr = rc[:, None, 0] + offs[None, :] * normal[:, None, 0]
+    cc = rc[:, None, 1] + offs[None, :] * normal[:, None, 1]
+    prof = _sample(zd, rr.ravel(), cc.ravel()).reshape(rr.shape)
+    prof = np.median(prof - prof[:, [len(offs) // 2]], axis=0)
+    mid = len(offs) // 2
+    q = max(1, len(offs) // 8)
+    ib = mid - q + int(np.argmin(prof[mid - q : mid + q + 1]))
+    bed = prof[ib]
+    left, right = prof[: ib + 1], prof[ib:]
+    bank = min(float(left.max()), float(right.max()))
+    depth = bank - bed
+    if not depth > 0:
+        return math.nan, math.nan
+    half = bed + 0.5 * depth
+    # First crossing of the half level going out from the bed on each side (interpolated).
+    il = ib - int(np.argmax(left[::-1] >= half))
+    ir = ib + int(np.argmax(right >= half))
+    if prof[il] < half or prof[ir] < half:
+        return math.nan, float(depth)
+    fl = (half - prof[il + 1]) / (prof[il] - prof[il + 1]) if il + 1 <= ib else 0.0
+    fr = (half - prof[ir - 1]) / (prof[ir] - prof[ir - 1]) if ir - 1 >= ib else 0.0
+    xl = offs[il + 1] - fl * 0.5
+    xr = offs[ir - 1] + fr * 0.5
+    return float(xr - xl), float(depth)
+
+
+def _join(chains: list[NDArray[np.float64]], gap: float) -> list[NDArray[np.float64]]:
+    """Join polylines end to end across gaps up to ``gap`` cells, when the directions agree.
+
+    Greedy over the candidate pairs of ends (a k-d tree's pairs within ``gap``) by distance:
+    two ends join when their outward directions (over four vertices) are opposed within 45°,
+    the gap runs along them, neither end is taken and the join closes no loop.
+    """
+    n = len(chains)
+    if n < 2:
+        return chains
+    pos = np.empty((2 * n, 2))
+    out = np.empty((2 * n, 2))
+    for i, c in enumerate(chains):
+        k = min(4, len(c) - 1)
+        pos[2 * i], pos[2 * i + 1] = c[0], c[-1]
+        out[2 * i], out[2 * i + 1] = c[0] - c[k], c[-1] - c[-1 - k]
+    out /= np.maximum(np.hypot(out[:, 0], out[:, 1]), 1e-9)[:, None]
+    pairs = cKDTree(pos).query_pairs(gap, output_type="ndarray")
+    if pairs.size:
+        pairs = pairs[pairs[:, 0] // 2 != pairs[:, 1] // 2]
+    if pairs.size == 0:
+        return chains
+    ea, eb = pairs[:, 0], pairs[:, 1]
+    vec = pos[eb] - pos[ea]
+    dist = np.hypot(vec[:, 0], vec[:, 1])
+    unit = vec / np.maximum(dist, 1e-9)[:, None]
+    opposed = np.sum(out[ea] * -out[eb], axis=1) >= math.cos(math.radians(45.0))
+    along = (dist <= 1.5) | (
+        (np.sum(out[ea] * unit, axis=1) >= 0.5) & (np.sum(out[eb] * -unit, axis=1) >= 0.5)
+    )
+    good = np.flatnonzero(opposed & along)
+    good = good[np.argsort(dist[good], kind="stable")]
+    link = np.full(2 * n, -1, np.int64)
+    parent = np.arange(n)
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = int(parent[i])
+        return i
+
+    for g in good:
+        a, b = int(ea[g]), int(eb[g])
+        if link[a] >= 0 or link[b] >= 0:
+            continue
+        ra, rb = root(a // 2), root(b // 2)
+        if ra == rb:
+            continue
+        parent[ra] = rb
+        link[a], link[b] = b, a
+    joined: list[NDArray[np.float64]] = []
+    done = np.zeros(n, bool)
+    for i in range(n):
+        if done[i]:
+            continue
+        # Walk to one free end of this group, then along it.
+        e = 2 * i
+        seen = 0
+        while link[e] >= 0 and seen <= n:
+            e = int(link[e]) ^ 1
+            seen += 1
+        parts = []
+        while True:
+            ci = e // 2
+            done[ci] = True
+            parts.append(chains[ci] if e % 2 == 0 else chains[ci][::-1])
+            nxt = int(link[e ^ 1])
+            if nxt < 0:
+                break
+            e = nxt
+        joined.append(np.concatenate(parts))
+    return joined
+
+
+def segment(
+    dem: Dem,
+    ridges: Ridges,
+    *,
+    max_cells: int = 512,
+    min_diameter_cells: float = 6.0,
+    max_diameter_share: float = 0.5,
+    min_completeness: float = 0.6,
+    max_rms: float = 0.12,
+    min_depth_ratio: float = 0.03,
+    snr: float = 4.0,
+    channel_sigma_cells: float = 2.5,
+    min_channel_length_cells: float = 20.0,
+    min_elongation: float = 4.0,
+) -> Segmentation:
+    """Craters fitted as circles and channels traced as polylines.
+
+    Parameters
+    ----------
+    dem : Dem
+        The DEM under the frame (the one ``ridges`` came from).
+    ridges : Ridges
+        :func:`extract_ridges` of the same DEM with the same ``max_cells``: its crest cells
+        are the rim candidates.
+    max_cells : int
+        As :func:`extract_ridges`.
+    min_diameter_cells, max_diameter_share : float
+        Rims searched from this diameter (cells) to this share of the tile's shorter side.
+    min_completeness : float
+        Least share of rays from the depression that must hit a crest, and of the rim's
+        sectors that must hold a kept rim point, in (0, 1].
+    max_rms : float
+        Largest RMS distance of the rim points from the circle, as a share of the radius
+        (half a cell more is allowed for the grid).
+    min_depth_ratio : float
+        Least depth / diameter; the depth must also exceed ``snr`` times the noise.
+    snr : float
+        As :func:`extract_ridges`, for the depth test and the valley detector.
+    channel_sigma_cells : float
+        Gaussian smoothing of the valley detector, cells (about half a channel's half-width).
+    min_channel_length_cells, min_elongation : float
+        A channel is at least this long (cells) and this many times longer than wide.
+
+    Returns
+    -------
+    Segmentation
+        The craters, channels and the features :data:`SEGMENT_FEATURES`:
+
+        ``crater_count``, ``crater_density_per_km2``
+            Craters found and their number per valid km².
+        ``crater_largest_d_m``, ``crater_median_d_m``
+            Largest and median rim diameter, m.
+        ``crater_depth_ratio``
+            Mean depth / diameter (fresh simple craters ~0.2, degraded less).
+        ``crater_area_share``
+            Share of the valid cells inside a crater rim.
+        ``crater_completeness``
+            Mean rim completeness (share of the rim seen as crest).
+        ``channel_count``, ``channel_length_km``, ``channel_density_km_per_km2``
+            Channels found, their total length and length per valid area.
+        ``channel_width_m``, ``channel_depth_m``
+            Length-weighted mean width and depth of the channels, m.
+        ``channel_sinuosity``
+            Length-weighted mean of length / end-to-end distance (1 straight).
+    """
+    dem = _check_dem(dem)
+    if not isinstance(ridges, Ridges):
+        raise InputError(
+            f"ridges must be the Ridges of extract_ridges, got {type(ridges).__name__}"
+        )
+    if not (0.0 < min_completeness <= 1.0):
+        raise InputError(f"min_completeness must be in (0, 1], got {min_completeness}")
+    min_diameter_cells = _check_positive("min_diameter_cells", min_diameter_cells)
+    max_diameter_share = _check_positive("max_diameter_share", max_diameter_share)
+    channel_sigma_cells = _check_positive("channel_sigma_cells", channel_sigma_cells)
+    grid = _grid(dem, max_cells)
+    if grid.shape != ridges.crest.shape or grid.transform != ridges.transform:
+        raise InputError(
+            "ridges were extracted from another grid: shape "
+            f"{ridges.crest.shape} and transform {tuple(ridges.transform)[:6]} against "
+            f"{grid.shape} and {tuple(grid.transform)[:6]} (same DEM and max_cells needed)"
+        )
+    z = grid.as_float()
+    res = grid.resolution[0]
+    feats = dict.fromkeys(SEGMENT_FEATURES, math.nan)
+    valid = np.isfinite(z)
+    no_craters = CraterFits(*(np.zeros(0) for _ in range(7)))
+    no_channels = Channels((), np.zeros(0), np.zeros(0), np.zeros(0))
+    if valid.sum() < 16 or min(z.shape) < 5:
+        return Segmentation(feats, no_craters, no_channels)
+    area_km2 = float(valid.sum()) * res * res / 1e6
+    noise = ridges.noise_m if math.isfinite(ridges.noise_m) else 0.0
+
+    # Craters.
+    zs, ok = _filled(z, 1.0)
+    ok &= valid
+    zd, _ = _filled(z, 0.7)
+    seed_z, _ = _filled(z, 2.0)
+    low = np.asarray(cv2.erode(seed_z, np.ones((5, 5), np.uint8)))
+    seeds = np.argwhere((seed_z <= low) & ok).astype(np.int64)
+    hit = np.asarray(
+        cv2.dilate(ridges.crest.astype(np.uint8), np.ones((3, 3), np.uint8)), dtype=np.uint8
+    )
+    r_min = 0.5 * min_diameter_cells
+    r_max = 0.5 * max_diameter_share * min(z.shape)
+    fits = _craters(
+        zs, zd, ok, hit, seeds, r_min, r_max, min_completeness, max_rms,
+        snr * noise * 0.5, min_depth_ratio,
+    )  # fmt: skip
+    if fits.size:
+        fits = _suppress(fits)
+    xy = _to_xy(grid.transform, fits[:, :2]) if fits.size else np.zeros((0, 2))
+    craters = CraterFits(
+        x_m=xy[:, 0].copy(),
+        y_m=xy[:, 1].copy(),
+        diameter_m=2.0 * fits[:, 2] * res,
+        depth_m=fits[:, 3].copy(),
+        rim_height_m=fits[:, 4].copy(),
+        rms_m=fits[:, 5] * res,
+        completeness=fits[:, 6].copy(),
+    )
+    feats["crater_count"] = float(len(craters))
+    feats["crater_density_per_km2"] = len(craters) / area_km2
+    feats["crater_area_share"] = _disc_share(fits, valid) if fits.size else 0.0
+    if len(craters):
+        feats["crater_largest_d_m"] = float(craters.diameter_m.max())
+        feats["crater_median_d_m"] = float(np.median(craters.diameter_m))
+        feats["crater_depth_ratio"] = float(np.mean(craters.depth_m / craters.diameter_m))
+        feats["crater_completeness"] = float(np.mean(craters.completeness))
+
+    # Channels.
+    channels = _channels(
+        grid, z, noise, channel_sigma_cells, snr, min_channel_length_cells, min_elongation,
+        fits,
+    )  # fmt: skip
+    feats["channel_count"] = float(len(channels))
+    total = float(channels.length_m.sum())
+    feats["channel_length_km"] = total / 1000.0
+    feats["channel_density_km_per_km2"] = total / 1000.0 / area_km2
+    if len(channels):
+        w = channels.length_m / total
+        feats["channel_width_m"] = float(np.sum(w * channels.width_m))
+        feats["channel_depth_m"] = float(np.sum(w * channels.depth_m))
+        chords = np.array([float(np.hypot(*(ln[-1] - ln[0]))) for ln in channels.lines_xy_m])
+        sinuosity = channels.length_m / np.maximum(chords, res)
+        feats["channel_sinuosity"] = float(np.sum(w * sinuosity))
+    return Segmentation(feats, craters, channels)
+
+
+# ------------------------------------------------------------------------------------------
+# Level 3: image texture
+# ------------------------------------------------------------------------------------------
+
+
+def image_texture(
+    image: NDArray[np.integer] | NDArray[np.floating],
+    bits: int,
+    *,
+    block_px: int = 64,
+    busy_level: float = 0.5,
+) -> Texture:
+    """Texture statistics of a frame's image, normalised by its significant bits.
+
+    Parameters
+    ----------
+    image : ndarray of shape (rows, cols)
+        Grey image, integer (or float) data numbers in [0, 2**bits − 1].
+    bits : int
+        Significant bits of the data numbers (1…16): values are divided by 2**bits − 1, so
+        the same scene at any bit depth gives the same features.
+    block_px : int
+        Block side of the local-contrast map, pixels.
+    busy_level : float
+        A block with a local-contrast score above this counts as busy.
+
+    Returns
+    -------
+    Texture
+        The block map and the features :data:`TEXTURE_FEATURES`:
+
+        ``tex_contrast``
+            Robust contrast: 98th minus 2nd percentile of the normalised values over their
+            median (exposure-free), 0 for a flat image.
+        ``tex_entropy_bits``
+            Shannon entropy of the 256-bin histogram over [0, 1], bits (0…8).
+        ``tex_gradient_rms``
+            RMS of the Sobel gradient (per pixel) over the mean level.
+        ``tex_local_contrast``
+            Mean block score of :func:`ilp.onboard.science.texture.texture_map`, [0, 1).
+        ``tex_heterogeneity``
+            Coefficient of variation (std / mean) of the block scores.
+        ``tex_busy_share``
+            Share of blocks scoring above ``busy_level``.
+        ``tex_saturated_share``
+            Share of pixels at 0 or at full scale.
+    """
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise InputError(f"image must be 2-D (rows, cols), got shape {img.shape}")
+    if img.dtype == np.bool_ or not (
+        np.issubdtype(img.dtype, np.integer) or np.issubdtype(img.dtype, np.floating)
+    ):
+        raise InputError(f"image must hold integer or float data numbers, got dtype {img.dtype}")
+    if isinstance(bits, bool) or not isinstance(bits, int | np.integer) or not 1 <= bits <= 16:
+        raise InputError(f"bits must be an integer in [1, 16], got {bits!r}")
+    if isinstance(block_px, bool) or not isinstance(block_px, int) or block_px < 8:
+        raise InputError(f"block_px must be an integer >= 8, got {block_px!r}")
+    feats = dict.fromkeys(TEXTURE_FEATURES, math.nan)
+    full = float(2**bits - 1)
+    if img.size == 0:
+        return Texture(feats, np.zeros((0, 0)), block_px)
+    if np.issubdtype(img.dtype, np.floating) and not np.all(np.isfinite(img)):
+        raise InputError("image holds non-finite values (NaN or inf)")
+    # Histogram on the full data-number scale: exact percentiles without a sort.
+    if np.issubdtype(img.dtype, np.integer):
+        dn = np.clip(img, 0, int(full)).astype(np.int64, copy=False).ravel()
+    else:
+        dn = np.clip(np.rint(img), 0, full).astype(np.int64).ravel()
+    hist = np.bincount(dn, minlength=int(full) + 1).astype(np.float64)
+    n = float(dn.size)
+    cdf = np.cumsum(hist) / n
+    p2, p50, p98 = (float(np.searchsorted(cdf, q)) / full for q in (0.02, 0.5, 0.98))
+    feats["tex_contrast"] = (p98 - p2) / p50 if p50 > 0 else (0.0 if p98 == p2 else math.nan)
+    bins = np.minimum((np.arange(hist.size) / full * 256).astype(np.int64), 255)
+    h256 = np.bincount(bins, weights=hist, minlength=256) / n
+    nz = h256[h256 > 0]
+    feats["tex_entropy_bits"] = float(-np.sum(nz * np.log2(nz)))
+    feats["tex_saturated_share"] = float((hist[0] + hist[-1]) / n)
+    f = img.astype(np.float32) * np.float32(1.0 / full)
+    mean = float(np.sum(hist * np.arange(hist.size)) / n / full)
+    if min(img.shape) >= 3:
+        gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
+        gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
+        g2 = float(np.mean(gx.astype(np.float64) ** 2 + gy.astype(np.float64) ** 2))
+        feats["tex_gradient_rms"] = math.sqrt(g2) / mean if mean > 0 else math.nan
+    if min(img.shape) >= block_px:
+        # texture_map divides by max(level, 1) (data numbers): feed it a fixed 16-bit scale.
+        blocks = texture_map(f * np.float32(65535.0), block_px=block_px)
+        feats["tex_local_contrast"] = float(blocks.mean())
+        bm = float(blocks.mean())
+        feats["tex_heterogeneity"] = float(blocks.std() / bm) if bm > 0 else 0.0
+        feats["tex_busy_share"] = float(np.mean(blocks > busy_level))
+    else:
+        blocks = np.zeros((0, 0))
+    return Texture(feats, blocks, block_px)
