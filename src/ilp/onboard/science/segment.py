@@ -127,11 +127,18 @@ class Ridges:
     length_m : ndarray of shape (n_lines,)
         Each line's length, map units.
     prominence_m : ndarray of shape (n_lines,)
-        Each line's mean crest height above the mean of its two flanks, height units.
+        Each line's mean crest height above the mean of its two flanks, height units: the
+        largest over flank distances of 1, 2, 4 and 8 × ``flank_sigmas`` × the detecting
+        scale (at most 40 cells).
     scarp : ndarray of shape (n_lines,), bool
-        True where the line is a scarp: the flanks differ by more than twice the prominence.
+        True where the line is a scarp: at the prominence's flank distance, the flanks differ
+        by more than twice the prominence.
     crest : ndarray of shape (rows, cols), bool
         The thinned crest cells of the analysed grid (all of them, before the length filter).
+    crest_any_scale : ndarray of shape (rows, cols), bool
+        The crest cells of every scale, before the finer scales' precedence and the thinning:
+        the rim candidates of :func:`segment` (a faint rim seen only at a coarse scale counts
+        even next to a noise crest of a fine one).
     transform : Affine
         The analysed grid's transform (the DEM's, or its decimation's).
     noise_m : float
@@ -144,6 +151,7 @@ class Ridges:
     prominence_m: NDArray[np.float64]
     scarp: NDArray[np.bool_]
     crest: NDArray[np.bool_]
+    crest_any_scale: NDArray[np.bool_]
     transform: Affine
     noise_m: float
 
@@ -471,6 +479,11 @@ def _trace(img: NDArray[np.uint8]) -> tuple[NDArray[np.int64], NDArray[np.int64]
     staircase is walked cell by cell.
     """
     rows, cols = img.shape
+    img = img.copy()
+    img[0, :] = 0  # the walk looks at the eight neighbours: the border takes no part
+    img[-1, :] = 0
+    img[:, 0] = 0
+    img[:, -1] = 0
     # Branches of a cell: the 0 -> 1 transitions around its eight neighbours (the crossing
     # number), not their count: a staircase corner of a thinned line has three neighbours
     # but two branches.
@@ -697,12 +710,14 @@ def extract_ridges(
     sigma = estimate_noise(grid) if noise_m is None else _check_positive("noise_m", noise_m)
     feats["dem_noise_m"] = sigma
     empty = Ridges(feats, (), np.zeros(0), np.zeros(0), np.zeros(0, bool),
-                   np.zeros(z.shape, bool), grid.transform, sigma)  # fmt: skip
+                   np.zeros(z.shape, bool), np.zeros(z.shape, bool), grid.transform,
+                   sigma)  # fmt: skip
     valid = np.isfinite(z)
     if valid.sum() < 16 or min(z.shape) < 5:
         return empty
     noise = sigma if math.isfinite(sigma) else 0.0
     mask = np.zeros(z.shape, bool)
+    every = np.zeros(z.shape, bool)
     nx = np.zeros(z.shape, np.float32)
     ny = np.zeros(z.shape, np.float32)
     flank = np.zeros(z.shape, np.float32)
@@ -713,6 +728,14 @@ def extract_ridges(
             zs = zk
         threshold = max(snr * noise * _curvature_noise(sig), 0.02 / sig**2)
         mk, nxk, nyk = _line_cells(zk, ok & valid, 1.0, threshold, 0.0)
+        every |= mk
+        if k > 0:
+            # A coarser scale adds only crests the finer ones missed: where both see one, the
+            # finer lies closer to the true crest (smoothing moves an asymmetric crest
+            # toward its gentler flank), and a union would thin to a line between them.
+            reach = 2 * math.ceil(2.0 * sig) + 1
+            near = cv2.dilate(mask.astype(np.uint8), np.ones((reach, reach), np.uint8))
+            mk &= near == 0
         new = mk & ~mask
         nx[new], ny[new], flank[new] = nxk[new], nyk[new], flank_sigmas * sig
         mask |= mk
@@ -727,19 +750,29 @@ def extract_ridges(
     ux, uy = nx[r, c].astype(np.float64), ny[r, c].astype(np.float64)
     d = flank[r, c].astype(np.float64)
     crest = zs[r, c].astype(np.float64)
-    side_a = _sample(zs, r + d * uy, c + d * ux)
-    side_b = _sample(zs, r - d * uy, c - d * ux)
     counts = np.diff(offs)
     starts = offs[:-1]
     nonempty = counts > 0
     keep &= nonempty
-    prom_all = np.zeros(counts.size)
+    idx = starts[nonempty]
+    # Prominence at four flank distances (the detecting scale's, doubled thrice, at most 40
+    # cells): a sharp rim stands out at the first, a broad wrinkle ridge only at the last.
+    prom_all = np.full(counts.size, -np.inf)
     asym_all = np.zeros(counts.size)
-    if pts.shape[0]:
-        idx = starts[nonempty]
-        prom_all[nonempty] = np.add.reduceat(crest - 0.5 * (side_a + side_b), idx)
-        asym_all[nonempty] = np.add.reduceat(np.abs(side_a - side_b), idx)
-    prom_all /= np.maximum(counts, 1)
+    for f in (1.0, 2.0, 4.0, 8.0):
+        if not pts.shape[0]:
+            break
+        dd = np.minimum(d * f, 40.0)
+        side_a = _sample(zs, r + dd * uy, c + dd * ux)
+        side_b = _sample(zs, r - dd * uy, c - dd * ux)
+        p_k = np.zeros(counts.size)
+        a_k = np.zeros(counts.size)
+        p_k[nonempty] = np.add.reduceat(crest - 0.5 * (side_a + side_b), idx)
+        a_k[nonempty] = np.add.reduceat(np.abs(side_a - side_b), idx)
+        better = p_k > prom_all
+        prom_all = np.where(better, p_k, prom_all)
+        asym_all = np.where(better, a_k, asym_all)
+    prom_all = np.where(np.isfinite(prom_all), prom_all, 0.0) / np.maximum(counts, 1)
     asym_all /= np.maximum(counts, 1)
     kept = np.flatnonzero(keep)
     xy_all = _to_xy(grid.transform, sm)
@@ -767,7 +800,7 @@ def extract_ridges(
         feats["ridge_orientation_coherence"] = float(
             math.hypot(np.sum(w * np.cos(a2)), np.sum(w * np.sin(a2))) / w.sum()
         )
-    return Ridges(feats, tuple(lines), length, prom_a, scarp_a, skel.astype(bool),
+    return Ridges(feats, tuple(lines), length, prom_a, scarp_a, skel.astype(bool), every,
                   grid.transform, sigma)  # fmt: skip
 
 
@@ -879,9 +912,15 @@ def _cast(
             continue
         # Sub-cell crest: the crossing of the lines fitted to the two flanks (the highest
         # sample leans to the gentler flank, half a cell on average).
-        sk = _kink(zr, r0, c0, dr, dc, sb)
-        if abs(sk - sb) <= 1.0:
-            sb = sk
+        # Iterated so that the flank windows centre on the crossing: a rounded rim with a
+        # low outer flank (degraded craters) has its highest sample well outside the crest.
+        sk = sb
+        for _ in range(3):
+            sn = _kink(zr, r0, c0, dr, dc, sk)
+            if abs(sn - sb) > 2.5:
+                break
+            sk = sn
+        sb = sk
         ys[n] = r0 + sb * dr
         xs[n] = c0 + sb * dc
         n += 1
@@ -899,16 +938,18 @@ def _fit_circle(
 ) -> tuple[float, float, float, float, int]:
     """Trimmed circle fit: Kåsa, drop far points, Gauss–Newton on the geometric distance.
 
-    The first trim is about the median distance from the rays' origin (r0, c0), so that a
-    few rays that ran past a gap in the rim to another crest cannot pull the algebraic fit.
+    The first trim is about the 30 % quantile of the distances from the rays' origin (r0, c0),
+    so that rays that ran past a gap in the rim to another crest cannot pull the algebraic fit.
     Returns (row, col, radius, rms, kept); radius −1 when the fit fails.
     """
     dist = np.empty(n)
     for i in range(n):
         dist[i] = math.hypot(ys[i] - r0, xs[i] - c0)
-    med = np.median(dist)
+    # Overshoots are one-sided (a ray that misses a faint stretch of rim runs on to a farther
+    # crest), so the first guess of the radius is a lower quantile, not the median.
+    med = np.quantile(dist, 0.3)
     for i in range(n):
-        keep[i] = abs(dist[i] - med) <= max(1.5, 0.25 * med)
+        keep[i] = abs(dist[i] - med) <= max(1.5, 0.2 * med)
     cy = cx = rad = 0.0
     for _ in range(2):
         # Kåsa: x² + y² + D x + E y + F = 0 by linear least squares (normal equations).
@@ -1424,7 +1465,8 @@ def segment(
     low = np.asarray(cv2.erode(seed_z, np.ones((5, 5), np.uint8)))
     seeds = np.argwhere((seed_z <= low) & ok).astype(np.int64)
     hit = np.asarray(
-        cv2.dilate(ridges.crest.astype(np.uint8), np.ones((3, 3), np.uint8)), dtype=np.uint8
+        cv2.dilate(ridges.crest_any_scale.astype(np.uint8), np.ones((3, 3), np.uint8)),
+        dtype=np.uint8,
     )
     r_min = 0.5 * min_diameter_cells
     r_max = 0.5 * max_diameter_share * min(z.shape)

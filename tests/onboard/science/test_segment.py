@@ -1,0 +1,396 @@
+"""The deeper science levels against the simulator's truth: crest lines, craters, channels, texture.
+
+The DEMs are rendered by the simulator's own crater and channel renderers
+(``ilp.sim.craters.render_craters``, ``ilp.sim.features.render_polyline``) on an FFT fractal
+background with white noise and NaN gaps: the truth catalogues are independent of the
+detectors, which never see them.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import pytest
+from affine import Affine
+from numpy.typing import NDArray
+from scipy import optimize
+
+from ilp.dem import Dem
+from ilp.errors import InputError
+from ilp.onboard.science import segment as sg
+from ilp.onboard.science.segment import (
+    FULL_LEVELS,
+    RIDGE_FEATURES,
+    SEGMENT_FEATURES,
+    TEXTURE_FEATURES,
+    estimate_noise,
+    extract_ridges,
+    image_texture,
+    segment,
+)
+from ilp.sim import craters as sim_craters
+from ilp.sim.features import render_polyline
+
+CELL = 5.5
+N = 512
+SIDE = N * CELL
+
+
+def _fractal(n: int, rng: np.random.Generator, std_m: float, hurst: float = 0.8) -> NDArray:
+    """A periodic fractal surface by spectral synthesis (an independent background)."""
+    fy = np.fft.fftfreq(n)[:, None]
+    fx = np.fft.rfftfreq(n)[None, :]
+    f = np.hypot(fx, fy)
+    f[0, 0] = 1.0
+    amp = f ** -(hurst + 1.0)
+    amp[0, 0] = 0.0
+    spec = (rng.standard_normal(amp.shape) + 1j * rng.standard_normal(amp.shape)) * amp
+    z = np.fft.irfft2(spec, s=(n, n))
+    return np.asarray(z / z.std() * std_m)
+
+
+def _dem(grid_south_up: NDArray) -> Dem:
+    """A north-up Dem of a simulator grid (its row 0 is the south)."""
+    return Dem(grid_south_up[::-1].astype(np.float32), Affine(CELL, 0, 0, 0, -CELL, SIDE))
+
+
+def _crater_scene(
+    seed: int, n: int = 14, fresh_fraction: float = 0.5, noise_m: float = 1.0
+) -> tuple[Dem, sim_craters.Craters]:
+    """Separate craters of 12-80 cells across on a fractal, with noise and three NaN gaps."""
+    rng = np.random.default_rng(seed)
+    placed: list[tuple[float, float, float]] = []
+    while len(placed) < n:
+        d = math.exp(rng.uniform(math.log(12 * CELL), math.log(80 * CELL)))
+        x, y = rng.uniform(0.1 * SIDE, 0.9 * SIDE, 2)
+        # Apart by their ejecta reach: each crater is seen whole, the truth is unambiguous.
+        if all(math.hypot(x - a, y - b) > 1.3 * (d + e) for a, b, e in placed):
+            placed.append((x, y, d))
+    p = np.array(placed)
+    u = rng.uniform(0.0, 1.0, (n, 3))
+    raw = np.column_stack([p, u, np.zeros(n)])
+    table = sim_craters.render_table(raw, fresh_fraction, 1.0, 0.2)
+    truth = sim_craters.catalog(raw, fresh_fraction, 1.0)
+    h = _fractal(N, rng, 3.0)
+    sim_craters.render_craters(h, np.zeros_like(h), 0, 0, CELL, table)
+    h += rng.normal(0.0, noise_m, h.shape)
+    z = h[::-1].copy()
+    rows, cols = np.mgrid[:N, :N]
+    gaps = 0
+    while gaps < 3:  # gaps away from the craters (a gap in a rim is a different test)
+        r, c = rng.uniform(0, N, 2)
+        x, y = (c + 0.5) * CELL, SIDE - (r + 0.5) * CELL
+        if all(math.hypot(x - a, y - b) > 1.3 * e + 15 * CELL for a, b, e in placed):
+            z[(rows - r) ** 2 + (cols - c) ** 2 < 10**2] = np.nan
+            gaps += 1
+    return Dem(z.astype(np.float32), Affine(CELL, 0, 0, 0, -CELL, SIDE)), truth
+
+
+def _match(fits: sg.CraterFits, truth: sim_craters.Craters) -> list[int]:
+    """For each true crater the closest fit within a quarter of its diameter, else -1."""
+    out = []
+    for x, y, d in zip(truth.x_m, truth.y_m, truth.diameter_m, strict=True):
+        if len(fits) == 0:
+            out.append(-1)
+            continue
+        dist = np.hypot(fits.x_m - x, fits.y_m - y)
+        j = int(np.argmin(dist))
+        ok = dist[j] < 0.25 * d and 0.7 < fits.diameter_m[j] / d < 1.3
+        out.append(j if ok else -1)
+    return out
+
+
+# ------------------------------------------------------------------------------------------
+# Craters
+# ------------------------------------------------------------------------------------------
+
+
+def test_craters_are_found_and_measured() -> None:
+    # Three tiles of 14 craters, half fresh, half degraded (rims of 0.5-4 m under 1 m noise).
+    found = fresh_found = n_fresh = total = 0
+    d_err_fresh: list[float] = []
+    d_err_degraded: list[float] = []
+    for seed in (1, 2, 3):
+        dem, truth = _crater_scene(seed)
+        seg = segment(dem, extract_ridges(dem))
+        assert set(seg.features) == set(SEGMENT_FEATURES)
+        fits = seg.craters
+        match = _match(fits, truth)
+        total += len(truth)
+        n_fresh += int(truth.fresh.sum())
+        for i, j in enumerate(match):
+            if j < 0:
+                continue
+            found += 1
+            d = truth.diameter_m[i]
+            err = abs(fits.diameter_m[j] / d - 1.0)
+            if truth.fresh[i]:
+                fresh_found += 1
+                d_err_fresh.append(err)
+            else:
+                d_err_degraded.append(err)
+            assert fits.depth_m[j] == pytest.approx(truth.depth_m[i], rel=0.25)
+            off = math.hypot(fits.x_m[j] - truth.x_m[i], fits.y_m[j] - truth.y_m[i])
+            assert off < 0.1 * d
+            assert 0.0 < fits.completeness[j] <= 1.0
+        # Few false craters: fits matching no true crater.
+        assert len(fits) - len({j for j in match if j >= 0}) <= 1
+        assert seg.features["crater_count"] == len(fits)
+        assert seg.features["crater_largest_d_m"] == pytest.approx(fits.diameter_m.max())
+        ratio = np.mean(fits.depth_m / fits.diameter_m)
+        assert seg.features["crater_depth_ratio"] == pytest.approx(ratio)
+        # The area share is the found craters' true disc area share within 25 %.
+        hit = [i for i, j in enumerate(match) if j >= 0]
+        true_share = float(np.sum(np.pi * (truth.diameter_m[hit] / 2) ** 2)) / SIDE**2
+        assert seg.features["crater_area_share"] == pytest.approx(true_share, rel=0.25)
+    assert fresh_found == n_fresh
+    assert found >= 0.85 * total, (found, total)
+    # Diameters: fresh (sharp rims) all within 10 %; degraded (low rounded rims) mostly.
+    assert max(d_err_fresh) < 0.10
+    assert np.mean(np.array(d_err_degraded) < 0.10) >= 0.85
+    assert max(d_err_degraded) < 0.20
+
+
+def test_fresh_craters_fit_tightly() -> None:
+    dem, truth = _crater_scene(7, fresh_fraction=1.0)
+    fits = segment(dem, extract_ridges(dem)).craters
+    match = _match(fits, truth)
+    assert all(j >= 0 for j in match)
+    j = np.array(match)
+    err = np.abs(fits.diameter_m[j] / truth.diameter_m - 1.0)
+    assert np.median(err) < 0.03
+    assert np.all(err < 0.08)
+    assert np.all(np.abs(fits.depth_m[j] / truth.depth_m - 1.0) < 0.2)
+
+
+@pytest.mark.parametrize("seed", [11, 12, 13])
+def test_rough_terrain_without_craters_has_few_false_craters(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    h = _fractal(N, rng, 6.0, hurst=0.7) + rng.normal(0.0, 2.0, (N, N))
+    seg = segment(_dem(h), extract_ridges(_dem(h)))
+    assert len(seg.craters) <= 1
+
+
+def test_a_noisy_bowl_is_not_a_crater_without_a_rim_closed_enough() -> None:
+    # Half a crater: the tile edge cuts it, so at most half its rim is seen.
+    rng = np.random.default_rng(5)
+    h = _fractal(N, rng, 1.0)
+    raw = np.array([[2.0 * CELL, SIDE / 2, 60 * CELL, 0.1, 0.5, 0.5, 0.0]])
+    sim_craters.render_craters(
+        h, np.zeros_like(h), 0, 0, CELL, sim_craters.render_table(raw, 1.0, 1.0, 0.2)
+    )
+    seg = segment(_dem(h), extract_ridges(_dem(h)))
+    assert len(seg.craters) == 0
+
+
+# ------------------------------------------------------------------------------------------
+# Ridges
+# ------------------------------------------------------------------------------------------
+
+
+def test_crest_lines_follow_the_crater_rims() -> None:
+    dem, truth = _crater_scene(4, fresh_fraction=1.0)
+    ridges = extract_ridges(dem)
+    assert set(ridges.features) == set(RIDGE_FEATURES)
+    assert ridges.noise_m == pytest.approx(1.0, rel=0.3)
+    pts = np.concatenate(ridges.lines_xy_m)
+    close = []
+    for x, y, d in zip(truth.x_m, truth.y_m, truth.diameter_m, strict=True):
+        # Sample the true rim circle: each point's distance to the nearest crest vertex.
+        th = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+        rim = np.stack([x + 0.5 * d * np.cos(th), y + 0.5 * d * np.sin(th)], axis=1)
+        near = np.min(np.hypot(*(rim[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)), axis=1)
+        assert np.mean(near < 2.0 * CELL) > 0.6
+        close.append(np.mean(near < 1.5 * CELL))
+    assert np.median(close) > 0.85
+    assert ridges.features["ridge_count"] == len(ridges.lines_xy_m)
+    assert ridges.features["ridge_length_km"] == pytest.approx(ridges.length_m.sum() / 1e3)
+    # Rims run round: no preferred strike.
+    assert ridges.features["ridge_orientation_coherence"] < 0.3
+
+
+def test_a_wrinkle_ridge_is_a_long_prominent_line_with_a_strike() -> None:
+    rng = np.random.default_rng(8)
+    h = _fractal(N, rng, 2.0) + rng.normal(0.0, 1.0, (N, N))
+    xy = np.array([[300.0, 600.0], [1400.0, 1500.0], [2500.0, 2300.0]])
+    render_polyline(h, np.zeros_like(h), 0, 0, CELL, xy, 150.0, 20.0, 2, 1, 0.0)
+    ridges = extract_ridges(_dem(h))
+    true_len = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+    # The lines near the ridge (its crest lies on the steep side of the arch, 30 m off the
+    # centreline) cover most of it; the renderer tapers the ends over 10 % each.
+    on = [
+        k
+        for k, ln in enumerate(ridges.lines_xy_m)
+        if np.median(_distance_to_polyline(ln, xy)) < 60.0
+    ]
+    assert sum(ridges.length_m[k] for k in on) > 0.7 * true_len
+    s = np.linspace(0.0, 1.0, 300)
+    along = np.stack([np.interp(s * 2, [0, 1, 2], xy[:, i]) for i in (0, 1)], axis=1)
+    pts = np.concatenate([ridges.lines_xy_m[k] for k in on])
+    cover = np.min(np.hypot(*(along[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)), axis=1)
+    assert np.mean(cover < 60.0) > 0.75
+    # Their prominence is the ridge's, well above the fractal's crests.
+    assert np.average(ridges.prominence_m[on], weights=ridges.length_m[on]) > 5.0
+    assert ridges.features["ridge_prominence_p90_m"] >= ridges.features["ridge_prominence_m"]
+
+
+def _distance_to_polyline(p: NDArray, xy: NDArray) -> NDArray:
+    """Distance of points (n, 2) to a polyline (m, 2)."""
+    best = np.full(len(p), np.inf)
+    for a, b in itertools.pairwise(xy):
+        e = b - a
+        t = np.clip(((p - a) @ e) / (e @ e), 0.0, 1.0)
+        best = np.minimum(best, np.hypot(*(p - (a + t[:, None] * e)).T))
+    return best
+
+
+def test_noise_estimate_recovers_white_noise() -> None:
+    rng = np.random.default_rng(3)
+    h = _fractal(N, rng, 3.0) + rng.normal(0.0, 1.5, (N, N))
+    assert estimate_noise(_dem(h)) == pytest.approx(1.5, rel=0.15)
+
+
+# ------------------------------------------------------------------------------------------
+# Channels
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [21, 22])
+def test_a_channel_is_traced_along_its_axis(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, 200)
+    xy = np.stack([400.0 + 2000.0 * t, SIDE / 2 + 150.0 * np.sin(2 * np.pi * 1.5 * t + seed)], 1)
+    true_len = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
+    width, depth = 80.0, 8.0
+    h = _fractal(N, rng, 3.0)
+    render_polyline(h, np.zeros_like(h), 0, 0, CELL, xy, width / 2, depth, 0, 1, 0.0)
+    h += rng.normal(0.0, 1.0, h.shape)
+    z = h[::-1].copy()
+    z[250:262, 100:112] = np.nan  # a gap beside the channel
+    dem = Dem(z.astype(np.float32), Affine(CELL, 0, 0, 0, -CELL, SIDE))
+    seg = segment(dem, extract_ridges(dem))
+    ch = seg.channels
+    assert len(ch) >= 1
+    k = int(np.argmax(ch.length_m))
+    assert ch.length_m[k] == pytest.approx(true_len, rel=0.15)
+    d = _distance_to_polyline(ch.lines_xy_m[k], xy)
+    assert np.median(d) < CELL
+    assert np.percentile(d, 95) < 3 * CELL
+    # A U (parabolic) section is 1/√2 of its full width at half depth.
+    assert ch.width_m[k] == pytest.approx(width / math.sqrt(2), rel=0.2)
+    assert ch.depth_m[k] == pytest.approx(depth, rel=0.25)
+    assert seg.features["channel_length_km"] == pytest.approx(ch.length_m.sum() / 1e3)
+    assert len(seg.craters) == 0
+
+
+# ------------------------------------------------------------------------------------------
+# Texture
+# ------------------------------------------------------------------------------------------
+
+
+def _textured(rng: np.random.Generator, bits: int) -> NDArray[np.uint16]:
+    full = 2**bits - 1
+    base = 0.4 + 0.15 * _fractal(1024, rng, 1.0)
+    img = np.clip(base, 0, 1) * full
+    return np.asarray(np.clip(rng.normal(img, 0.002 * full), 0, full), dtype=np.uint16)
+
+
+def test_a_flat_image_scores_below_a_textured_one() -> None:
+    rng = np.random.default_rng(0)
+    textured = image_texture(_textured(rng, 12), 12)
+    flat_img = np.asarray(np.clip(rng.normal(1600, 3, (1024, 1024)), 0, 4095), np.uint16)
+    flat = image_texture(flat_img, 12)
+    assert set(textured.features) == set(TEXTURE_FEATURES)
+    for name in ("tex_contrast", "tex_entropy_bits", "tex_gradient_rms", "tex_local_contrast"):
+        assert flat.features[name] < textured.features[name], name
+    assert textured.block_map.shape == (16, 16)
+    assert 0.0 <= textured.features["tex_busy_share"] <= 1.0
+    assert flat.features["tex_saturated_share"] == 0.0
+
+
+def test_texture_does_not_depend_on_the_bit_depth() -> None:
+    img12 = _textured(np.random.default_rng(1), 12)
+    a = image_texture(img12, 12).features
+    b = image_texture((img12.astype(np.uint32) * 16).astype(np.uint16), 16).features
+    for name in TEXTURE_FEATURES:
+        tol = 0.02 if name == "tex_entropy_bits" else 2e-3
+        assert b[name] == pytest.approx(a[name], rel=tol, abs=1e-9), name
+    # The same numbers read as 16 bits are a much darker image: the features change.
+    c = image_texture(img12, 16).features
+    assert c["tex_entropy_bits"] < a["tex_entropy_bits"] - 2.0
+
+
+# ------------------------------------------------------------------------------------------
+# The circle fit against scipy's geometric least squares
+# ------------------------------------------------------------------------------------------
+
+
+def test_the_circle_fit_matches_scipy_least_squares() -> None:
+    rng = np.random.default_rng(9)
+    th = rng.uniform(0.3, 2 * np.pi, 40)  # an arc with a gap
+    cy, cx, r = 100.3, 57.8, 21.4
+    ys = cy + r * np.sin(th) + rng.normal(0, 0.4, th.size)
+    xs = cx + r * np.cos(th) + rng.normal(0, 0.4, th.size)
+    keep = np.zeros(th.size, bool)
+    fy, fx, fr, rms, kept = sg._fit_circle(ys, xs, th.size, keep, cy + 3.0, cx - 2.0)
+
+    def resid(p: NDArray) -> NDArray:
+        return np.hypot(xs - p[0], ys - p[1]) - p[2]
+
+    ref = optimize.least_squares(resid, x0=[cx - 2.0, cy + 3.0, 15.0]).x
+    assert kept == th.size
+    assert (fx, fy, fr) == pytest.approx(tuple(ref), abs=1e-3)
+    assert rms == pytest.approx(float(np.sqrt(np.mean(resid(ref) ** 2))), rel=1e-3)
+
+
+# ------------------------------------------------------------------------------------------
+# Shapes, empty tiles, bad input
+# ------------------------------------------------------------------------------------------
+
+
+def test_levels_and_names() -> None:
+    assert FULL_LEVELS == ("ridges", "segments", "texture")
+    assert len(set(RIDGE_FEATURES + SEGMENT_FEATURES + TEXTURE_FEATURES)) == (
+        len(RIDGE_FEATURES) + len(SEGMENT_FEATURES) + len(TEXTURE_FEATURES)
+    )
+
+
+@pytest.mark.parametrize("fill", [np.nan, 7.0])
+def test_empty_and_flat_tiles_give_nan_or_zero_features(fill: float) -> None:
+    dem = Dem(np.full((64, 64), fill, np.float32), Affine(CELL, 0, 0, 0, -CELL, 0))
+    ridges = extract_ridges(dem)
+    seg = segment(dem, ridges)
+    assert ridges.lines_xy_m == () and len(seg.craters) == 0 and len(seg.channels) == 0
+    for value in [*ridges.features.values(), *seg.features.values()]:
+        assert math.isnan(value) or value == 0.0
+    if math.isnan(fill):
+        assert all(math.isnan(v) for v in seg.features.values())
+    tiny = Dem(np.zeros((0, 0), np.float32), Affine(CELL, 0, 0, 0, -CELL, 0))
+    assert all(math.isnan(v) for v in segment(tiny, extract_ridges(tiny)).features.values())
+    empty = image_texture(np.zeros((0, 0), np.uint16), 12)
+    assert all(math.isnan(v) for v in empty.features.values())
+
+
+def test_bad_input_is_an_input_error() -> None:
+    dem = Dem(np.zeros((32, 32), np.float32), Affine(CELL, 0, 0, 0, -CELL, 0))
+    with pytest.raises(InputError, match="dem must be"):
+        extract_ridges(np.zeros((32, 32)))  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="numeric"):
+        extract_ridges(Dem(np.zeros((32, 32), bool), Affine(CELL, 0, 0, 0, -CELL, 0)))
+    with pytest.raises(InputError, match="sigma_cells"):
+        extract_ridges(dem, sigma_cells=(0.0,))
+    with pytest.raises(InputError, match="another grid"):
+        other = Dem(np.zeros((40, 32), np.float32), Affine(CELL, 0, 0, 0, -CELL, 0))
+        segment(other, extract_ridges(dem))
+    with pytest.raises(InputError, match="ridges must be"):
+        segment(dem, None)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="2-D"):
+        image_texture(np.zeros((4, 4, 3), np.uint16), 12)
+    with pytest.raises(InputError, match="dtype"):
+        image_texture(np.zeros((64, 64), bool), 12)
+    with pytest.raises(InputError, match="bits"):
+        image_texture(np.zeros((64, 64), np.uint16), 0)
+    with pytest.raises(InputError, match="non-finite"):
+        image_texture(np.full((64, 64), np.nan), 12)
