@@ -49,8 +49,14 @@ from numpy.typing import NDArray  # noqa: E402
 
 from ilp.dem import Dem, write_dem  # noqa: E402
 from ilp.onboard.science.features import coarse_features  # noqa: E402
-from ilp.onboard.science.segment import extract_ridges, image_texture, segment  # noqa: E402
+from ilp.onboard.science.segment import (  # noqa: E402
+    Segmentation,
+    extract_ridges,
+    image_texture,
+    segment,
+)
 from ilp.scenario import TerrainSpec  # noqa: E402
+from ilp.sim.craters import Craters  # noqa: E402
 from ilp.sim.terrain import SyntheticTerrain  # noqa: E402
 
 CELLS = 512
@@ -84,12 +90,18 @@ COARSE_STEPS = ("feature", "slope", "univar")
 FULL_STEPS = (*COARSE_STEPS, "mapcalc", "thin_r", "thin_c", "vect_r", "vect_c")
 
 
-def make_tile(seed: int = 11) -> tuple[Dem, NDArray[np.uint16]]:
-    """The DEM tile (512² at 5.5 m, noise, gaps) and the frame image (1024², 12 bits)."""
+X0 = Y0 = 20000.0
+
+
+def make_tile(seed: int = 11) -> tuple[Dem, NDArray[np.uint16], Craters]:
+    """The DEM tile (512² at 5.5 m, noise, gaps), the frame image (1024², 12 bits) and the
+    truth catalogue of the craters with their centres in the tile."""
     side = CELLS * CELL_M
-    x0 = y0 = 20000.0
+    x0, y0 = X0, Y0
     spec = TerrainSpec()
-    dem_w = SyntheticTerrain(spec, CELL_M, seed).synthesize(x0, y0, x0 + side, y0 + side)
+    terrain = SyntheticTerrain(spec, CELL_M, seed)
+    dem_w = terrain.synthesize(x0, y0, x0 + side, y0 + side)
+    truth = terrain.crater_catalog((x0, y0, x0 + side, y0 + side))
     rng = np.random.default_rng(seed)
     z = dem_w.heights.array[:CELLS, :CELLS].astype(np.float64)
     z += rng.normal(0.0, NOISE_M, z.shape)
@@ -111,7 +123,57 @@ def make_tile(seed: int = 11) -> tuple[Dem, NDArray[np.uint16]]:
     dn = radiance / np.percentile(radiance, 99.5) * 0.8 * (2**BITS - 1)
     dn = rng.poisson(np.clip(dn, 0, None)).astype(np.float64)
     img = np.clip(dn, 0, 2**BITS - 1).astype(np.uint16)
-    return dem, img
+    return dem, img, truth
+
+
+def crater_scores(seg: Segmentation, truth: Craters, dem: Dem) -> str:
+    """Recall, false fits and diameter error of the craters on the simulated tile.
+
+    Recall counts the true craters of 12 cells and more whose rim lies whole in the tile and
+    off the gaps; a fit is false when no true crater (of any size the terrain holds, from 4
+    cells) is within a quarter of its diameter with a diameter within 30 %.
+    """
+    fits = seg.craters
+    x0, _, _, y1 = dem.bounds
+    valid = np.isfinite(dem.array)
+    rows = (y1 - truth.y_m) / CELL_M
+    cols = (truth.x_m - x0) / CELL_M
+    r_cells = truth.diameter_m / 2 / CELL_M
+    inside = (rows > r_cells) & (cols > r_cells) & (rows < CELLS - r_cells)
+    inside &= cols < CELLS - r_cells
+    whole = np.zeros(len(truth), bool)
+    for i in np.flatnonzero(inside & (truth.diameter_m >= 12 * CELL_M)):
+        r0, c0, rad = rows[i], cols[i], 1.2 * r_cells[i]
+        sl = valid[int(r0 - rad) : int(r0 + rad) + 1, int(c0 - rad) : int(c0 + rad) + 1]
+        whole[i] = bool(sl.all())
+
+    def match(i: int) -> int:
+        if len(fits) == 0:
+            return -1
+        dist = np.hypot(fits.x_m - truth.x_m[i], fits.y_m - truth.y_m[i])
+        good = (dist < 0.25 * truth.diameter_m[i]) & (
+            np.abs(fits.diameter_m / truth.diameter_m[i] - 1.0) < 0.3
+        )
+        return int(np.argmin(np.where(good, dist, np.inf))) if good.any() else -1
+
+    matched = {i: match(i) for i in range(len(truth))}
+    # A fit is true when some true crater matches it (its best fit or not).
+    true_fit = np.zeros(len(fits), bool)
+    for k in range(len(fits)):
+        dist = np.hypot(truth.x_m - fits.x_m[k], truth.y_m - fits.y_m[k])
+        rel = np.abs(truth.diameter_m / fits.diameter_m[k] - 1.0)
+        true_fit[k] = bool(np.any((dist < 0.25 * truth.diameter_m) & (rel < 0.3)))
+    target = np.flatnonzero(whole)
+    hits = [i for i in target if matched[i] >= 0]
+    errs = [abs(fits.diameter_m[matched[i]] / truth.diameter_m[i] - 1.0) for i in hits]
+    fresh = [i for i in target if truth.fresh[i]]
+    fresh_hits = [i for i in fresh if matched[i] >= 0]
+    med = f"{100 * float(np.median(errs)):.1f} %" if errs else "n/a"
+    return (
+        f"recall {len(hits)}/{len(target)} of the true craters >= 12 cells whole in the tile "
+        f"(fresh {len(fresh_hits)}/{len(fresh)}), {int((~true_fit).sum())} of {len(fits)} fits "
+        f"match no true crater, median |dD|/D of the found {med}"
+    )
 
 
 def _median_ms(fn: Callable[[], object], runs: int) -> tuple[float, float]:
@@ -159,7 +221,7 @@ def main() -> None:
     cv2.setNumThreads(1)
 
     t0 = time.perf_counter()
-    dem, img = make_tile()
+    dem, img, truth = make_tile()
     t_make = time.perf_counter() - t0
     ridges = extract_ridges(dem)
     seg = segment(dem, ridges)
@@ -188,6 +250,7 @@ def main() -> None:
     print(f"  found: {len(ridges.lines_xy_m)} crest lines, {len(seg.craters)} craters "
           f"(largest {seg.features['crater_largest_d_m']:.0f} m), {len(seg.channels)} "
           "channels")  # fmt: skip
+    print(f"  craters against the terrain's truth: {crater_scores(seg, truth, dem)}")
     coarse_ms, full_ms = (
         rows["coarse (coarse_features)"][0],
         rows["full = coarse + ridges + segments + texture"][0],
