@@ -123,7 +123,7 @@ class Ridges:
         :data:`RIDGE_FEATURES`.
     lines_xy_m : tuple of ndarray of shape (n, 2)
         Each crest polyline's vertices (x, y) in map units: the traced cells averaged over ±2
-        vertices (:func:`_smooth_line`), so a line runs its own course, not the cell staircase.
+        vertices, so a line runs its own course, not the cell staircase.
     length_m : ndarray of shape (n_lines,)
         Each line's length, map units.
     prominence_m : ndarray of shape (n_lines,)
