@@ -1386,8 +1386,8 @@ def segment(
     dem : Dem
         The DEM under the frame (the one ``ridges`` came from).
     ridges : Ridges
-        :func:`extract_ridges` of the same DEM with the same ``max_cells``: its crest cells
-        are the rim candidates.
+        :func:`extract_ridges` of the same DEM with the same ``max_cells``: its
+        ``crest_any_scale`` cells are the rim candidates.
     max_cells : int
         As :func:`extract_ridges`.
     min_diameter_cells, max_diameter_share : float
