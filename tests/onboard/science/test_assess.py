@@ -73,11 +73,18 @@ def test_the_rule_base_with_the_most_known_inputs_rates() -> None:
 
 def test_assess_runs_the_coarse_level_and_rates_the_tile() -> None:
     a = assess(7, _crater_dem(), None, 12, RichnessModel({"relief": RELIEF}))
-    assert a.frame == 7 and a.levels == LEVELS and a.system == "relief"
+    # Without an image, every level but the texture.
+    assert a.frame == 7 and a.levels == ("coarse", "ridges", "segments")
+    assert a.system == "relief"
     assert a.features["relief_m"] > 80 and 0.8 < a.richness < 0.9
-    assert set(a.timings_s) == set(LEVELS) and all(t > 0 for t in a.timings_s.values())
+    assert set(a.timings_s) == set(a.levels) and all(t > 0 for t in a.timings_s.values())
     rec = a.record()
-    assert rec["richness"] == pytest.approx(a.richness) and rec["levels"] == list(LEVELS)
+    assert rec["richness"] == pytest.approx(a.richness) and rec["levels"] == list(a.levels)
+    (crater,) = rec["geometry"]["segments"]["craters"]  # the 600 m bowl, 120 m deep
+    assert crater["diameter_m"] == pytest.approx(600.0, rel=0.1)
+    assert crater["depth_m"] == pytest.approx(140.0, rel=0.25)
+    assert (crater["x_m"], crater["y_m"]) == pytest.approx((500.0, 500.0), abs=30.0)
+    assert rec["geometry"]["ridges"]["ridges"]
     with pytest.raises(InputError, match="unknown science levels"):
         assess(7, _crater_dem(), None, 12, RichnessModel({"relief": RELIEF}), ("deep",))
 

@@ -28,6 +28,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+from affine import Affine
 from numpy.typing import NDArray
 
 from ilp.camera import CameraModel
@@ -37,6 +38,14 @@ from ilp.onboard.nav.pose import Pose
 from ilp.onboard.science.budget import TimeModel
 from ilp.onboard.science.features import Coarse, coarse_level
 from ilp.onboard.science.fuzzy import TSSystem, load_system
+from ilp.onboard.science.segment import (
+    FULL_LEVELS,
+    Ridges,
+    Segmentation,
+    extract_ridges,
+    image_texture,
+    segment,
+)
 
 __all__ = [
     "LEVELS",
@@ -48,11 +57,12 @@ __all__ = [
     "frame_bounds",
 ]
 
-#: The levels of the assessment, shallowest first.
-LEVELS: tuple[str, ...] = ("coarse",)
-#: Each level's cost on the development machine before any is measured, seconds (the
-#: benchmark's medians rounded up, benchmarks/bench_science.py).
-PRIORS_S: tuple[float, ...] = (0.02,)
+#: The levels of the assessment, shallowest first (``segments`` joins the ``ridges``' crests;
+#: ``texture`` reads the image).
+LEVELS: tuple[str, ...] = ("coarse", *FULL_LEVELS)
+#: Each level's cost on the development machine before any is measured, seconds: the
+#: medians of benchmarks/bench_science.py on a 1024² frame, one core, rounded up.
+PRIORS_S: tuple[float, ...] = (0.02, 0.06, 0.11, 0.05)
 #: Tiles with fewer measured cells than this share are not assessed.
 _MIN_VALID = 0.2
 #: Side of the codec's region-of-interest tiles, pixels (ilp.onboard.downlink.manager).
@@ -102,12 +112,24 @@ class Assessment:
     bounds: tuple[float, float, float, float] | None = None
 
     def record(self) -> dict[str, Any]:
-        """A JSON-ready record (NaN as ``None``): the numbers, the geometry of each level."""
-        geometry = {}
-        for name, product in self.products.items():
-            to_json = getattr(product, "geometry", None)
-            if callable(to_json):
-                geometry[name] = to_json()
+        """A JSON-ready record (NaN as ``None``): the numbers, the geometry of each level
+        (``ridges`` and ``channels`` as polylines ``xy_m``, ``craters`` as circles), metres
+        to the centimetre."""
+        geometry: dict[str, Any] = {}
+        ridges = self.products.get("ridges")
+        if isinstance(ridges, Ridges):
+            geometry["ridges"] = {"ridges": _lines(ridges.lines_xy_m, ridges.prominence_m)}
+        seg = self.products.get("segments")
+        if isinstance(seg, Segmentation):
+            c = seg.craters
+            geometry["segments"] = {
+                "craters": [
+                    {"x_m": round(float(x), 2), "y_m": round(float(y), 2),
+                     "diameter_m": round(float(d), 2), "depth_m": round(float(h), 2)}
+                    for x, y, d, h in zip(c.x_m, c.y_m, c.diameter_m, c.depth_m, strict=True)
+                ],
+                "channels": _lines(seg.channels.lines_xy_m, seg.channels.depth_m),
+            }  # fmt: skip
         return {
             "frame": self.frame,
             "richness": _finite(self.richness),
@@ -120,6 +142,15 @@ class Assessment:
             "roi": None if self.roi is None else np.round(self.roi, 4).tolist(),
             "bounds": None if self.bounds is None else [round(v, 3) for v in self.bounds],
         }
+
+
+def _lines(
+    lines: Sequence[NDArray[np.float64]], values: NDArray[np.float64]
+) -> list[dict[str, Any]]:
+    return [
+        {"xy_m": np.round(xy, 2).tolist(), "value_m": _finite(float(v))}
+        for xy, v in zip(lines, values, strict=True)
+    ]
 
 
 def _finite(value: float) -> float | None:
@@ -172,6 +203,17 @@ def _run_level(
     if name == "coarse":
         coarse = coarse_level(dem)
         return coarse.features, coarse
+    if name == "ridges":
+        ridges = extract_ridges(dem)
+        return ridges.features, ridges
+    if name == "segments":
+        seg = segment(dem, done["ridges"])
+        return seg.features, seg
+    if name == "texture":
+        if image is None:
+            raise InputError("the texture level needs the frame's image")
+        tex = image_texture(image, bits)
+        return tex.features, tex
     raise InputError(f"unknown science level {name!r}; the levels are {list(LEVELS)}")
 
 
@@ -185,6 +227,8 @@ def assess(
 ) -> Assessment:
     """Run ``levels`` (in the order of :data:`LEVELS`) on a tile and rate it.
 
+    Without an image the texture level is left out; ``segments`` runs ``ridges`` first.
+
     Raises
     ------
     InputError
@@ -193,9 +237,12 @@ def assess(
     unknown = [name for name in levels if name not in LEVELS]
     if unknown:
         raise InputError(f"unknown science levels {unknown}; the levels are {list(LEVELS)}")
+    wanted = set(levels) | ({"ridges"} if "segments" in levels else set())
+    if image is None:
+        wanted.discard("texture")
     stage = _Runner(dem, image, bits)
     for name in LEVELS:
-        if name in levels:
+        if name in wanted:
             stage.run(name)
     return stage.result(frame, model)
 
@@ -342,6 +389,7 @@ class ScienceStage:
         self._waiting: deque[_Waiting] = deque()
         #: Frames up to this index have their whole DEM tile in the mosaic.
         self._ready_through = -1
+        _warm_up(self.bits)
 
     @property
     def waiting(self) -> list[int]:
@@ -408,6 +456,19 @@ class ScienceStage:
         if isinstance(coarse, Coarse):
             roi = _roi_weights(coarse, self.camera, w.pose, w.ground_z_m)
         return replace(result, roi=roi, bounds=w.bounds)
+
+
+def _warm_up(bits: int) -> None:
+    """Run every level once on a small made-up tile, unrecorded: the compiled kernels load
+    (or compile) now, before the flight, not into the first frame's measured cost."""
+    rows, cols = np.mgrid[0:96, 0:96].astype(np.float64)
+    r = np.hypot(rows - 48.0, cols - 48.0) / 20.0
+    z = np.where(r < 1.0, 8.0 * (r**2 - 1.0), 1.5 * np.exp(-4.0 * (r - 1.0)))
+    dem = Dem(z.astype(np.float32), Affine(5.0, 0.0, 0.0, 0.0, -5.0, 480.0), None, math.nan)
+    image = ((1.0 + 0.5 * np.sin(cols / 3.0)) * 2 ** (bits - 2)).astype(np.uint16)
+    runner = _Runner(dem, image, bits)
+    for name in LEVELS:
+        runner.run(name)
 
 
 def _skipped(frame: int, reason: str) -> Assessment:

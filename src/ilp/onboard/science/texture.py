@@ -1,9 +1,7 @@
-"""Image texture: local contrast per block, the downlink's measure of a frame's interest.
+"""Image texture: local contrast per block, the part of a frame's interest that needs no DEM.
 
-This is not yet the paper's scientific richness (slope and curvatures of the DEM through a
-Takagi–Sugeno fuzzy system; that scorer is its own capability): it is the measurable part of
-an image's interest that needs no DEM, used by the downlink planner as the frame's richness
-and by the codec as its region-of-interest weights until the fuzzy scorer exists.
+The texture level of the science assessment (:func:`ilp.onboard.science.segment.image_texture`)
+builds its block statistics on this map.
 
 Local contrast is the RMS of a band-pass (difference of Gaussians of ``sigma_px`` and four
 times it: finer than most relief, coarser than the pixel noise) over each block, divided by
