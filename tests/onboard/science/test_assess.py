@@ -19,6 +19,8 @@ from ilp.onboard.science.assess import (
     ScienceStage,
     assess,
     frame_bounds,
+    frame_footprint,
+    inside_footprint,
 )
 from ilp.onboard.science.budget import TimeModel
 from ilp.onboard.science.fuzzy import load_system
@@ -154,3 +156,23 @@ def test_roi_weights_are_highest_over_the_crater() -> None:
     assert a.roi is not None and a.roi.shape == (2, 2)
     assert np.unravel_index(np.argmax(a.roi), a.roi.shape) == (0, 1)
     assert a.roi[0, 1] > 2 * a.roi[1, 0]
+
+
+def test_only_the_cells_inside_a_turned_footprint_are_kept() -> None:
+    """A 30°-heading camera: the footprint is a turned square of the camera's size."""
+    t = math.radians(30.0)
+    turn = np.array([[math.cos(t), -math.sin(t), 0.0], [math.sin(t), math.cos(t), 0.0], [0, 0, 1]])
+    pose = Pose(turn @ NADIR, np.array([0.0, 0.0, HEIGHT]))
+    fp = frame_footprint(CAM, pose, 0.0)
+    side = CAM.footprint_m(HEIGHT)[0]
+    n = 1200
+    dem = Dem(np.zeros((n, n), np.float32), Affine(CELL, 0, -3000, 0, -CELL, 3000), None, None)
+    kept = np.isfinite(inside_footprint(dem, fp).array)
+    assert kept.sum() * CELL**2 == pytest.approx(side**2, rel=0.01)
+    centre = (3000 // 5, 3000 // 5)  # (0, 0)
+    assert kept[centre]
+    corner_dir = turn[:2, :2] @ np.array([1.0, 1.0]) / math.sqrt(2)  # along a diagonal
+    far = 0.75 * side * corner_dir  # past the corner at 0.707 side
+    near = 0.65 * side * corner_dir
+    at = lambda p: (int((3000 - p[1]) / CELL), int((p[0] + 3000) / CELL))  # noqa: E731
+    assert not kept[at(far)] and kept[at(near)]

@@ -55,6 +55,8 @@ __all__ = [
     "ScienceStage",
     "assess",
     "frame_bounds",
+    "frame_footprint",
+    "inside_footprint",
 ]
 
 #: The levels of the assessment, shallowest first (``segments`` joins the ``ridges``' crests;
@@ -271,20 +273,43 @@ class _Runner:
                           dict(self.timings), dict(self.products))  # fmt: skip
 
 
-def frame_bounds(
-    camera: CameraModel, pose: Pose, ground_z_m: float
-) -> tuple[float, float, float, float]:
-    """The rectangle (x_min, y_min, x_max, y_max) holding a frame's footprint on the plane
-    ``z = ground_z_m`` (the image border's rays, 8 per side).
+def frame_footprint(camera: CameraModel, pose: Pose, ground_z_m: float) -> NDArray[np.float64]:
+    """A frame's footprint on the plane ``z = ground_z_m``: the image border's rays (8 per
+    side) met with the plane, (32, 2) map metres in order round the border.
 
     Raises
     ------
     InputError
         If a border ray does not reach the plane below the camera.
     """
-    ground = _ground_points(camera, pose, ground_z_m, _border_pixels(camera))
+    return _ground_points(camera, pose, ground_z_m, _border_pixels(camera))
+
+
+def frame_bounds(
+    camera: CameraModel, pose: Pose, ground_z_m: float
+) -> tuple[float, float, float, float]:
+    """The rectangle (x_min, y_min, x_max, y_max) holding :func:`frame_footprint`."""
+    ground = frame_footprint(camera, pose, ground_z_m)
     return (float(ground[:, 0].min()), float(ground[:, 1].min()),
             float(ground[:, 0].max()), float(ground[:, 1].max()))  # fmt: skip
+
+
+def inside_footprint(dem: Dem, footprint_xy_m: NDArray[np.float64]) -> Dem:
+    """The DEM with every cell whose centre lies outside the footprint polygon set to NaN."""
+    z = np.where(_footprint_mask(dem, footprint_xy_m), dem.as_float(), np.nan)
+    return Dem(z.astype(np.float32), dem.transform, dem.crs, math.nan)
+
+
+def _footprint_mask(dem: Dem, footprint_xy_m: NDArray[np.float64]) -> NDArray[np.bool_]:
+    inv = ~dem.transform
+    x, y = footprint_xy_m[:, 0], footprint_xy_m[:, 1]
+    cols = inv.a * x + inv.b * y + inv.c - 0.5  # cell centres at integer positions
+    rows = inv.d * x + inv.e * y + inv.f - 0.5
+    mask = np.zeros(dem.shape, np.uint8)
+    # Sub-cell vertices (8 fractional bits), as OpenCV rasterises polygons.
+    pts = np.round(np.stack([cols, rows], axis=1) * 256).astype(np.int32)
+    cv2.fillPoly(mask, [pts], 1, lineType=cv2.LINE_8, shift=8)
+    return mask > 0
 
 
 def _border_pixels(camera: CameraModel, n: int = 8) -> NDArray[np.float64]:
@@ -353,7 +378,12 @@ class _Waiting:
     image: NDArray[Any]
     pose: Pose
     ground_z_m: float
-    bounds: tuple[float, float, float, float]
+    footprint: NDArray[np.float64]
+
+    @property
+    def bounds(self) -> tuple[float, float, float, float]:
+        lo, hi = self.footprint.min(axis=0), self.footprint.max(axis=0)
+        return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
 
 
 class ScienceStage:
@@ -400,8 +430,8 @@ class ScienceStage:
         self, frame: int, image: NDArray[Any], pose: Pose, ground_z_m: float
     ) -> Assessment | None:
         """Queue a localised frame; returns the frame pushed out unassessed, if any."""
-        bounds = frame_bounds(self.camera, pose, ground_z_m)
-        self._waiting.append(_Waiting(frame, image, pose, ground_z_m, bounds))
+        footprint = frame_footprint(self.camera, pose, ground_z_m)
+        self._waiting.append(_Waiting(frame, image, pose, ground_z_m, footprint))
         if len(self._waiting) > self.max_waiting:
             old = self._waiting.popleft()
             return _skipped(old.frame, "no time in the cycles it waited")
@@ -440,8 +470,11 @@ class ScienceStage:
         window: Callable[[tuple[float, float, float, float]], Dem],
         time_left_s: Callable[[], float] | None,
     ) -> Assessment:
-        dem = window(w.bounds)
-        valid = float(np.isfinite(dem.as_float()).mean()) if dem.as_float().size else 0.0
+        tile = window(w.bounds)
+        mask = _footprint_mask(tile, w.footprint)
+        z = np.where(mask, tile.as_float(), np.nan).astype(np.float32)
+        dem = Dem(z, tile.transform, tile.crs, math.nan)
+        valid = float(np.isfinite(z).sum() / max(int(mask.sum()), 1))
         if valid < _MIN_VALID:
             return _skipped(w.frame, f"only {valid:.0%} of its DEM tile is measured")
         runner = _Runner(dem, w.image, self.bits)
