@@ -1,0 +1,686 @@
+"""Calibrate the richness rule base against the truth science score of simulated flights.
+
+For every frame of one or more run folders (written by ``ilp fly``) this pairs
+
+- the feature vector of the on-board DEM under the frame: the cells of ``dem.tif`` inside the
+  frame's footprint *where the navigator put the frame* (the true footprint of
+  ``footprints.json`` moved by the navigation error, as the mosaic itself is in the estimated
+  frame), given to a pluggable extractor ``(dem, image) -> {name: value}``;
+- the truth science score (:func:`ilp.sim.science.truth_science`) over the true footprint, on
+  the terrain rebuilt from the run's scenario and seed.
+
+A Takagi–Sugeno system (:mod:`ilp.onboard.science.fuzzy`) is then started from a hand-written
+rule base and trained on some flights (:meth:`~ilp.onboard.science.fuzzy.TSSystem.fit`), and
+both are judged by the Spearman rank correlation with the truth on the other flights::
+
+    python -m ilp.sim.calibrate --train RUN [RUN ...] --test RUN [RUN ...] --out FILE.yaml
+
+(``scripts/calibrate-richness`` wraps this). Frames whose footprint holds too few measured
+DEM cells, or that the navigator lost, are skipped and counted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from datetime import UTC, datetime
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rasterio
+import yaml
+from affine import Affine
+from matplotlib.path import Path as PolygonPath
+from numpy.typing import NDArray
+from PIL import Image
+from rasterio.errors import RasterioIOError
+from rasterio.windows import Window
+from scipy.spatial.transform import Rotation
+from scipy.stats import spearmanr
+
+from ilp.dem import Dem
+from ilp.errors import InputError
+from ilp.onboard.science.features import coarse_features, decimate
+from ilp.onboard.science.fuzzy import Membership, TSSystem, load_system
+from ilp.scenario import load_scenario
+from ilp.sim.science import polygon_area_m2, truth_science
+from ilp.sim.world import World
+
+__all__ = [
+    "CalibrationResult",
+    "FeatureExtractor",
+    "Samples",
+    "calibrate",
+    "coarse_extractor",
+    "frame_samples",
+    "initial_rule_base",
+    "main",
+    "relief_extractor",
+    "richness",
+    "rounded",
+    "shipped_richness",
+    "spearman",
+    "write_system",
+]
+
+#: A feature extractor: the DEM under a frame (NaN outside its footprint or where nothing was
+#: measured) and, if asked for, the frame's image -> named features.
+FeatureExtractor = Callable[[Dem, NDArray[Any] | None], dict[str, float]]
+
+#: The package resources of the richness systems.
+_DATA = "ilp.data"
+#: The hand rule base each extractor's calibration starts from.
+_RULES = {
+    "coarse": "science/richness-coarse-rules.yaml",
+    "coarse+relief": "science/richness-coarse-plus-rules.yaml",
+}
+_SHIPPED = {
+    "richness-coarse": "science/richness-coarse.yaml",
+    "richness-coarse-plus": "science/richness-coarse-plus.yaml",
+}
+
+
+def coarse_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, float]:
+    """The coarse level's features (:func:`ilp.onboard.science.features.coarse_features`)."""
+    return coarse_features(dem)
+
+
+def relief_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, float]:
+    """The coarse features plus three cheap statistics of the slopes and relief of the tile.
+
+    On the same decimated grid as the coarse level (:func:`~ilp.onboard.science.features.
+    decimate`, 256 cells a side at most), slopes by central differences:
+
+    - ``relief_log``: ``log10(1 + relief_m)``; relief spans three decades between plains and
+      uplands while the memberships are linear in their input;
+    - ``slope_std_deg``: the spread of the slopes (flats and steep walls mixed, or one grade);
+    - ``slope_contrast``: the 90th percentile of the slope over its median. Steep walls on a
+      gentle background (craters, channels cut into a plain) give a high contrast, rolling
+      hills with steep slopes everywhere a low one: what tells a cratered plain from an
+      upland of the same relief.
+    """
+    out = coarse_features(dem)
+    relief = out["relief_m"]
+    out["relief_log"] = math.log10(1.0 + relief) if math.isfinite(relief) else math.nan
+    small = decimate(dem, 256)
+    z = small.as_float()
+    gy, gx = np.gradient(z, float(small.transform.a))
+    slope = np.degrees(np.arctan(np.hypot(gx, gy)))
+    ok = np.isfinite(slope)
+    out["slope_std_deg"] = out["slope_contrast"] = math.nan
+    if ok.sum() > 8:
+        s = slope[ok]
+        p50, p90 = np.percentile(s, [50, 90])
+        out["slope_std_deg"] = float(np.std(s))
+        out["slope_contrast"] = float(p90 / p50) if p50 > 0 else math.nan
+    return out
+
+
+@dataclass
+class Samples:
+    """Frames of one or more flights: features, truth scores and where they came from.
+
+    Attributes
+    ----------
+    features : dict of str to ndarray of shape (N,)
+        Each feature over the frames kept.
+    truth : ndarray of shape (N,)
+        The truth science score of each frame.
+    run : list of str
+        The run folder of each frame.
+    frame : ndarray of shape (N,), int
+        The frame index within its run.
+    skipped : dict of str to int
+        Frames left out, by reason.
+    """
+
+    features: dict[str, NDArray[np.float64]]
+    truth: NDArray[np.float64]
+    run: list[str]
+    frame: NDArray[np.int64]
+    skipped: dict[str, int] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.truth.size)
+
+    @staticmethod
+    def concat(parts: Sequence[Samples]) -> Samples:
+        """All frames of several sample sets (features common to all of them)."""
+        if not parts:
+            raise InputError("no samples to combine")
+        names = [n for n in parts[0].features if all(n in p.features for p in parts)]
+        skipped: dict[str, int] = {}
+        for p in parts:
+            for k, v in p.skipped.items():
+                skipped[k] = skipped.get(k, 0) + v
+        return Samples(
+            {n: np.concatenate([p.features[n] for p in parts]) for n in names},
+            np.concatenate([p.truth for p in parts]),
+            [r for p in parts for r in p.run],
+            np.concatenate([p.frame for p in parts]),
+            skipped,
+        )
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not JSON ({exc})") from None
+
+
+def _number(row: Mapping[str, str], key: str, where: str) -> float | None:
+    text = row.get(key)
+    if text is None:
+        raise InputError(f"{where}: no column {key!r}")
+    if text == "":
+        return None
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{where}: {key} is not a number: {text!r}") from None
+
+
+def _heading_deg(q_wxyz: Sequence[float]) -> float:
+    """Image-up heading (clockwise from grid north) of a world-from-camera quaternion."""
+    r = Rotation.from_quat(np.asarray(q_wxyz, dtype=np.float64), scalar_first=True)
+    up = r.apply(np.array([0.0, -1.0, 0.0]))
+    return math.degrees(math.atan2(float(up[0]), float(up[1])))
+
+
+def _trajectory(path: Path) -> dict[int, dict[str, float | None]]:
+    """Per frame: true and estimated position and heading (None where not localised)."""
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    out: dict[int, dict[str, float | None]] = {}
+    for k, row in enumerate(rows, start=2):
+        where = f"{path}, line {k}"
+        frame = _number(row, "frame", where)
+        if frame is None:
+            raise InputError(f"{where}: the frame number is empty")
+        rec: dict[str, float | None] = {}
+        for key in ("true_x_m", "true_y_m", "est_x_m", "est_y_m"):
+            rec[key] = _number(row, key, where)
+        tq = [_number(row, f"true_q{c}", where) for c in "wxyz"]
+        eq = [_number(row, f"est_q{c}", where) for c in "wxyz"]
+        if rec["true_x_m"] is None or rec["true_y_m"] is None or any(v is None for v in tq):
+            raise InputError(f"{where}: the true pose is incomplete")
+        rec["true_heading_deg"] = _heading_deg([float(v) for v in tq if v is not None])
+        ok = rec["est_x_m"] is not None and rec["est_y_m"] is not None
+        ok = ok and all(v is not None for v in eq)
+        rec["est_heading_deg"] = (
+            _heading_deg([float(v) for v in eq if v is not None]) if ok else None
+        )
+        out[int(frame)] = rec
+    return out
+
+
+def _footprints(path: Path) -> dict[int, NDArray[np.float64]]:
+    data = _read_json(path)
+    items = data.get("footprints") if isinstance(data, dict) else None
+    if not isinstance(items, list):
+        raise InputError(f"{path}: expected an object with a 'footprints' list")
+    out: dict[int, NDArray[np.float64]] = {}
+    for k, item in enumerate(items):
+        try:
+            poly = np.asarray(item["polygon_xy_m"], dtype=np.float64)
+            frame = int(item["frame"])
+        except (KeyError, TypeError, ValueError):
+            raise InputError(
+                f"{path}: footprint {k} needs 'frame' and 'polygon_xy_m' [[x, y], ...]"
+            ) from None
+        if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+            raise InputError(f"{path}: footprint {k} polygon has shape {poly.shape}, not (N, 2)")
+        out[frame] = poly
+    return out
+
+
+def _scenario_of(run: Path, summary: Mapping[str, Any], root: Path | None = None) -> World:
+    """The run's world rebuilt from its scenario file and seed (checked against the summary)."""
+    where = run / "summary.json"
+    try:
+        file = str(summary["scenario"]["file"])
+        seed = int(summary["seed"])
+        resolution = float(summary["terrain"]["resolution_m"])
+        origin = summary["origin"]
+    except (KeyError, TypeError, ValueError):
+        raise InputError(
+            f"{where}: needs scenario.file, seed, terrain.resolution_m and origin"
+        ) from None
+    path = Path(file)
+    base = root if root is not None else Path.cwd()
+    candidates = [path] if path.is_absolute() else [base / path, run / path]
+    found = next((c for c in candidates if c.is_file()), None)
+    if found is None:
+        raise InputError(f"{where}: the scenario file {file!r} is not found (from {base})")
+    world = World(load_scenario(found, [f"seed={seed}"]))
+    if (
+        not math.isclose(world.resolution_m, resolution, rel_tol=1e-9)
+        or not math.isclose(world.scenario.location.lat_deg, float(origin["lat_deg"]))
+        or not math.isclose(world.scenario.location.lon_deg, float(origin["lon_deg"]))
+    ):
+        raise InputError(
+            f"{where}: {found} no longer describes this flight (truth resolution or origin differ)"
+        )
+    return world
+
+
+def _estimated_polygon(
+    rec: Mapping[str, float | None], poly: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The true footprint moved to where the navigator put the frame (position, heading)."""
+    assert rec["est_heading_deg"] is not None and rec["true_heading_deg"] is not None
+    d = math.radians(rec["est_heading_deg"] - rec["true_heading_deg"])
+    # Headings are clockwise from +y: a heading increase turns the footprint clockwise.
+    rot = np.array([[math.cos(d), math.sin(d)], [-math.sin(d), math.cos(d)]])
+    c_true = np.array([rec["true_x_m"], rec["true_y_m"]], dtype=np.float64)
+    c_est = np.array([rec["est_x_m"], rec["est_y_m"]], dtype=np.float64)
+    out: NDArray[np.float64] = (poly - c_true) @ rot.T + c_est
+    return out
+
+
+def _dem_under(src: Any, poly: NDArray[np.float64]) -> tuple[Dem, float] | None:
+    """The mosaic cells inside a polygon (NaN outside it) and the measured share inside."""
+    t = src.transform
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    c0 = math.floor((lo[0] - t.c) / t.a)
+    c1 = math.ceil((hi[0] - t.c) / t.a)
+    r0 = math.floor((hi[1] - t.f) / t.e)
+    r1 = math.ceil((lo[1] - t.f) / t.e)
+    c0, r0 = max(c0, 0), max(r0, 0)
+    c1, r1 = min(c1, src.width), min(r1, src.height)
+    if c1 - c0 < 3 or r1 - r0 < 3:
+        return None
+    win = Window(c0, r0, c1 - c0, r1 - r0)
+    z = src.read(1, window=win).astype(np.float64)
+    if src.nodata is not None and not math.isnan(src.nodata):
+        z[z == src.nodata] = np.nan
+    # Not src.window_transform: rasterio's uses Affine's deprecated '*' operator.
+    wt = Affine(t.a, 0.0, t.c + c0 * t.a, 0.0, t.e, t.f + r0 * t.e)
+    xs = wt.c + (np.arange(z.shape[1]) + 0.5) * wt.a
+    ys = wt.f + (np.arange(z.shape[0]) + 0.5) * wt.e
+    gx, gy = np.meshgrid(xs, ys)
+    inside = PolygonPath(poly).contains_points(np.column_stack([gx.ravel(), gy.ravel()]))
+    inside = inside.reshape(z.shape)
+    # Cells of the footprint the raster does not reach count as unmeasured.
+    expected = max(polygon_area_m2(poly) / abs(t.a * t.e), 1.0)
+    measured = float(np.isfinite(z[inside]).sum()) / expected
+    z[~inside] = np.nan
+    return Dem(z, wt, src.crs, None), measured
+
+
+def frame_samples(
+    run_dir: str | Path,
+    extractor: FeatureExtractor = coarse_extractor,
+    *,
+    min_measured: float = 0.5,
+    with_images: bool = False,
+    frames: Sequence[int] | None = None,
+    scenario_root: str | Path | None = None,
+) -> Samples:
+    """Features of the on-board DEM under each frame of a run, and its truth science score.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        A run folder of ``ilp fly`` (``summary.json``, ``trajectory.csv``, ``footprints.json``,
+        ``dem.tif``; ``frames/`` with ``with_images``).
+    extractor : FeatureExtractor
+        ``(dem, image) -> {name: value}``; ``dem`` holds the mosaic's cells in the frame's
+        estimated footprint (NaN elsewhere), ``image`` the frame (float, fraction of full
+        scale) with ``with_images``, else None.
+    min_measured : float
+        Frames whose footprint holds a smaller share of measured cells are skipped.
+    with_images : bool
+        Read each frame's image for the extractor.
+    frames : sequence of int, optional
+        Only these frames.
+    scenario_root : str or Path, optional
+        Where the relative scenario path of ``summary.json`` is resolved (default: the
+        current folder, as ``ilp fly`` was run; then the run folder).
+
+    Returns
+    -------
+    Samples
+        Frames skipped are counted by reason: ``not_localised``, ``dem_sparse``,
+        ``features_nan``.
+
+    Raises
+    ------
+    InputError
+        Naming the file of the run folder that is missing or malformed.
+    """
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise InputError(f"{run}: not a run folder (no such folder)")
+    summary = _read_json(run / "summary.json")
+    if not isinstance(summary, dict):
+        raise InputError(f"{run / 'summary.json'}: expected a JSON object")
+    traj = _trajectory(run / "trajectory.csv")
+    polys = _footprints(run / "footprints.json")
+    world = _scenario_of(run, summary, None if scenario_root is None else Path(scenario_root))
+    cell = float((summary.get("dem") or {}).get("cell_m") or 0.0)
+    dem_path = run / "dem.tif"
+    if not dem_path.is_file():
+        raise InputError(f"{dem_path}: no such file (the flight built no DEM)")
+    skipped = {"not_localised": 0, "dem_sparse": 0, "features_nan": 0}
+    rows: list[dict[str, float]] = []
+    truth: list[float] = []
+    kept: list[int] = []
+    try:
+        src = rasterio.open(dem_path)
+    except RasterioIOError as exc:
+        raise InputError(f"{dem_path}: not a raster GDAL can read ({exc})") from None
+    with src:
+        if cell <= 0:
+            cell = float(src.transform.a)
+        wanted = sorted(polys) if frames is None else [int(f) for f in frames]
+        for f in wanted:
+            if f not in polys or f not in traj:
+                raise InputError(f"{run}: frame {f} is not in footprints.json and trajectory.csv")
+            rec = traj[f]
+            if rec["est_heading_deg"] is None:
+                skipped["not_localised"] += 1
+                continue
+            under = _dem_under(src, _estimated_polygon(rec, polys[f]))
+            if under is None or under[1] < min_measured:
+                skipped["dem_sparse"] += 1
+                continue
+            image = None
+            if with_images:
+                png = run / "frames" / f"frame_{f:05d}.png"
+                try:
+                    with Image.open(png) as im:
+                        raw = np.asarray(im, dtype=np.float64)
+                except OSError as exc:
+                    raise InputError(f"{png}: cannot read the frame ({exc})") from None
+                bits = world.scenario.camera.bits
+                image = raw / float(2**bits - 1)
+            feats = extractor(under[0], image)
+            if not all(math.isfinite(v) for v in feats.values()):
+                skipped["features_nan"] += 1
+                continue
+            rows.append(feats)
+            truth.append(truth_science(world.terrain, polys[f], resolution_m=cell).score)
+            kept.append(f)
+    names = list(rows[0]) if rows else []
+    return Samples(
+        {n: np.array([r[n] for r in rows], dtype=np.float64) for n in names},
+        np.array(truth, dtype=np.float64),
+        [str(run)] * len(kept),
+        np.array(kept, dtype=np.int64),
+        skipped,
+    )
+
+
+def spearman(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
+    """Spearman's rank correlation (scipy); NaN for fewer than three pairs or a constant."""
+    if a.size < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
+        return math.nan
+    return float(spearmanr(a, b).statistic)
+
+
+def initial_rule_base(source: str | Path | None = None, extractor: str = "coarse") -> TSSystem:
+    """The hand-written rule base the calibration starts from.
+
+    Parameters
+    ----------
+    source : str or Path, optional
+        A YAML rule base; by default the one shipped for ``extractor``.
+    extractor : {"coarse", "coarse+relief"}
+        Whose shipped rule base (``ilp/data/science/richness-coarse[-plus]-rules.yaml``).
+    """
+    if source is not None:
+        return load_system(source)
+    if extractor not in _RULES:
+        raise InputError(f"no shipped rule base for the extractor {extractor!r}: {list(_RULES)}")
+    text = resources.files(_DATA).joinpath(_RULES[extractor]).read_text(encoding="utf-8")
+    return load_system(yaml.safe_load(text))
+
+
+def shipped_richness(name: str = "richness-coarse") -> TSSystem:
+    """A calibrated richness system shipped with ILP (``ilp/data/science/NAME.yaml``).
+
+    ``richness-coarse`` reads :data:`~ilp.onboard.science.features.COARSE_FEATURES` only;
+    ``richness-coarse-plus`` also the statistics of :func:`relief_extractor`.
+    """
+    if name not in _SHIPPED:
+        raise InputError(f"no shipped richness system {name!r}; there are {list(_SHIPPED)}")
+    text = resources.files(_DATA).joinpath(_SHIPPED[name]).read_text(encoding="utf-8")
+    return load_system(yaml.safe_load(text))
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """A fitted system and how well it and its starting point rank held-out frames.
+
+    Attributes
+    ----------
+    system : TSSystem
+        The trained system, rounded as :func:`write_system` writes it (the figures are its).
+    rho_initial_test, rho_fitted_test : float
+        Spearman ρ with the truth on the test frames, of the hand rule base and the trained.
+    rho_initial_train, rho_fitted_train : float
+        The same on the training frames.
+    rms_train : float
+        RMS residual of the trained system on its training frames.
+    rho_test_per_run : dict of str to float
+        The trained system's ρ within each test flight alone.
+    n_train, n_test : int
+        Frames used.
+    """
+
+    system: TSSystem
+    rho_initial_test: float
+    rho_fitted_test: float
+    rho_initial_train: float
+    rho_fitted_train: float
+    rms_train: float
+    rho_test_per_run: dict[str, float]
+    n_train: int
+    n_test: int
+
+
+def richness(system: TSSystem, features: Mapping[str, NDArray[np.float64]]) -> NDArray[np.float64]:
+    """A system's output clipped to [0, 1]: first-order consequents can overshoot a little."""
+    out: NDArray[np.float64] = np.clip(system(features), 0.0, 1.0)
+    return out
+
+
+def _inputs(system: TSSystem, s: Samples, where: str) -> dict[str, NDArray[np.float64]]:
+    missing = [n for n in system.names if n not in s.features]
+    if missing:
+        raise InputError(f"{where}: the rule base reads {missing}, the extractor gives none")
+    return {n: s.features[n] for n in system.names}
+
+
+def calibrate(
+    train: Samples,
+    test: Samples,
+    initial: TSSystem,
+    *,
+    tune_memberships: bool = True,
+    max_evaluations: int = 200,
+) -> CalibrationResult:
+    """Train a copy of ``initial`` on ``train``; judge both on ``test`` (Spearman ρ).
+
+    Raises
+    ------
+    InputError
+        If the rule base reads a feature the samples lack, or a set has no frames.
+    """
+    if len(train) < 3 or len(test) < 3:
+        raise InputError(f"too few frames to calibrate: {len(train)} train, {len(test)} test")
+    x_tr, x_te = _inputs(initial, train, "train"), _inputs(initial, test, "test")
+    start = load_system(initial.to_dict())
+    rho0_te = spearman(richness(start, x_te), test.truth)
+    rho0_tr = spearman(richness(start, x_tr), train.truth)
+    fitted = load_system(initial.to_dict())
+    fitted.fit(
+        x_tr, train.truth, tune_memberships=tune_memberships, max_evaluations=max_evaluations
+    )
+    # Judged as it ships: rounded as write_system writes it.
+    fitted = rounded(fitted)
+    rms = float(np.sqrt(np.mean((fitted(x_tr) - train.truth) ** 2)))
+    y_te = richness(fitted, x_te)
+    per_run: dict[str, float] = {}
+    runs = np.array(test.run)
+    for r in dict.fromkeys(test.run):
+        sel = runs == r
+        per_run[r] = spearman(y_te[sel], test.truth[sel])
+    return CalibrationResult(
+        system=fitted,
+        rho_initial_test=rho0_te,
+        rho_fitted_test=spearman(y_te, test.truth),
+        rho_initial_train=rho0_tr,
+        rho_fitted_train=spearman(richness(fitted, x_tr), train.truth),
+        rms_train=rms,
+        rho_test_per_run=per_run,
+        n_train=len(train),
+        n_test=len(test),
+    )
+
+
+def _sig(x: float, digits: int) -> float:
+    return float(f"{x:.{digits}g}")
+
+
+def rounded(system: TSSystem, digits: int = 6) -> TSSystem:
+    """The system with every parameter and coefficient rounded to ``digits`` significant digits.
+
+    What :func:`write_system` writes, so that what is measured is what ships.
+    """
+    inputs = {
+        v: {t: Membership(m.shape, tuple(_sig(q, digits) for q in m.params)) for t, m in ts.items()}
+        for v, ts in system.inputs.items()
+    }
+    rules = [
+        replace(
+            r,
+            constant=_sig(r.constant, digits),
+            coefficients=tuple((v, _sig(c, digits)) for v, c in r.coefficients),
+        )
+        for r in system.rules
+    ]
+    return TSSystem(inputs, rules, system.tnorm, system.default)
+
+
+def write_system(path: str | Path, system: TSSystem, header: str = "") -> Path:
+    """Write a system as YAML that :func:`~ilp.onboard.science.fuzzy.load_system` reads back.
+
+    One line per membership and per rule; ``header`` lines come first as ``#`` comments.
+    """
+    path = Path(path)
+    lines = [f"# {line}".rstrip() for line in header.splitlines()]
+    lines += [f"tnorm: {system.tnorm}", f"default: {float(system.default)!r}", "inputs:"]
+    for v, terms in system.inputs.items():
+        lines.append(f"  {v}:")
+        for t, m in terms.items():
+            lines.append(f"    {t}: [{', '.join([m.shape, *(repr(float(q)) for q in m.params)])}]")
+    lines.append("rules:")
+    # JSON strings are YAML double-quoted scalars: a rule is one line whatever its length.
+    lines += [f"  - {json.dumps(r.text())}" for r in system.rules]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+_EXTRACTORS: dict[str, FeatureExtractor] = {
+    "coarse": coarse_extractor,
+    "coarse+relief": relief_extractor,
+}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Command line: samples from run folders, fit, report ρ, write the system."""
+    ap = argparse.ArgumentParser(prog="calibrate-richness", description=__doc__.splitlines()[0])
+    ap.add_argument("--train", nargs="+", type=Path, required=True, help="Training run folders.")
+    ap.add_argument("--test", nargs="+", type=Path, required=True, help="Held-out run folders.")
+    ap.add_argument("--out", type=Path, required=True, help="The YAML system to write.")
+    ap.add_argument("--rules", type=Path, default=None, help="Starting rule base (YAML).")
+    ap.add_argument("--extractor", choices=sorted(_EXTRACTORS), default="coarse")
+    ap.add_argument("--no-tuning", action="store_true", help="Fit the consequents only.")
+    ap.add_argument("--max-evaluations", type=int, default=200)
+    ap.add_argument(
+        "--scenario-root", type=Path, default=None,
+        help="Folder the runs' relative scenario paths are resolved from (default: here).",
+    )  # fmt: skip
+    ap.add_argument(
+        "--held-out-json", type=Path, default=None,
+        help="Also write the held-out frames' features, truth and the rho measured.",
+    )  # fmt: skip
+    args = ap.parse_args(argv)
+    try:
+        ex = _EXTRACTORS[args.extractor]
+        root = args.scenario_root
+        train = Samples.concat([frame_samples(r, ex, scenario_root=root) for r in args.train])
+        test = Samples.concat([frame_samples(r, ex, scenario_root=root) for r in args.test])
+        initial = initial_rule_base(args.rules, args.extractor)
+        res = calibrate(
+            train, test, initial, tune_memberships=not args.no_tuning,
+            max_evaluations=args.max_evaluations,
+        )  # fmt: skip
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.held_out_json is not None:
+        dump = {
+            "run": [Path(r).name for r in test.run],
+            "frame": test.frame.tolist(),
+            "truth": test.truth.tolist(),
+            "features": {k: test.features[k].tolist() for k in res.system.names},
+            "rho_fitted": res.rho_fitted_test,
+            "rho_initial": res.rho_initial_test,
+        }
+        args.held_out_json.parent.mkdir(parents=True, exist_ok=True)
+        args.held_out_json.write_text(json.dumps(dump), encoding="utf-8")
+    per_run = ", ".join(f"{Path(k).name} {v:.3f}" for k, v in res.rho_test_per_run.items())
+    header = "\n".join(
+        [
+            "Richness: a Takagi–Sugeno system on the coarse DEM features",
+            "(ilp.onboard.science.features.coarse_features"
+            + (
+                ", plus the slope statistics of ilp.sim.calibrate.relief_extractor)"
+                if args.extractor == "coarse+relief"
+                else ")"
+            ),
+            "calibrated against the truth science score (ilp.sim.science.truth_science;",
+            "docs/science-truth.md).",
+            f"Made {datetime.now(UTC):%Y-%m-%d %H:%M} UTC by:",
+            "  python -m ilp.sim.calibrate --extractor " + args.extractor
+            + " --train " + " ".join(p.name for p in args.train)
+            + " --test " + " ".join(p.name for p in args.test) + " --out " + args.out.name,
+            "starting from the hand rule base "
+            + (str(args.rules) if args.rules else "ilp/data/" + _RULES[args.extractor])
+            + (" (consequents only)" if args.no_tuning else " (consequents, then memberships)"),
+            f"Training: {res.n_train} frames of {len(args.train)} flights; "
+            f"skipped {train.skipped}.",
+            f"Held out: {res.n_test} frames of {len(args.test)} flights; "
+            f"skipped {test.skipped}.",
+            f"Spearman rho on the held-out frames: fitted {res.rho_fitted_test:.3f}, "
+            f"hand rule base {res.rho_initial_test:.3f};",
+            f"  per held-out flight (fitted): {per_run}.",
+            f"Training: rho fitted {res.rho_fitted_train:.3f}, hand {res.rho_initial_train:.3f}; "
+            f"RMS residual {res.rms_train:.4f}.",
+            "The output is clipped to [0, 1] by its user (first-order consequents can overshoot).",
+        ]
+    )  # fmt: skip
+    write_system(args.out, res.system, header)
+    print(header)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
