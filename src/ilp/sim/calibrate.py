@@ -75,15 +75,15 @@ __all__ = [
 FeatureExtractor = Callable[[Dem, NDArray[Any] | None], dict[str, float]]
 
 #: The package resources of the richness systems.
-_DATA = "ilp.data"
+_DATA = "ilp"
 #: The hand rule base each extractor's calibration starts from.
 _RULES = {
-    "coarse": "science/richness-coarse-rules.yaml",
-    "coarse+relief": "science/richness-coarse-plus-rules.yaml",
+    "coarse": "data/science/richness-coarse-rules.yaml",
+    "coarse+relief": "data/science/richness-coarse-plus-rules.yaml",
 }
 _SHIPPED = {
-    "richness-coarse": "science/richness-coarse.yaml",
-    "richness-coarse-plus": "science/richness-coarse-plus.yaml",
+    "richness-coarse": "data/science/richness-coarse.yaml",
+    "richness-coarse-plus": "data/science/richness-coarse-plus.yaml",
 }
 
 
@@ -329,6 +329,7 @@ def frame_samples(
     with_images: bool = False,
     frames: Sequence[int] | None = None,
     scenario_root: str | Path | None = None,
+    at_true_pose: bool = False,
 ) -> Samples:
     """Features of the on-board DEM under each frame of a run, and its truth science score.
 
@@ -350,6 +351,9 @@ def frame_samples(
     scenario_root : str or Path, optional
         Where the relative scenario path of ``summary.json`` is resolved (default: the
         current folder, as ``ilp fly`` was run; then the run folder).
+    at_true_pose : bool
+        Take the tile under the true footprint instead of the estimated one (a diagnostic:
+        how much the navigation error moves the features).
 
     Returns
     -------
@@ -394,7 +398,8 @@ def frame_samples(
             if rec["est_heading_deg"] is None:
                 skipped["not_localised"] += 1
                 continue
-            under = _dem_under(src, _estimated_polygon(rec, polys[f]))
+            placed = polys[f] if at_true_pose else _estimated_polygon(rec, polys[f])
+            under = _dem_under(src, placed)
             if under is None or under[1] < min_measured:
                 skipped["dem_sparse"] += 1
                 continue
@@ -663,7 +668,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             + " --train " + " ".join(p.name for p in args.train)
             + " --test " + " ".join(p.name for p in args.test) + " --out " + args.out.name,
             "starting from the hand rule base "
-            + (str(args.rules) if args.rules else "ilp/data/" + _RULES[args.extractor])
+            + (str(args.rules) if args.rules else "ilp/" + _RULES[args.extractor])
             + (" (consequents only)" if args.no_tuning else " (consequents, then memberships)"),
             f"Training: {res.n_train} frames of {len(args.train)} flights; "
             f"skipped {train.skipped}.",
