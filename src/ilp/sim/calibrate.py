@@ -651,6 +651,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         }
         args.held_out_json.parent.mkdir(parents=True, exist_ok=True)
         args.held_out_json.write_text(json.dumps(dump), encoding="utf-8")
+    flown = []
+    for r in [*args.train, *args.test]:
+        sm = json.loads((r / "summary.json").read_text(encoding="utf-8"))
+        flown.append(
+            f"{r.name} = {sm['scenario']['file']} seed {sm['seed']}, {sm['frames']} frames"
+        )
     per_run = ", ".join(f"{Path(k).name} {v:.3f}" for k, v in res.rho_test_per_run.items())
     header = "\n".join(
         [
@@ -670,6 +676,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             "starting from the hand rule base "
             + (str(args.rules) if args.rules else "ilp/" + _RULES[args.extractor])
             + (" (consequents only)" if args.no_tuning else " (consequents, then memberships)"),
+            "Flights (ilp fly SCENARIO --seed N --frames N --out RUN):",
+            *(f"  {line}" for line in flown),
             f"Training: {res.n_train} frames of {len(args.train)} flights; "
             f"skipped {train.skipped}.",
             f"Held out: {res.n_test} frames of {len(args.test)} flights; "
