@@ -202,7 +202,8 @@ def truth_science(
 
     Examples
     --------
-    >>> from ilp.scenario import load_scenario  # doctest: +SKIP
+    >>> from ilp.scenario import load_scenario
+    >>> from ilp.sim.world import World
     >>> world = World(load_scenario("scenarios/mars-default.yaml"))  # doctest: +SKIP
     >>> square = [(-1000, -1000), (1000, -1000), (1000, 1000), (-1000, 1000)]
     >>> truth_science(world.terrain, square, resolution_m=5.5).score  # doctest: +SKIP
