@@ -25,11 +25,13 @@ from ilp.scenario import (
     load_scenario,
 )
 from ilp.sim.calibrate import (
+    FULL_INPUTS,
     Samples,
     calibrate,
     frame_samples,
     initial_rule_base,
     main,
+    rank_flight,
     richness,
     rounded,
     shipped_richness,
@@ -193,14 +195,17 @@ def test_bad_polygon_is_refused() -> None:
 
 
 def _synthetic(n: int, seed: int) -> Samples:
-    """Features jointly as on the flights (steeper slopes with more relief), a monotone truth."""
+    """Features jointly as on the flights (more spread of slopes with more relief), a monotone
+    truth."""
     rng = np.random.default_rng(seed)
-    relief = 10 ** rng.uniform(0.5, 2.7, n)
-    p90 = np.clip(4.0 * np.log10(relief) ** 1.5 * rng.lognormal(0.0, 0.2, n), 1.0, 40.0)
-    mean = p90 * rng.uniform(0.3, 0.6, n)
+    relief_log = rng.uniform(0.5, 2.7, n)
+    spread = np.clip(2.0 * relief_log**1.5 * rng.lognormal(0.0, 0.2, n), 0.2, 20.0)
+    contrast = rng.uniform(1.3, 4.0, n)
     # Mostly the slope contrast, which the hand rule base barely reads: the fit must find it.
-    truth = 0.7 * (1 - mean / p90) + 0.3 * (1 - np.exp(-relief / 100.0))
-    feats = {"relief_m": relief, "slope_mean_deg": mean, "slope_p90_deg": p90}
+    truth = 0.7 * (1 - 1 / contrast) + 0.3 * (1 - np.exp(-(10**relief_log) / 100.0))
+    wide = spread * rng.uniform(0.3, 0.6, n)
+    feats = {"relief_log": relief_log, "slope_std_deg": spread, "slope_contrast": contrast,
+             "slope_std_wide_deg": wide}  # fmt: skip
     return Samples(feats, truth, ["synthetic"] * n, np.arange(n))
 
 
@@ -212,13 +217,12 @@ def test_calibration_recovers_a_known_monotone_relation() -> None:
     assert res.n_train == 200 and res.n_test == 150
 
 
-@pytest.mark.parametrize("name", ["richness-coarse", "richness-coarse-plus"])
+@pytest.mark.parametrize("name", ["richness-coarse", "richness-full"])
 def test_shipped_richness_loads_and_ranks_held_out_frames(name: str) -> None:
     system = shipped_richness(name)
     path = REPO / "src" / "ilp" / "data" / "science" / f"{name}.yaml"
     assert system == load_system(path)
-    extra = {"relief_log", "slope_std_deg", "slope_contrast"} if name.endswith("plus") else set()
-    assert set(system.names) <= set(COARSE_FEATURES) | extra
+    assert set(system.names) <= set(COARSE_FEATURES if name.endswith("coarse") else FULL_INPUTS)
     # Features and truth of the held-out flights, as the calibration measured them.
     data = json.loads((DATA / f"{name}-held-out.json").read_text(encoding="utf-8"))
     feats = {n: np.asarray(data["features"][n]) for n in system.names}
@@ -340,3 +344,20 @@ def test_written_system_reads_back_the_same(tmp_path: Path) -> None:
     assert text.startswith("# made by a test\n# line two\n")
     back = load_system(path)
     np.testing.assert_allclose(back(s.features), system(s.features), rtol=1e-12)
+
+
+def test_a_flight_is_ranked_on_its_own_richness(tmp_path: Path) -> None:
+    run, _ = _write_run(tmp_path)
+    with pytest.raises(InputError, match=r"science\.json"):
+        rank_flight(run)
+    frames = [{"frame": 0, "richness": 0.2}, {"frame": 1, "richness": 0.7}]
+    frames.append({"frame": 2, "richness": None})  # not rated on board: left out
+    (run / "science.json").write_text(json.dumps({"frames": frames}), encoding="utf-8")
+    ranked = rank_flight(run)
+    truth = frame_samples(run)
+    assert ranked.frames.tolist() == [0, 1] and ranked.richness.tolist() == [0.2, 0.7]
+    np.testing.assert_allclose(ranked.truth, truth.truth)
+    assert math.isnan(ranked.rho)  # two frames: no rank correlation
+    (run / "science.json").write_text("{", encoding="utf-8")
+    with pytest.raises(InputError, match="not an ILP science record"):
+        rank_flight(run)

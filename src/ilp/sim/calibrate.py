@@ -16,7 +16,10 @@ both are judged by the Spearman rank correlation with the truth on the other fli
     python -m ilp.sim.calibrate --train RUN [RUN ...] --test RUN [RUN ...] --out FILE.yaml
 
 (``scripts/calibrate-richness`` wraps this). Frames whose footprint holds too few measured
-DEM cells, or that the navigator lost, are skipped and counted.
+DEM cells, or that the navigator lost, are skipped and counted. A flown flight's own
+on-board richness (``science.json``) is judged the same way, flight by flight::
+
+    python -m ilp.sim.calibrate rank RUN [RUN ...]
 """
 
 from __future__ import annotations
@@ -47,22 +50,26 @@ from scipy.stats import spearmanr
 
 from ilp.dem import Dem
 from ilp.errors import InputError
-from ilp.onboard.science.features import coarse_features, decimate
+from ilp.onboard.science.assess import LEVELS, science_features
+from ilp.onboard.science.features import COARSE_FEATURES, coarse_features
 from ilp.onboard.science.fuzzy import Membership, TSSystem, load_system
 from ilp.scenario import load_scenario
 from ilp.sim.science import polygon_area_m2, truth_science
 from ilp.sim.world import World
 
 __all__ = [
+    "FULL_INPUTS",
     "CalibrationResult",
     "FeatureExtractor",
+    "FlightRanking",
     "Samples",
     "calibrate",
     "coarse_extractor",
     "frame_samples",
+    "full_extractor",
     "initial_rule_base",
     "main",
-    "relief_extractor",
+    "rank_flight",
     "richness",
     "rounded",
     "shipped_richness",
@@ -76,14 +83,28 @@ FeatureExtractor = Callable[[Dem, NDArray[Any] | None], dict[str, float]]
 
 #: The package resources of the richness systems.
 _DATA = "ilp"
+#: The features of every level a full rule base may read: those defined on any tile with
+#: terrain (crater and channel sizes and ratios are undefined on a tile without any).
+FULL_INPUTS: tuple[str, ...] = (
+    *COARSE_FEATURES,
+    "ridge_density_km_per_km2",
+    "ridge_prominence_m",
+    "scarp_share",
+    "crater_density_per_km2",
+    "crater_area_share",
+    "channel_density_km_per_km2",
+    "tex_gradient_rms",
+    "tex_local_contrast",
+    "tex_heterogeneity",
+)
 #: The hand rule base each extractor's calibration starts from.
 _RULES = {
-    "coarse": "data/science/richness-coarse-rules.yaml",
-    "coarse+relief": "data/science/richness-coarse-plus-rules.yaml",
+    "coarse": "data/science/rules/coarse.yaml",
+    "full": "data/science/rules/full.yaml",
 }
 _SHIPPED = {
     "richness-coarse": "data/science/richness-coarse.yaml",
-    "richness-coarse-plus": "data/science/richness-coarse-plus.yaml",
+    "richness-full": "data/science/richness-full.yaml",
 }
 
 
@@ -92,35 +113,12 @@ def coarse_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, f
     return coarse_features(dem)
 
 
-def relief_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, float]:
-    """The coarse features plus three cheap statistics of the slopes and relief of the tile.
-
-    On the same decimated grid as the coarse level (:func:`~ilp.onboard.science.features.
-    decimate`, 256 cells a side at most), slopes by central differences:
-
-    - ``relief_log``: ``log10(1 + relief_m)``; relief spans three decades between plains and
-      uplands while the memberships are linear in their input;
-    - ``slope_std_deg``: the spread of the slopes (flats and steep walls mixed, or one grade);
-    - ``slope_contrast``: the 90th percentile of the slope over its median. Steep walls on a
-      gentle background (craters, channels cut into a plain) give a high contrast, rolling
-      hills with steep slopes everywhere a low one: what tells a cratered plain from an
-      upland of the same relief.
-    """
-    out = coarse_features(dem)
-    relief = out["relief_m"]
-    out["relief_log"] = math.log10(1.0 + relief) if math.isfinite(relief) else math.nan
-    small = decimate(dem, 256)
-    z = small.as_float()
-    gy, gx = np.gradient(z, float(small.transform.a))
-    slope = np.degrees(np.arctan(np.hypot(gx, gy)))
-    ok = np.isfinite(slope)
-    out["slope_std_deg"] = out["slope_contrast"] = math.nan
-    if ok.sum() > 8:
-        s = slope[ok]
-        p50, p90 = np.percentile(s, [50, 90])
-        out["slope_std_deg"] = float(np.std(s))
-        out["slope_contrast"] = float(p90 / p50) if p50 > 0 else math.nan
-    return out
+def full_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, float]:
+    """Every level of the on-board assessment (the texture one with an image): the features
+    the full rule base may read, those that are defined on every tile (:data:`FULL_INPUTS`)."""
+    levels = LEVELS if image is not None else tuple(n for n in LEVELS if n != "texture")
+    features = science_features(dem, image, 12, levels)
+    return {k: features[k] for k in FULL_INPUTS if k in features}
 
 
 @dataclass
@@ -340,8 +338,8 @@ def frame_samples(
         ``dem.tif``; ``frames/`` with ``with_images``).
     extractor : FeatureExtractor
         ``(dem, image) -> {name: value}``; ``dem`` holds the mosaic's cells in the frame's
-        estimated footprint (NaN elsewhere), ``image`` the frame (float, fraction of full
-        scale) with ``with_images``, else None.
+        estimated footprint (NaN elsewhere), ``image`` the frame's samples as stored (uint16)
+        with ``with_images``, else None.
     min_measured : float
         Frames whose footprint holds a smaller share of measured cells are skipped.
     with_images : bool
@@ -408,11 +406,9 @@ def frame_samples(
                 png = run / "frames" / f"frame_{f:05d}.png"
                 try:
                     with Image.open(png) as im:
-                        raw = np.asarray(im, dtype=np.float64)
+                        image = np.asarray(im).astype(np.uint16)
                 except OSError as exc:
                     raise InputError(f"{png}: cannot read the frame ({exc})") from None
-                bits = world.scenario.camera.bits
-                image = raw / float(2**bits - 1)
             feats = extractor(under[0], image)
             if not all(math.isfinite(v) for v in feats.values()):
                 skipped["features_nan"] += 1
@@ -437,6 +433,51 @@ def spearman(a: NDArray[np.float64], b: NDArray[np.float64]) -> float:
     return float(spearmanr(a, b).statistic)
 
 
+@dataclass(frozen=True)
+class FlightRanking:
+    """How a flight's on-board richness ranked its frames against the truth score.
+
+    ``frames`` are the frames rated on board whose footprint held enough measured DEM;
+    ``richness`` and ``truth`` are theirs; ``rho`` their Spearman correlation.
+    """
+
+    run: str
+    frames: NDArray[np.int64]
+    richness: NDArray[np.float64]
+    truth: NDArray[np.float64]
+    rho: float
+
+
+def rank_flight(run_dir: str | Path, *, scenario_root: str | Path | None = None) -> FlightRanking:
+    """The on-board richness of a flight (``science.json``) against the truth score of each
+    frame (:func:`truth_science` over its true footprint).
+
+    Raises
+    ------
+    InputError
+        The run folder or its ``science.json`` is missing or malformed.
+    """
+    run = Path(run_dir)
+    path = run / "science.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        rated = {
+            int(r["frame"]): float(r["richness"])
+            for r in doc["frames"]
+            if r.get("richness") is not None
+        }
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read the on-board science ({exc})") from None
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{path}: not an ILP science record ({exc!r})") from None
+    frames = sorted(rated)
+    truth = frame_samples(run, lambda dem, image: {}, frames=frames, scenario_root=scenario_root)
+    keep = [int(f) for f in truth.frame]
+    rich = np.array([rated[f] for f in keep])
+    return FlightRanking(run.name, np.asarray(keep, np.int64), rich, truth.truth,
+                         spearman(rich, truth.truth))  # fmt: skip
+
+
 def initial_rule_base(source: str | Path | None = None, extractor: str = "coarse") -> TSSystem:
     """The hand-written rule base the calibration starts from.
 
@@ -459,7 +500,7 @@ def shipped_richness(name: str = "richness-coarse") -> TSSystem:
     """A calibrated richness system shipped with ILP (``ilp/data/science/NAME.yaml``).
 
     ``richness-coarse`` reads :data:`~ilp.onboard.science.features.COARSE_FEATURES` only;
-    ``richness-coarse-plus`` also the statistics of :func:`relief_extractor`.
+    ``richness-full`` also the deeper levels' features (:data:`FULL_INPUTS`).
     """
     if name not in _SHIPPED:
         raise InputError(f"no shipped richness system {name!r}; there are {list(_SHIPPED)}")
@@ -604,12 +645,36 @@ def write_system(path: str | Path, system: TSSystem, header: str = "") -> Path:
 
 _EXTRACTORS: dict[str, FeatureExtractor] = {
     "coarse": coarse_extractor,
-    "coarse+relief": relief_extractor,
+    "full": full_extractor,
 }
 
 
+def _rank_main(argv: Sequence[str]) -> int:
+    ap = argparse.ArgumentParser(
+        prog="calibrate-richness rank",
+        description="Spearman rho of each flight's on-board richness against the truth.",
+    )
+    ap.add_argument("runs", nargs="+", type=Path, help="Run folders (ilp fly).")
+    ap.add_argument("--scenario-root", type=Path, default=None)
+    args = ap.parse_args(argv)
+    try:
+        for run in args.runs:
+            r = rank_flight(run, scenario_root=args.scenario_root)
+            print(f"{r.run}: rho {r.rho:.3f} over {r.frames.size} frames "
+                  f"(truth {r.truth.min():.3f}-{r.truth.max():.3f}, "
+                  f"richness {r.richness.min():.3f}-{r.richness.max():.3f})")  # fmt: skip
+    except InputError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: samples from run folders, fit, report ρ, write the system."""
+    """Command line: samples from run folders, fit, report ρ, write the system; with
+    ``rank RUN...`` first, each flight's on-board richness against the truth instead."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["rank"]:
+        return _rank_main(argv[1:])
     ap = argparse.ArgumentParser(prog="calibrate-richness", description=__doc__.splitlines()[0])
     ap.add_argument("--train", nargs="+", type=Path, required=True, help="Training run folders.")
     ap.add_argument("--test", nargs="+", type=Path, required=True, help="Held-out run folders.")
@@ -630,8 +695,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         ex = _EXTRACTORS[args.extractor]
         root = args.scenario_root
-        train = Samples.concat([frame_samples(r, ex, scenario_root=root) for r in args.train])
-        test = Samples.concat([frame_samples(r, ex, scenario_root=root) for r in args.test])
+        images = args.extractor == "full"
+        train = Samples.concat(
+            [frame_samples(r, ex, scenario_root=root, with_images=images) for r in args.train]
+        )
+        test = Samples.concat(
+            [frame_samples(r, ex, scenario_root=root, with_images=images) for r in args.test]
+        )
         initial = initial_rule_base(args.rules, args.extractor)
         res = calibrate(
             train, test, initial, tune_memberships=not args.no_tuning,
@@ -660,13 +730,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     per_run = ", ".join(f"{Path(k).name} {v:.3f}" for k, v in res.rho_test_per_run.items())
     header = "\n".join(
         [
-            "Richness: a Takagi–Sugeno system on the coarse DEM features",
-            "(ilp.onboard.science.features.coarse_features"
-            + (
-                ", plus the slope statistics of ilp.sim.calibrate.relief_extractor)"
-                if args.extractor == "coarse+relief"
-                else ")"
-            ),
+            "Richness: a Takagi–Sugeno system on the "
+            + ("coarse DEM features" if args.extractor == "coarse" else "features of every level"),
+            "(ilp.onboard.science.features.coarse_features)"
+            if args.extractor == "coarse"
+            else "(ilp.onboard.science.assess.science_features, the image's too)",
             "calibrated against the truth science score (ilp.sim.science.truth_science;",
             "docs/science-truth.md).",
             f"Made {datetime.now(UTC):%Y-%m-%d %H:%M} UTC by:",

@@ -57,6 +57,7 @@ __all__ = [
     "frame_bounds",
     "frame_footprint",
     "inside_footprint",
+    "science_features",
 ]
 
 #: The levels of the assessment, shallowest first (``segments`` joins the ``ridges``' crests;
@@ -247,6 +248,18 @@ def assess(
         if name in wanted:
             stage.run(name)
     return stage.result(frame, model)
+
+
+def science_features(
+    dem: Dem, image: NDArray[Any] | None, bits: int, levels: Sequence[str] = LEVELS
+) -> dict[str, float]:
+    """The feature vector of ``levels`` on a tile (no richness): what :func:`assess` rates."""
+    wanted = set(levels) | ({"ridges"} if "segments" in levels else set())
+    runner = _Runner(dem, image, bits)
+    for name in LEVELS:
+        if name in wanted:
+            runner.run(name)
+    return dict(runner.features)
 
 
 class _Runner:

@@ -5,9 +5,15 @@ computes the feature vector the richness rules read:
 
 - the shares of the six terrain classes of :func:`ilp.morphometry.features` (planar, pit,
   channel, pass, ridge, peak) among the valid cells;
-- slope statistics (mean and 90th percentile, degrees) from the local quadratic fit of
-  :func:`ilp.morphometry.fit_quadratic`;
-- the relief (2nd to 98th percentile of the heights, metres);
+- slope statistics from the local quadratic fit of :func:`ilp.morphometry.fit_quadratic`:
+  mean, 90th percentile and spread (standard deviation), degrees, and the contrast, the 90th
+  percentile over the median: steep walls on a gentle background (craters and channels cut
+  into a plain) give a high contrast, rolling uplands steep everywhere a low one;
+- the spread of the slopes on a grid four times coarser (at most 64 cells a side): where the
+  DEM's noise dominates the slopes of the fine grid (a smooth plain), the relief's own slopes
+  still show there;
+- the relief (2nd to 98th percentile of the heights, metres) and its ``log10(1 + relief)``
+  (relief spans three decades between plains and uplands, the memberships are linear);
 - the roughness: the RMS of the heights about the local quadratic (metres), the relief finer
   than the fitting window.
 
@@ -41,7 +47,11 @@ COARSE_FEATURES = (
     "share_peak",
     "slope_mean_deg",
     "slope_p90_deg",
+    "slope_std_deg",
+    "slope_contrast",
+    "slope_std_wide_deg",
     "relief_m",
+    "relief_log",
     "roughness_m",
     "valid_fraction",
 )
@@ -136,10 +146,19 @@ def coarse_level(
     slope = morphometry.variable(quad, "slope")
     ok = np.isfinite(slope)
     if ok.any():
+        p50, p90 = np.percentile(slope[ok], [50, 90])
         out["slope_mean_deg"] = float(slope[ok].mean())
-        out["slope_p90_deg"] = float(np.percentile(slope[ok], 90))
+        out["slope_p90_deg"] = float(p90)
+        out["slope_std_deg"] = float(slope[ok].std())
+        out["slope_contrast"] = float(p90 / p50) if p50 > 0 else math.nan
         residual: NDArray[np.float64] = (z - quad.coeffs[5])[ok & valid]
         out["roughness_m"] = float(np.sqrt(np.mean(residual**2))) if residual.size else math.nan
+    wide = decimate(small, max(8, max_cells // 4))
+    if np.isfinite(wide.as_float()).sum() >= size * size:
+        wide_slope = morphometry.variable(morphometry.fit_quadratic(wide, size), "slope")
+        if np.isfinite(wide_slope).any():
+            out["slope_std_wide_deg"] = float(np.nanstd(wide_slope))
     lo, hi = np.percentile(z[valid], [2, 98])
     out["relief_m"] = float(hi - lo)
+    out["relief_log"] = math.log10(1.0 + out["relief_m"])
     return Coarse(out, small, classes, slope)
