@@ -304,8 +304,9 @@ class FrameResult:
     mosaic (``None`` without one; the pair ends ``dem_lag`` localised frames before this
     one); ``pyramid`` the frame's image pyramid, full resolution first, handed on for
     storage; ``timings_s`` the time of each stage (``pyramid_s``, ``navigation_s``,
-    ``stereo_s``, ``grid_s``, ``mosaic_s``, ``fix_s``); ``fused`` the fused estimate (with a
-    reference DEM) and ``fix`` the absolute-fix attempt made in this step, if any.
+    ``stereo_s``, ``grid_s``, ``mosaic_s``, ``fix_s``, ``science_s``); ``fused`` the fused
+    estimate (with a reference DEM) and ``fix`` the absolute-fix attempt made in this step,
+    if any.
     ``science`` holds the science assessments made in this step (of earlier frames, whose
     DEM tiles are complete; a frame pushed out of the queue unassessed too), ``onboard_s`` the
     step's time on the flight computer (wall time × the processor's slowdown) and ``overran``

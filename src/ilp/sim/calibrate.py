@@ -115,9 +115,9 @@ def coarse_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, f
 
 def full_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, float]:
     """Every level of the on-board assessment (the texture one with an image): the features
-    the full rule base may read, those that are defined on every tile (:data:`FULL_INPUTS`)."""
-    levels = LEVELS if image is not None else tuple(n for n in LEVELS if n != "texture")
-    features = science_features(dem, image, 12, levels)
+    the full rule base may read, those that are defined on every tile (:data:`FULL_INPUTS`).
+    The image is taken as 12-bit samples, as every shipped scenario's camera gives."""
+    features = science_features(dem, image, 12, LEVELS)
     return {k: features[k] for k in FULL_INPUTS if k in features}
 
 
@@ -485,7 +485,7 @@ def initial_rule_base(source: str | Path | None = None, extractor: str = "coarse
     ----------
     source : str or Path, optional
         A YAML rule base; by default the one shipped for ``extractor``.
-    extractor : {"coarse", "coarse+relief"}
+    extractor : {"coarse", "full"}
         Whose shipped rule base (``ilp/data/science/richness-coarse[-plus]-rules.yaml``).
     """
     if source is not None:

@@ -763,6 +763,7 @@ def fly(
         status("writing the truth overview and the reference DEMs")
     products = _write_products(world, out, rows, polygons, onboard_mola)
     products |= dem.pop("products")
+    products["science"] = "science.json"
     timings["products_s"] = time.perf_counter() - t0
     downlink_summary = None
     if downlink is not None:

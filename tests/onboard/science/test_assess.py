@@ -137,6 +137,14 @@ def test_a_full_queue_pushes_its_oldest_frame_out_unassessed() -> None:
     assert "no time" in out.reason and stage.waiting == [1, 2]
 
 
+def test_a_pose_that_does_not_see_the_ground_is_not_queued() -> None:
+    stage = _stage()
+    up = Pose(np.eye(3), np.array([0.0, 0.0, HEIGHT]))  # looking at the sky
+    out = stage.add(0, np.zeros((512, 512), np.uint16), up, 0.0)
+    assert out is not None and out.levels == () and "does not reach the ground" in out.reason
+    assert stage.waiting == []
+
+
 def test_a_tile_with_too_few_measured_cells_is_not_rated() -> None:
     stage = _stage()
     pose = Pose(NADIR, np.array([0.0, 0.0, HEIGHT]))

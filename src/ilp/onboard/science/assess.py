@@ -237,29 +237,28 @@ def assess(
     InputError
         An unknown level.
     """
+    return _run_levels(dem, image, bits, levels).result(frame, model)
+
+
+def science_features(
+    dem: Dem, image: NDArray[Any] | None, bits: int, levels: Sequence[str] = LEVELS
+) -> dict[str, float]:
+    """The feature vector :func:`assess` rates (the same levels run, no richness)."""
+    return dict(_run_levels(dem, image, bits, levels).features)
+
+
+def _run_levels(dem: Dem, image: NDArray[Any] | None, bits: int, levels: Sequence[str]) -> _Runner:
     unknown = [name for name in levels if name not in LEVELS]
     if unknown:
         raise InputError(f"unknown science levels {unknown}; the levels are {list(LEVELS)}")
     wanted = set(levels) | ({"ridges"} if "segments" in levels else set())
     if image is None:
         wanted.discard("texture")
-    stage = _Runner(dem, image, bits)
-    for name in LEVELS:
-        if name in wanted:
-            stage.run(name)
-    return stage.result(frame, model)
-
-
-def science_features(
-    dem: Dem, image: NDArray[Any] | None, bits: int, levels: Sequence[str] = LEVELS
-) -> dict[str, float]:
-    """The feature vector of ``levels`` on a tile (no richness): what :func:`assess` rates."""
-    wanted = set(levels) | ({"ridges"} if "segments" in levels else set())
     runner = _Runner(dem, image, bits)
     for name in LEVELS:
         if name in wanted:
             runner.run(name)
-    return dict(runner.features)
+    return runner
 
 
 class _Runner:
@@ -354,8 +353,8 @@ def _roi_weights(
 ) -> NDArray[np.float64] | None:
     """Each 256-px image tile's interest: the mean of 1 − exp(−slope/10°) over its ground.
 
-    The slope map of the coarse level, blurred over about a tile's ground size, is sampled at
-    the ground point of every pixel of a 4 × 4 grid inside each tile.
+    The slope map of the coarse level, blurred over a quarter of a tile's ground size, is
+    sampled at the ground points of a 4 × 4 grid of pixels inside each tile.
     """
     if coarse.slope_deg is None:
         return None
@@ -442,8 +441,12 @@ class ScienceStage:
     def add(
         self, frame: int, image: NDArray[Any], pose: Pose, ground_z_m: float
     ) -> Assessment | None:
-        """Queue a localised frame; returns the frame pushed out unassessed, if any."""
-        footprint = frame_footprint(self.camera, pose, ground_z_m)
+        """Queue a localised frame; returns the frame pushed out unassessed, if any (or this
+        one, when its pose does not see the ground)."""
+        try:
+            footprint = frame_footprint(self.camera, pose, ground_z_m)
+        except InputError as exc:
+            return _skipped(frame, str(exc))
         self._waiting.append(_Waiting(frame, image, pose, ground_z_m, footprint))
         if len(self._waiting) > self.max_waiting:
             old = self._waiting.popleft()
