@@ -328,3 +328,26 @@ def test_a_slow_flight_computer_never_overruns_a_cycle(tmp_path: Path) -> None:
     assert summary["processor_slowdown"] == 20.0 and summary["steps_overran"] == 0
     assert all(s["onboard_s"] <= s["cycle_s"] for s in doc["steps"])
     assert summary["frames_rated"] == 8 and sum(summary["levels_in_flight"].values()) >= 4
+
+
+def test_the_report_shows_the_science(mars_run: Path, tmp_path: Path) -> None:
+    import re
+    import shutil
+
+    from ilp.errors import InputError
+    from ilp.ground.report import write_report
+
+    page = write_report(mars_run).read_text()
+    section = page[page.index("<h2>Science richness</h2>") :]
+    section = section[: section.index("<h2>", 5)]
+    assert "6 frames rated" in section and "0 cycles overran" in section
+    figures = re.findall(r'<img alt="([^"]+)"', section)
+    assert figures == [
+        "richness along the track and the cycle&#x27;s time used",
+        "highest- and lowest-rated frames with their segmentations",
+    ]
+    broken = tmp_path / "run"
+    shutil.copytree(mars_run, broken, ignore=shutil.ignore_patterns("frames", "store*"))
+    (broken / "science.json").write_text("{", encoding="utf-8")
+    with pytest.raises(InputError, match=r"science\.json: not valid JSON"):
+        write_report(broken)
