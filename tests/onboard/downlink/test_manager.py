@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -172,3 +173,35 @@ def test_bad_frames_are_named(store: ProductStore) -> None:
                      meta={})  # fmt: skip
     with pytest.raises(InputError, match="richness"):
         dl.add_frame(0, _utc(0), _image(0), bits=12, richness=1.5, pose={}, meta={})
+
+
+def test_the_science_assessment_sets_priority_and_roi(
+    store: ProductStore, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import ilp.onboard.downlink.manager as manager
+
+    dl = Downlink(store)
+    _fill(dl, 2)
+    roi = np.array([[1.0, 0.2], [0.2, 0.2]])
+    dl.set_richness(0, _utc(30), 0.93, roi)
+    assert store.get(image_id(0)).priority == 0.93
+    ev = store.events(image_id(0))[-1]
+    assert ev.action == "prioritise" and ev.detail == {"from": 0.2, "to": 0.93}
+    n = len(store.events())
+    dl.set_richness(0, _utc(31), 0.93, roi)  # the same again: nothing to log
+    assert len(store.events()) == n
+    seen: dict[str, object] = {}
+    real = manager.codec.encode
+
+    def spy(samples: np.ndarray, **kw: Any) -> Any:
+        seen[str(kw["metadata"]["product"])] = kw["roi"]
+        return real(samples, **kw)
+
+    monkeypatch.setattr(manager.codec, "encode", spy)
+    dl.plan(_utc(60), 10_000_000)  # encodes the raw frames with their ROI weights
+    assert seen[image_id(1)] is None
+    weights = seen[image_id(0)]
+    assert isinstance(weights, np.ndarray) and weights.shape == (1, 1)  # one 256-px tile
+    with pytest.raises(InputError, match="richness must be in"):
+        dl.set_richness(1, _utc(70), 1.2)
+    assert store.check() == []
