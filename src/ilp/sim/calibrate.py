@@ -559,8 +559,12 @@ def calibrate(
     *,
     tune_memberships: bool = True,
     max_evaluations: int = 200,
+    within: float = 0.0,
 ) -> CalibrationResult:
     """Train a copy of ``initial`` on ``train``; judge both on ``test`` (Spearman ρ).
+
+    ``within`` > 0 weighs the ordering of the frames inside each training flight that many
+    times more besides the pooled residual (:meth:`TSSystem.fit_consequents`).
 
     Raises
     ------
@@ -575,8 +579,9 @@ def calibrate(
     rho0_tr = spearman(richness(start, x_tr), train.truth)
     fitted = load_system(initial.to_dict())
     fitted.fit(
-        x_tr, train.truth, tune_memberships=tune_memberships, max_evaluations=max_evaluations
-    )
+        x_tr, train.truth, tune_memberships=tune_memberships, max_evaluations=max_evaluations,
+        groups=np.asarray(train.run), within=within,
+    )  # fmt: skip
     # Judged as it ships: rounded as write_system writes it.
     fitted = rounded(fitted)
     rms = float(np.sqrt(np.mean((fitted(x_tr) - train.truth) ** 2)))
@@ -684,6 +689,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--no-tuning", action="store_true", help="Fit the consequents only.")
     ap.add_argument("--max-evaluations", type=int, default=200)
     ap.add_argument(
+        "--within", type=float, default=0.0,
+        help="Weight of the ordering inside each training flight (0: the pooled fit only).",
+    )  # fmt: skip
+    ap.add_argument(
         "--scenario-root", type=Path, default=None,
         help="Folder the runs' relative scenario paths are resolved from (default: here).",
     )  # fmt: skip
@@ -705,7 +714,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         initial = initial_rule_base(args.rules, args.extractor)
         res = calibrate(
             train, test, initial, tune_memberships=not args.no_tuning,
-            max_evaluations=args.max_evaluations,
+            max_evaluations=args.max_evaluations, within=args.within,
         )  # fmt: skip
     except InputError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -739,6 +748,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "docs/science-truth.md).",
             f"Made {datetime.now(UTC):%Y-%m-%d %H:%M} UTC by:",
             "  python -m ilp.sim.calibrate --extractor " + args.extractor
+            + (f" --within {args.within:g}" if args.within > 0 else "")
             + " --train " + " ".join(p.name for p in args.train)
             + " --test " + " ".join(p.name for p in args.test) + " --out " + args.out.name,
             "starting from the hand rule base "

@@ -142,3 +142,21 @@ def test_no_rule_fires_gives_the_default() -> None:
         }
     )
     assert system({"a": [1.0, 5.0]}).tolist() == [1.0, 0.25]
+
+
+def test_weighting_the_order_within_groups() -> None:
+    """Two groups whose outputs restart: the pooled fit flattens the slope, weighting the
+    residuals about each group's mean recovers the slope inside them."""
+    sys = load_system(
+        "inputs:\n  x: {all: [trapezoid, -10, -10, 10, 10]}\nrules:\n  - IF x IS all THEN 0.0\n"
+    )
+    x = np.concatenate([np.linspace(0, 1, 20), np.linspace(1, 2, 20)])
+    y = np.concatenate([np.linspace(0, 1, 20), np.linspace(0, 1, 20)])
+    groups = np.repeat([0, 1], 20)
+    sys.fit_consequents({"x": x}, y)
+    pooled = sys.rules[0].coefficients[0][1]
+    sys.fit_consequents({"x": x}, y, groups=groups, within=100.0)
+    inside = sys.rules[0].coefficients[0][1]
+    assert pooled < 0.7 and inside == pytest.approx(1.0, abs=0.05)
+    with pytest.raises(InputError, match="group labels"):
+        sys.fit_consequents({"x": x}, y, groups=groups[:5], within=1.0)

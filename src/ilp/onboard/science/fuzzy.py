@@ -32,6 +32,7 @@ form and this hybrid training (scikit-fuzzy's control system is Mamdani-style).
 from __future__ import annotations
 
 import itertools
+import math
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -287,11 +288,16 @@ class TSSystem:
         *,
         order: Literal[0, 1] = 1,
         ridge: float = 1e-9,
+        groups: ArrayLike | None = None,
+        within: float = 0.0,
     ) -> float:
         """Least-squares consequents for data (premises fixed); returns the RMS residual.
 
         ``order`` 0 fits a constant per rule, 1 an affine function of every input. A small
-        ``ridge`` keeps rules that the data barely fire well defined.
+        ``ridge`` keeps rules that the data barely fire well defined. With ``groups`` (a label
+        per row, e.g. the flight) and ``within`` > 0, the residuals about each group's mean
+        are weighted ``within`` times more besides: the fit then also follows the ordering
+        inside each group, not only the differences between groups.
         """
         arr = self._matrix(x)
         target = np.asarray(y, dtype=np.float64).ravel()
@@ -300,9 +306,9 @@ class TSSystem:
         a = self._design(arr, self.firing(arr))
         width = 1 + len(self.names)
         keep = np.arange(a.shape[1]) if order == 1 else np.arange(0, a.shape[1], width)
-        sub = a[:, keep]
+        sub, rhs = _within_rows(a[:, keep], target, groups, within)
         lhs = sub.T @ sub + ridge * np.eye(sub.shape[1])
-        coef = np.linalg.solve(lhs, sub.T @ target)
+        coef = np.linalg.solve(lhs, sub.T @ rhs)
         full = np.zeros(a.shape[1])
         full[keep] = coef
         self.rules = self._with_coefficients(full.reshape(len(self.rules), width))
@@ -316,17 +322,21 @@ class TSSystem:
         order: Literal[0, 1] = 1,
         tune_memberships: bool = True,
         max_evaluations: int = 200,
+        groups: ArrayLike | None = None,
+        within: float = 0.0,
     ) -> float:
         """Train on input/output pairs: consequents by least squares, then memberships.
 
         Returns the RMS residual after training. The membership parameters are tuned by
         nonlinear least squares with the consequents solved again at every evaluation;
         a tuning that would make a membership invalid (parameters out of order) is refused
-        for that step.
+        for that step. ``groups`` and ``within`` weigh the ordering inside groups too
+        (:meth:`fit_consequents`).
         """
         arr = self._matrix(x)
         target = np.asarray(y, dtype=np.float64).ravel()
-        rms = self.fit_consequents(arr, target, order=order)
+        opts: dict[str, Any] = {"order": order, "groups": groups, "within": within}
+        rms = self.fit_consequents(arr, target, **opts)
         if not tune_memberships:
             return rms
         # Tuned in a form that keeps every membership valid: a triangle or trapezoid by its
@@ -367,8 +377,9 @@ class TSSystem:
             if inputs is None:
                 return np.full(target.size, scale)
             trial = TSSystem(inputs, list(self.rules), self.tnorm, self.default)
-            trial.fit_consequents(arr, target, order=order)
-            return trial(arr) - target
+            trial.fit_consequents(arr, target, **opts)
+            r = trial(arr) - target
+            return _within_rows(r[:, None], r, groups, within)[1]
 
         res = least_squares(
             residual, np.maximum(start, low), bounds=(low, np.inf), max_nfev=max_evaluations
@@ -376,7 +387,7 @@ class TSSystem:
         best = unpack(res.x)
         if best is not None:
             tuned = TSSystem(best, list(self.rules), self.tnorm, self.default)
-            tuned_rms = tuned.fit_consequents(arr, target, order=order)
+            tuned_rms = tuned.fit_consequents(arr, target, **opts)
             if tuned_rms <= rms:
                 self.inputs, self.rules, rms = tuned.inputs, tuned.rules, tuned_rms
         return rms
@@ -394,6 +405,25 @@ class TSSystem:
             },
             "rules": [r.text() for r in self.rules],
         }
+
+
+def _within_rows(
+    a: NDArray[np.float64], y: NDArray[np.float64], groups: ArrayLike | None, within: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The least-squares rows and targets, with each group's rows about its mean appended
+    (weight ``within``) when there are groups."""
+    if groups is None or within <= 0.0:
+        return a, y
+    labels = np.asarray(groups).ravel()
+    if labels.size != y.size:
+        raise InputError(f"{labels.size} group labels for {y.size} rows")
+    w = math.sqrt(within)
+    rows, rhs = [a], [y]
+    for g in np.unique(labels):
+        sel = labels == g
+        rows.append(w * (a[sel] - a[sel].mean(axis=0)))
+        rhs.append(w * (y[sel] - y[sel].mean()))
+    return np.vstack(rows), np.concatenate(rhs)
 
 
 def load_system(source: str | Path | Mapping[str, Any]) -> TSSystem:
