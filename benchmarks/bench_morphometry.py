@@ -28,9 +28,7 @@ for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MK
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402 - the thread pins must precede the numeric imports
-import shutil  # noqa: E402
 import statistics  # noqa: E402
-import subprocess  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -39,6 +37,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 import rasterio  # noqa: E402
 
+from _grass import run_grass  # noqa: E402
 from ilp.dem import Dem, read_dem, write_dem  # noqa: E402
 from ilp.morphometry import FEATURE_NAMES, features  # noqa: E402
 from ilp.scenario import TerrainSpec  # noqa: E402
@@ -76,31 +75,10 @@ def make_dem() -> Dem:
     return Dem(np.ascontiguousarray(h.array[:N, :N], dtype=np.float32), h.transform, None, None)
 
 
-def run_grass(dem_path: Path, out_path: Path, runs: int) -> dict[str, object] | None:
+def run_grass_peer(dem_path: Path, out_path: Path, runs: int) -> dict[str, object] | None:
     """Time r.param.scale in a temporary XY location; None when GRASS is not installed."""
-    if shutil.which("grass") is None:
-        return None
-    with tempfile.NamedTemporaryFile("w", suffix=".sh", delete=False) as f:
-        f.write(GRASS_SCRIPT.replace("@SIZE@", str(SIZE)))
-        script = f.name
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    try:
-        proc = subprocess.run(
-            ["grass", "--tmp-location", "XY", "--exec", "bash", script, str(dem_path),
-             str(out_path), str(runs)],
-            capture_output=True, text=True, env=env, check=True,
-        )  # fmt: skip
-    finally:
-        os.unlink(script)
-    times: dict[str, list[float]] = {"import": [], "run": [], "export": []}
-    version = ""
-    for line in proc.stdout.splitlines():
-        key, _, value = line.partition(" ")
-        if key in times:
-            times[key].append(float(value))
-        elif line.startswith("GRASS "):
-            version = line.strip()
-    return {"times": times, "version": version}
+    script = GRASS_SCRIPT.replace("@SIZE@", str(SIZE))
+    return run_grass(script, [str(dem_path), str(out_path), str(runs)], ("import", "run", "export"))
 
 
 def main() -> None:
@@ -136,7 +114,7 @@ def main() -> None:
             write_dem(Path(tmp) / "ours.tif", Dem(fm.classes, dem.transform, None, 0.0))
             with_io.append(time.perf_counter() - t0)
         grass_path = Path(tmp) / "grass.tif"
-        grass = run_grass(dem_path, grass_path, args.grass_runs)
+        grass = run_grass_peer(dem_path, grass_path, args.grass_runs)
         theirs = None
         if grass is not None:
             with rasterio.open(grass_path) as src:

@@ -35,9 +35,7 @@ for _var in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MK
 
 import argparse  # noqa: E402 - the thread pins must precede the numeric imports
 import math  # noqa: E402
-import shutil  # noqa: E402
 import statistics  # noqa: E402
-import subprocess  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
@@ -47,6 +45,7 @@ import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 from numpy.typing import NDArray  # noqa: E402
 
+from _grass import run_grass  # noqa: E402
 from ilp.dem import Dem, write_dem  # noqa: E402
 from ilp.onboard.science.features import coarse_features  # noqa: E402
 from ilp.onboard.science.segment import (  # noqa: E402
@@ -186,31 +185,9 @@ def _median_ms(fn: Callable[[], object], runs: int) -> tuple[float, float]:
     return 1e3 * statistics.median(times), 1e3 * min(times)
 
 
-def run_grass(dem_path: Path, runs: int) -> dict[str, object] | None:
+def run_grass_peer(dem_path: Path, runs: int) -> dict[str, object] | None:
     """Time the GIS route in a temporary XY location; None when GRASS is not installed."""
-    if shutil.which("grass") is None:
-        return None
-    with tempfile.NamedTemporaryFile("w", suffix=".sh", delete=False) as f:
-        f.write(GRASS_SCRIPT)
-        script = f.name
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    try:
-        proc = subprocess.run(
-            ["grass", "--tmp-location", "XY", "--exec", "bash", script, str(dem_path),
-             str(runs)],
-            capture_output=True, text=True, env=env, check=True,
-        )  # fmt: skip
-    finally:
-        os.unlink(script)
-    times: dict[str, list[float]] = {k: [] for k in FULL_STEPS}
-    version = ""
-    for line in proc.stdout.splitlines():
-        key, _, value = line.partition(" ")
-        if key in times:
-            times[key].append(float(value))
-        elif line.startswith("GRASS "):
-            version = line.strip()
-    return {"times": times, "version": version}
+    return run_grass(GRASS_SCRIPT, [str(dem_path), str(runs)], FULL_STEPS)
 
 
 def main() -> None:
@@ -259,7 +236,7 @@ def main() -> None:
           f"full <= 300 ms {'meets' if full_ms <= 300 else 'misses'}")  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         dem_path = write_dem(Path(tmp) / "tile.tif", dem)
-        grass = run_grass(dem_path, args.grass_runs)
+        grass = run_grass_peer(dem_path, args.grass_runs)
     if grass is None:
         print("  GRASS not installed (scripts/setup-peers): peer skipped in this run")
         return

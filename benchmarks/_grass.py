@@ -1,0 +1,42 @@
+"""Run a timing script in GRASS GIS (the benchmarks' peer) and read what it printed.
+
+The script runs in a temporary XY location with ``OMP_NUM_THREADS=1``; each line it prints
+as ``KEY SECONDS`` is one timing, and ``g.version``'s ``GRASS ...`` line names the version.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Sequence
+
+
+def run_grass(script: str, args: Sequence[str], keys: Sequence[str]) -> dict[str, object] | None:
+    """Run ``script`` (bash) with ``args``; the timings of each of ``keys`` and the version.
+
+    Returns ``None`` when GRASS is not installed (``scripts/setup-peers`` installs it).
+    """
+    if shutil.which("grass") is None:
+        return None
+    with tempfile.NamedTemporaryFile("w", suffix=".sh", delete=False) as f:
+        f.write(script)
+        path = f.name
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    try:
+        proc = subprocess.run(
+            ["grass", "--tmp-location", "XY", "--exec", "bash", path, *args],
+            capture_output=True, text=True, env=env, check=True,
+        )  # fmt: skip
+    finally:
+        os.unlink(path)
+    times: dict[str, list[float]] = {k: [] for k in keys}
+    version = ""
+    for line in proc.stdout.splitlines():
+        key, _, value = line.partition(" ")
+        if key in times:
+            times[key].append(float(value))
+        elif line.startswith("GRASS "):
+            version = line.strip()
+    return {"times": times, "version": version}
