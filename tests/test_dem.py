@@ -15,7 +15,7 @@ from rasterio.crs import CRS
 from rasterio.errors import NotGeoreferencedWarning
 from rasterio.transform import Affine
 
-from ilp.dem import Dem, read_dem, write_dem
+from ilp.dem import Dem, read_dem, read_window, write_dem
 from ilp.errors import InputError
 
 MARS_EQUIRECT_WKT = (
@@ -264,3 +264,20 @@ def test_dem_type_checks_its_grid() -> None:
     assert dem.bounds == (10, 16, 16, 20) and dem.resolution == (2.0, 2.0)
     xs, ys = dem.cell_centers()
     assert xs.tolist() == [11.0, 13.0, 15.0] and ys.tolist() == [19.0, 17.0]
+
+
+def test_a_window_is_read_with_its_cells_and_nan_beyond_the_raster(tmp_path: Path) -> None:
+    z = np.arange(20 * 30, dtype=np.float32).reshape(20, 30)
+    z[3, 4] = -9999.0
+    path = write_dem(tmp_path / "d.tif", Dem(z, Affine(10, 0, 1000, 0, -10, 5000), None, -9999.0))
+    with rasterio.open(path) as src:
+        # Cells 2..5 of columns, rows 1..4, plus a strip west of the raster.
+        w = read_window(src, (1021.0, 4951.0, 1059.0, 4989.0))
+        assert w.shape == (4, 4) and w.transform == Affine(10, 0, 1020, 0, -10, 4990)
+        np.testing.assert_array_equal(w.array[0], z[1, 2:6])
+        assert math.isnan(w.array[2, 2])  # the no-data cell (row 3, column 4)
+        edge = read_window(src, (985.0, 4985.0, 1015.0, 5000.0))
+        assert edge.shape == (2, 4) and np.isnan(edge.array[:, :2]).all()
+        np.testing.assert_array_equal(edge.array[:, 2:], z[0:2, 0:2])
+        with pytest.raises(InputError, match="empty window"):
+            read_window(src, (1050.0, 4950.0, 1040.0, 4990.0))

@@ -11,9 +11,11 @@ ISIS3 cubes: whatever GDAL's drivers open); every raster that leaves is a GeoTIF
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rasterio
@@ -21,10 +23,11 @@ from numpy.typing import NDArray
 from rasterio.crs import CRS
 from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
 from rasterio.transform import Affine
+from rasterio.windows import Window
 
 from ilp.errors import InputError
 
-__all__ = ["Dem", "read_dem", "write_dem"]
+__all__ = ["Dem", "read_dem", "read_window", "write_dem"]
 
 
 @dataclass(frozen=True)
@@ -139,6 +142,40 @@ def read_dem(path: str | Path, band: int = 1) -> Dem:
         return Dem(array=array, transform=transform, crs=crs, nodata=nodata)
     except InputError as exc:
         raise InputError(f"{path}: {exc}") from exc
+
+
+def read_window(src: Any, bounds: tuple[float, float, float, float], band: int = 1) -> Dem:
+    """The cells of an open north-up raster covering a rectangle, as float64 heights.
+
+    ``src`` is an open rasterio dataset, ``bounds`` (x_min, y_min, x_max, y_max) in its CRS.
+    The window is the smallest block of whole cells holding the rectangle; cells outside the
+    raster and no-data cells are NaN. (Read without rasterio's boundless reads and window
+    transforms, which use Affine's deprecated ``*``.)
+
+    Raises
+    ------
+    InputError
+        If the raster is rotated or the rectangle is empty.
+    """
+    t = src.transform
+    x0, y0, x1, y1 = (float(v) for v in bounds)
+    if t.b != 0.0 or t.d != 0.0:
+        raise InputError(f"{src.name}: the raster is rotated; only north-up grids are read")
+    if not (x1 > x0 and y1 > y0):
+        raise InputError(f"{src.name}: empty window {bounds}")
+    c0, c1 = math.floor((x0 - t.c) / t.a), math.ceil((x1 - t.c) / t.a)
+    r0, r1 = math.floor((y1 - t.f) / t.e), math.ceil((y0 - t.f) / t.e)
+    z = np.full((r1 - r0, c1 - c0), np.nan)
+    a0, b0 = max(c0, 0), max(r0, 0)
+    a1, b1 = min(c1, src.width), min(r1, src.height)
+    if a1 > a0 and b1 > b0:
+        part = src.read(band, window=Window(a0, b0, a1 - a0, b1 - b0)).astype(np.float64)
+        nodata = src.nodatavals[band - 1]
+        if nodata is not None and not math.isnan(nodata):
+            part[part == nodata] = np.nan
+        z[b0 - r0 : b1 - r0, a0 - c0 : a1 - c0] = part
+    origin = Affine(t.a, 0.0, t.c + c0 * t.a, 0.0, t.e, t.f + r0 * t.e)
+    return Dem(z, origin, src.crs, math.nan)
 
 
 def write_dem(

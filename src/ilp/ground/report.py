@@ -23,16 +23,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 import rasterio
-from affine import Affine
 from matplotlib.artist import Artist
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 from numpy.typing import NDArray
 from rasterio.enums import Resampling
-from rasterio.windows import Window
 
-from ilp.dem import Dem, read_dem
+from ilp.dem import Dem, read_dem, read_window
 from ilp.errors import InputError
 
 __all__ = ["format_area", "format_length", "hillshade", "read_trajectory", "write_report"]
@@ -619,18 +617,8 @@ def _extremes_figure(run: Path, doc: dict[str, Any], n: int = 3) -> str | None:
                                    interpolation=cv2.INTER_AREA).astype(float)  # fmt: skip
                 lo, hi = np.percentile(small, [0.5, 99.5])
                 top.imshow(np.clip((small - lo) / max(hi - lo, 1.0), 0, 1), cmap="gray")
-            x0, y0, x1, y1 = rec["bounds"]
-            t = src.transform  # north-up: cell (a, e), origin (c, f)
-            c0, r0 = math.floor((x0 - t.c) / t.a), math.floor((y1 - t.f) / t.e)
-            c1, r1 = math.ceil((x1 - t.c) / t.a), math.ceil((y0 - t.f) / t.e)
-            z = np.full((r1 - r0, c1 - c0), np.nan)
-            a0, b0 = max(c0, 0), max(r0, 0)
-            a1, b1 = min(c1, src.width), min(r1, src.height)
-            if a1 > a0 and b1 > b0:  # (a boundless read warns inside rasterio)
-                part = src.read(1, window=Window(a0, b0, a1 - a0, b1 - b0)).astype(np.float64)
-                z[b0 - r0 : b1 - r0, a0 - c0 : a1 - c0] = part
-            origin = Affine(t.a, 0.0, t.c + c0 * t.a, 0.0, t.e, t.f + r0 * t.e)
-            tile = Dem(z, origin, src.crs, float("nan"))
+            tile = read_window(src, tuple(rec["bounds"]))
+            z = tile.as_float()
             ext = _extent(tile, 1e3)
             bottom.imshow(hillshade(tile), cmap="gray", extent=ext, origin="upper")
             bottom.imshow(np.where(np.isfinite(z), z, np.nan), cmap="terrain", alpha=0.45,

@@ -39,16 +39,14 @@ from typing import Any
 import numpy as np
 import rasterio
 import yaml
-from affine import Affine
 from matplotlib.path import Path as PolygonPath
 from numpy.typing import NDArray
 from PIL import Image
 from rasterio.errors import RasterioIOError
-from rasterio.windows import Window
 from scipy.spatial.transform import Rotation
 from scipy.stats import spearmanr
 
-from ilp.dem import Dem
+from ilp.dem import Dem, read_window
 from ilp.errors import InputError
 from ilp.onboard.science.assess import LEVELS, science_features
 from ilp.onboard.science.features import COARSE_FEATURES, coarse_features
@@ -291,24 +289,16 @@ def _estimated_polygon(
 
 def _dem_under(src: Any, poly: NDArray[np.float64]) -> tuple[Dem, float] | None:
     """The mosaic cells inside a polygon (NaN outside it) and the measured share inside."""
-    t = src.transform
     lo, hi = poly.min(axis=0), poly.max(axis=0)
-    c0 = math.floor((lo[0] - t.c) / t.a)
-    c1 = math.ceil((hi[0] - t.c) / t.a)
-    r0 = math.floor((hi[1] - t.f) / t.e)
-    r1 = math.ceil((lo[1] - t.f) / t.e)
-    c0, r0 = max(c0, 0), max(r0, 0)
-    c1, r1 = min(c1, src.width), min(r1, src.height)
-    if c1 - c0 < 3 or r1 - r0 < 3:
+    left, bottom, right, top = src.bounds  # the window stops at the raster's edge
+    x0, y0 = max(float(lo[0]), left), max(float(lo[1]), bottom)
+    x1, y1 = min(float(hi[0]), right), min(float(hi[1]), top)
+    t = src.transform
+    if x1 - x0 < 3 * abs(t.a) or y1 - y0 < 3 * abs(t.e):
         return None
-    win = Window(c0, r0, c1 - c0, r1 - r0)
-    z = src.read(1, window=win).astype(np.float64)
-    if src.nodata is not None and not math.isnan(src.nodata):
-        z[z == src.nodata] = np.nan
-    # Not src.window_transform: rasterio's uses Affine's deprecated '*' operator.
-    wt = Affine(t.a, 0.0, t.c + c0 * t.a, 0.0, t.e, t.f + r0 * t.e)
-    xs = wt.c + (np.arange(z.shape[1]) + 0.5) * wt.a
-    ys = wt.f + (np.arange(z.shape[0]) + 0.5) * wt.e
+    tile = read_window(src, (x0, y0, x1, y1))
+    z, wt = tile.array.astype(np.float64), tile.transform
+    xs, ys = tile.cell_centers()
     gx, gy = np.meshgrid(xs, ys)
     inside = PolygonPath(poly).contains_points(np.column_stack([gx.ravel(), gy.ravel()]))
     inside = inside.reshape(z.shape)

@@ -18,7 +18,6 @@ from ilp.onboard.science.assess import (
     RichnessModel,
     ScienceStage,
     assess,
-    frame_bounds,
     frame_footprint,
     inside_footprint,
 )
@@ -91,15 +90,16 @@ def test_assess_runs_the_coarse_level_and_rates_the_tile() -> None:
         assess(7, _crater_dem(), None, 12, RichnessModel({"relief": RELIEF}), ("deep",))
 
 
-def test_the_footprint_rectangle_matches_the_camera_at_nadir() -> None:
+def test_the_footprint_matches_the_camera_at_nadir() -> None:
     pose = Pose(NADIR, np.array([100.0, -50.0, HEIGHT]))
-    x0, y0, x1, y1 = frame_bounds(CAM, pose, 0.0)
+    fp = frame_footprint(CAM, pose, 0.0)
+    (x0, y0), (x1, y1) = fp.min(axis=0), fp.max(axis=0)
     wide, tall = CAM.footprint_m(HEIGHT)
     assert x1 - x0 == pytest.approx(wide, rel=1e-3) and y1 - y0 == pytest.approx(tall, rel=1e-3)
     assert (x0 + x1) / 2 == pytest.approx(100.0, abs=1.0)
     assert (y0 + y1) / 2 == pytest.approx(-50.0, abs=1.0)
     with pytest.raises(InputError, match="does not reach the ground"):
-        frame_bounds(CAM, pose, HEIGHT + 10.0)
+        frame_footprint(CAM, pose, HEIGHT + 10.0)
 
 
 def _stage(slowdown: float = 1.0, max_waiting: int = 8) -> ScienceStage:

@@ -54,7 +54,6 @@ __all__ = [
     "RichnessModel",
     "ScienceStage",
     "assess",
-    "frame_bounds",
     "frame_footprint",
     "inside_footprint",
     "science_features",
@@ -297,26 +296,24 @@ def frame_footprint(camera: CameraModel, pose: Pose, ground_z_m: float) -> NDArr
     return _ground_points(camera, pose, ground_z_m, _border_pixels(camera))
 
 
-def frame_bounds(
-    camera: CameraModel, pose: Pose, ground_z_m: float
-) -> tuple[float, float, float, float]:
-    """The rectangle (x_min, y_min, x_max, y_max) holding :func:`frame_footprint`."""
-    ground = frame_footprint(camera, pose, ground_z_m)
-    return (float(ground[:, 0].min()), float(ground[:, 1].min()),
-            float(ground[:, 0].max()), float(ground[:, 1].max()))  # fmt: skip
-
-
 def inside_footprint(dem: Dem, footprint_xy_m: NDArray[np.float64]) -> Dem:
     """The DEM with every cell whose centre lies outside the footprint polygon set to NaN."""
     z = np.where(_footprint_mask(dem, footprint_xy_m), dem.as_float(), np.nan)
     return Dem(z.astype(np.float32), dem.transform, dem.crs, math.nan)
 
 
+def _cells(
+    transform: Affine, xy: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Fractional (column, row) of map points, the grid's corner at (0, 0)."""
+    inv = ~transform
+    x, y = xy[:, 0], xy[:, 1]
+    return inv.a * x + inv.b * y + inv.c, inv.d * x + inv.e * y + inv.f
+
+
 def _footprint_mask(dem: Dem, footprint_xy_m: NDArray[np.float64]) -> NDArray[np.bool_]:
-    inv = ~dem.transform
-    x, y = footprint_xy_m[:, 0], footprint_xy_m[:, 1]
-    cols = inv.a * x + inv.b * y + inv.c - 0.5  # cell centres at integer positions
-    rows = inv.d * x + inv.e * y + inv.f - 0.5
+    cols, rows = _cells(dem.transform, footprint_xy_m)
+    cols, rows = cols - 0.5, rows - 0.5  # cell centres at integer positions
     mask = np.zeros(dem.shape, np.uint8)
     # Sub-cell vertices (8 fractional bits), as OpenCV rasterises polygons.
     pts = np.round(np.stack([cols, rows], axis=1) * 256).astype(np.int32)
@@ -366,10 +363,7 @@ def _roi_weights(
     vv = (np.arange(tr * k) + 0.5) * (rows / (tr * k))
     u, v = np.meshgrid(uu, vv)
     ground = _ground_points(camera, pose, ground_z_m, np.stack([u.ravel(), v.ravel()], 1))
-    inv = ~coarse.dem.transform
-    x, y = ground[:, 0], ground[:, 1]
-    col = inv.a * x + inv.b * y + inv.c
-    row = inv.d * x + inv.e * y + inv.f
+    col, row = _cells(coarse.dem.transform, ground)
     cell = abs(coarse.dem.transform.a)
     blur = max(1.0, 0.25 * _ROI_TILE_PX * _gsd(camera, pose, ground_z_m) / cell)
     smooth = cv2.GaussianBlur(interest.astype(np.float32), (0, 0), blur)
