@@ -322,12 +322,15 @@ def test_every_frame_is_rated_and_the_record_agrees(mars_run: Path) -> None:
 
 def test_a_slow_flight_computer_never_overruns_a_cycle(tmp_path: Path) -> None:
     """Processor factor 20: each step's time on board stays within its cycle."""
-    fly(_scenario("mars-default", "processor.slowdown=20").with_frames(8), tmp_path)
+    fly(_scenario("mars-default", "processor.slowdown=20").with_frames(10), tmp_path)
     doc = json.loads((tmp_path / "science.json").read_text())
     summary = json.loads((tmp_path / "summary.json").read_text())["science"]
     assert summary["processor_slowdown"] == 20.0 and summary["steps_overran"] == 0
     assert all(s["onboard_s"] <= s["cycle_s"] for s in doc["steps"])
-    assert summary["frames_rated"] == 8 and sum(summary["levels_in_flight"].values()) >= 4
+    assert summary["frames_rated"] == 10 and sum(summary["levels_in_flight"].values()) >= 4
+    # A frame waits until no pair still to come covers it: about six cycles here.
+    waited = [f["step"] - f["frame"] for f in doc["frames"] if f["step"] >= 0]
+    assert waited and min(waited) >= 4
 
 
 def test_the_report_shows_the_science(mars_run: Path, tmp_path: Path) -> None:

@@ -43,7 +43,14 @@ from ilp.onboard.nav.bundle import AltimeterModel, BundleConfig
 from ilp.onboard.nav.fusion import FusedPose, FusionConfig, PoseFusion, PositionFix
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.nav.relative import NavStep, RelativeNavigator
-from ilp.onboard.science.assess import LEVELS, PRIORS_S, Assessment, RichnessModel, ScienceStage
+from ilp.onboard.science.assess import (
+    LEVELS,
+    PRIORS_S,
+    Assessment,
+    RichnessModel,
+    ScienceStage,
+    nominal_footprint_cells,
+)
 from ilp.onboard.science.budget import TimeModel
 from ilp.onboard.sensors import Frame, check_frame
 
@@ -386,6 +393,9 @@ class Pipeline:
                 config.science_model,
                 TimeModel(LEVELS, PRIORS_S, slowdown=config.processor_slowdown),
                 config.bits,
+                footprint_cells=nominal_footprint_cells(
+                    camera, config.initial_height_m, self.dem.cell_m
+                ),
             )
 
     def step(self, frame: Frame) -> FrameResult:
@@ -449,8 +459,7 @@ class Pipeline:
             if pushed is not None:
                 science.append(pushed)
             if pair is not None:
-                # The pair starting at its first frame is in: that frame's tile is complete.
-                self.science.mark_ready(pair.reference_index)
+                self.science.pair_in(pair.reference_index, pair.index)
             science += self.science.run(
                 self.dem.mosaic.window,
                 lambda: cycle - slowdown * (time.perf_counter() - t_step),

@@ -48,8 +48,8 @@ from scipy.stats import spearmanr
 
 from ilp.dem import Dem, read_window
 from ilp.errors import InputError
-from ilp.onboard.science.assess import LEVELS, science_features
-from ilp.onboard.science.features import COARSE_FEATURES, coarse_features
+from ilp.onboard.science.assess import LEVELS, nominal_footprint_cells, science_features
+from ilp.onboard.science.features import COARSE_FEATURES
 from ilp.onboard.science.fuzzy import Membership, TSSystem, load_system
 from ilp.scenario import load_scenario
 from ilp.sim.science import polygon_area_m2, truth_science
@@ -76,8 +76,9 @@ __all__ = [
 ]
 
 #: A feature extractor: the DEM under a frame (NaN outside its footprint or where nothing was
-#: measured) and, if asked for, the frame's image -> named features.
-FeatureExtractor = Callable[[Dem, NDArray[Any] | None], dict[str, float]]
+#: measured), the frame's image if asked for, and the flight's scale (the nominal footprint in
+#: DEM cells, :func:`ilp.onboard.science.assess.nominal_footprint_cells`) -> named features.
+FeatureExtractor = Callable[[Dem, NDArray[Any] | None, float | None], dict[str, float]]
 
 #: The package resources of the richness systems.
 _DATA = "ilp"
@@ -106,16 +107,21 @@ _SHIPPED = {
 }
 
 
-def coarse_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, float]:
-    """The coarse level's features (:func:`ilp.onboard.science.features.coarse_features`)."""
-    return coarse_features(dem)
+def coarse_extractor(
+    dem: Dem, image: NDArray[Any] | None = None, footprint_cells: float | None = None
+) -> dict[str, float]:
+    """The coarse level's features (:func:`ilp.onboard.science.features.coarse_features`), on
+    the grid the flight's scale gives."""
+    return science_features(dem, None, 12, ("coarse",), footprint_cells)
 
 
-def full_extractor(dem: Dem, image: NDArray[Any] | None = None) -> dict[str, float]:
+def full_extractor(
+    dem: Dem, image: NDArray[Any] | None = None, footprint_cells: float | None = None
+) -> dict[str, float]:
     """Every level of the on-board assessment (the texture one with an image): the features
     the full rule base may read, those that are defined on every tile (:data:`FULL_INPUTS`).
     The image is taken as 12-bit samples, as every shipped scenario's camera gives."""
-    features = science_features(dem, image, 12, LEVELS)
+    features = science_features(dem, image, 12, LEVELS, footprint_cells)
     return {k: features[k] for k in FULL_INPUTS if k in features}
 
 
@@ -378,6 +384,9 @@ def frame_samples(
     with src:
         if cell <= 0:
             cell = float(src.transform.a)
+        footprint_cells = nominal_footprint_cells(
+            world.camera, world.scenario.balloon.float_height_m, cell
+        )
         wanted = sorted(polys) if frames is None else [int(f) for f in frames]
         for f in wanted:
             if f not in polys or f not in traj:
@@ -399,7 +408,7 @@ def frame_samples(
                         image = np.asarray(im).astype(np.uint16)
                 except OSError as exc:
                     raise InputError(f"{png}: cannot read the frame ({exc})") from None
-            feats = extractor(under[0], image)
+            feats = extractor(under[0], image, footprint_cells)
             if not all(math.isfinite(v) for v in feats.values()):
                 skipped["features_nan"] += 1
                 continue
@@ -461,11 +470,17 @@ def rank_flight(run_dir: str | Path, *, scenario_root: str | Path | None = None)
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: not an ILP science record ({exc!r})") from None
     frames = sorted(rated)
-    truth = frame_samples(run, lambda dem, image: {}, frames=frames, scenario_root=scenario_root)
+    truth = frame_samples(run, _no_features, frames=frames, scenario_root=scenario_root)
     keep = [int(f) for f in truth.frame]
     rich = np.array([rated[f] for f in keep])
     return FlightRanking(run.name, np.asarray(keep, np.int64), rich, truth.truth,
                          spearman(rich, truth.truth))  # fmt: skip
+
+
+def _no_features(
+    dem: Dem, image: NDArray[Any] | None, footprint_cells: float | None
+) -> dict[str, float]:
+    return {}
 
 
 def initial_rule_base(source: str | Path | None = None, extractor: str = "coarse") -> TSSystem:

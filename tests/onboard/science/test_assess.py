@@ -20,6 +20,8 @@ from ilp.onboard.science.assess import (
     assess,
     frame_footprint,
     inside_footprint,
+    level_block,
+    nominal_footprint_cells,
 )
 from ilp.onboard.science.budget import TimeModel
 from ilp.onboard.science.fuzzy import load_system
@@ -102,28 +104,65 @@ def test_the_footprint_matches_the_camera_at_nadir() -> None:
         frame_footprint(CAM, pose, HEIGHT + 10.0)
 
 
-def _stage(slowdown: float = 1.0, max_waiting: int = 8) -> ScienceStage:
+def _stage(slowdown: float = 1.0, max_waiting: int = 8, settle_max: int = 6) -> ScienceStage:
     model = RichnessModel({"slope": SLOPE})
-    return ScienceStage(CAM, model, TimeModel(LEVELS, PRIORS_S, slowdown=slowdown), 12, max_waiting)
+    time_model = TimeModel(LEVELS, PRIORS_S, slowdown=slowdown)
+    return ScienceStage(CAM, model, time_model, 12, max_waiting, settle_max)
 
 
 def test_frames_wait_for_their_tile_then_for_time() -> None:
+    """Frames 1 km apart, footprints 2.8 km wide: frame 0's tile is complete once the pair
+    ending at frame 3, the first whose footprint misses it, is in the mosaic."""
     dem = _crater_dem()
     stage = _stage(slowdown=20.0)
     image = np.zeros((512, 512), np.uint16)
-    pose = Pose(NADIR, np.array([0.0, 0.0, HEIGHT]))
-    for k in range(3):
+    for k in range(5):
+        pose = Pose(NADIR, np.array([1000.0 * k, 0.0, HEIGHT]))
         assert stage.add(k, image, pose, 0.0) is None
     plenty = lambda: 60.0  # noqa: E731
-    assert stage.run(lambda b: dem, plenty) == []  # no tile is complete yet
-    stage.mark_ready(1)
+    stage.pair_in(0, 1)
+    stage.pair_in(1, 2)
+    assert stage.run(lambda b: dem, plenty) == []  # later pairs still cover frame 0
+    stage.pair_in(2, 3)
     assert stage.run(lambda b: dem, lambda: 0.1) == []  # not even the coarse level fits
-    assert stage.waiting == [0, 1, 2]
+    assert stage.waiting == [0, 1, 2, 3, 4]
     done = stage.run(lambda b: dem, plenty)
-    assert [a.frame for a in done] == [0, 1] and stage.waiting == [2]
+    assert [a.frame for a in done] == [0] and stage.waiting == [1, 2, 3, 4]
     assert all(a.levels == LEVELS and 0.0 <= a.richness <= 1.0 for a in done)
+    stage.pair_in(3, 4)
+    assert [a.frame for a in stage.run(lambda b: dem, plenty)] == [1]
     rest = stage.flush(lambda b: dem)
-    assert [a.frame for a in rest] == [2] and stage.waiting == []
+    assert [a.frame for a in rest] == [2, 3, 4] and stage.waiting == []
+
+
+def test_a_hovering_balloon_s_frames_are_ready_after_settle_max_pairs() -> None:
+    stage = _stage(settle_max=2)
+    image = np.zeros((512, 512), np.uint16)
+    pose = Pose(NADIR, np.array([0.0, 0.0, HEIGHT]))  # every footprint the same
+    for k in range(4):
+        stage.add(k, image, pose, 0.0)
+    stage.pair_in(1, 2)
+    assert stage.run(lambda b: _crater_dem(), lambda: 60.0) == []
+    stage.pair_in(2, 3)
+    assert [a.frame for a in stage.run(lambda b: _crater_dem(), lambda: 60.0)] == [0]
+
+
+def test_the_flight_scale_sets_one_grid_per_level_for_every_tile() -> None:
+    cells = nominal_footprint_cells(CAM, HEIGHT, CELL)
+    assert cells == pytest.approx(max(CAM.footprint_m(HEIGHT)) / CELL)
+    # A footprint of that size, turned 45°, still fits each level's grid.
+    assert level_block("coarse", cells) == math.ceil(math.sqrt(2) * cells / 256)
+    assert level_block("ridges", cells) == level_block("segments", cells)
+    assert level_block("texture", cells) is None and level_block("coarse", None) is None
+    with pytest.raises(InputError, match="must be positive"):
+        nominal_footprint_cells(CAM, -1.0, CELL)
+    with pytest.raises(InputError, match="footprint_cells"):
+        level_block("coarse", math.nan)
+    # A frame taken higher has a bigger tile, analysed on the same cell.
+    low, high = _crater_dem(400), _crater_dem(700, -1750.0, 1750.0)
+    for tile in (low, high):
+        a = assess(0, tile, None, 12, RichnessModel({"relief": RELIEF}), ("coarse",), cells)
+        assert a.products["coarse"].dem.transform.a == level_block("coarse", cells) * CELL
 
 
 def test_a_full_queue_pushes_its_oldest_frame_out_unassessed() -> None:

@@ -75,6 +75,22 @@ def test_large_tiles_are_averaged_down_and_nodata_is_ignored() -> None:
     assert f["slope_mean_deg"] == pytest.approx(math.degrees(math.atan(1 / CELL)), abs=1e-2)
 
 
+def test_a_given_block_fixes_the_grid_whatever_the_tile_size() -> None:
+    """A flight's tiles differ in size (height, heading); with one block they are analysed
+    on the same cell, without it each tile's size sets its own."""
+    rng = np.random.default_rng(3)
+    z = rng.normal(0.0, 1.0, (800, 800))
+    small, large = _dem(z[:400, :400]), _dem(z)
+    assert decimate(small, 256).transform.a != decimate(large, 256).transform.a
+    assert decimate(small, 256, 3).transform.a == decimate(large, 256, 3).transform.a == 3 * CELL
+    a, b = coarse_features(small, block=3), coarse_features(large, block=3)
+    # The same white noise averaged over the same blocks: the same slope statistics.
+    assert a["slope_std_deg"] == pytest.approx(b["slope_std_deg"], rel=0.05)
+    for bad in (0, 2.5, True):
+        with pytest.raises(InputError, match="block"):
+            decimate(small, 256, bad)  # type: ignore[arg-type]
+
+
 def test_an_empty_tile_gives_nan_and_bad_input_is_named() -> None:
     f = coarse_features(_dem(np.full((64, 64), np.nan)))
     assert f["valid_fraction"] == 0.0 and math.isnan(f["relief_m"])

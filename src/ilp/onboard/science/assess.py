@@ -7,8 +7,8 @@ that the levels run have all given.
 
 :class:`ScienceStage` is the part of the on-board loop that decides, frame by frame, how deep
 the assessment may go. A frame's DEM tile is the mosaic under its footprint, which is complete
-only once the stereo pair that starts at the frame is in the mosaic (``dem_lag`` frames later),
-so frames wait in a short queue; each cycle, in the time left after the other stages, the stage
+only once no stereo pair still to come overlaps it (:meth:`ScienceStage.pair_in`), so frames
+wait in a short queue; each cycle, in the time left after the other stages, the stage
 assesses the waiting frames oldest first, each at the deepest levels the
 :class:`~ilp.onboard.science.budget.TimeModel` predicts will fit (level by level: it stops
 when the next level's predicted cost no longer fits what is really left), and records each
@@ -56,6 +56,8 @@ __all__ = [
     "assess",
     "frame_footprint",
     "inside_footprint",
+    "level_block",
+    "nominal_footprint_cells",
     "science_features",
 ]
 
@@ -67,6 +69,9 @@ LEVELS: tuple[str, ...] = ("coarse", *FULL_LEVELS)
 PRIORS_S: tuple[float, ...] = (0.02, 0.06, 0.11, 0.05)
 #: Tiles with fewer measured cells than this share are not assessed.
 _MIN_VALID = 0.2
+#: The most cells a side of the grid each level works on (the coarse level's, then the
+#: ridges' and segments', which must be the same grid).
+_MAX_CELLS = {"coarse": 256, "ridges": 512, "segments": 512}
 #: Side of the codec's region-of-interest tiles, pixels (ilp.onboard.downlink.manager).
 _ROI_TILE_PX = 256
 #: Slope at which a cell's interest reaches 1 − 1/e, degrees (the ROI weights).
@@ -199,17 +204,42 @@ class RichnessModel:
         return math.nan, None
 
 
+def nominal_footprint_cells(camera: CameraModel, height_m: float, cell_m: float) -> float:
+    """The longer side of a nadir frame's footprint from ``height_m``, in DEM cells of
+    ``cell_m``: the flight's scale for :func:`level_block`."""
+    if not (math.isfinite(height_m) and height_m > 0 and math.isfinite(cell_m) and cell_m > 0):
+        raise InputError(f"height and DEM cell must be positive, got {height_m} and {cell_m} m")
+    return float(max(camera.footprint_m(height_m)) / cell_m)
+
+
+def level_block(level: str, footprint_cells: float | None) -> int | None:
+    """The averaging block of a level's grid, DEM cells: the smallest that keeps a footprint
+    of ``footprint_cells`` within the level's grid at any heading (its bounding square is up
+    to √2 times wider). ``None`` (no flight scale) lets each tile's own size decide."""
+    if footprint_cells is None or level not in _MAX_CELLS:
+        return None
+    if not (math.isfinite(footprint_cells) and footprint_cells > 0):
+        raise InputError(f"footprint_cells must be positive, got {footprint_cells}")
+    return max(1, math.ceil(math.sqrt(2.0) * footprint_cells / _MAX_CELLS[level]))
+
+
 def _run_level(
-    name: str, dem: Dem, image: NDArray[Any] | None, bits: int, done: Mapping[str, Any]
+    name: str,
+    dem: Dem,
+    image: NDArray[Any] | None,
+    bits: int,
+    done: Mapping[str, Any],
+    footprint_cells: float | None,
 ) -> tuple[dict[str, float], Any]:
+    block = level_block(name, footprint_cells)
     if name == "coarse":
-        coarse = coarse_level(dem)
+        coarse = coarse_level(dem, max_cells=_MAX_CELLS[name], block=block)
         return coarse.features, coarse
     if name == "ridges":
-        ridges = extract_ridges(dem)
+        ridges = extract_ridges(dem, max_cells=_MAX_CELLS[name], block=block)
         return ridges.features, ridges
     if name == "segments":
-        seg = segment(dem, done["ridges"])
+        seg = segment(dem, done["ridges"], max_cells=_MAX_CELLS[name], block=block)
         return seg.features, seg
     if name == "texture":
         if image is None:
@@ -226,34 +256,48 @@ def assess(
     bits: int,
     model: RichnessModel,
     levels: Sequence[str] = LEVELS,
+    footprint_cells: float | None = None,
 ) -> Assessment:
     """Run ``levels`` (in the order of :data:`LEVELS`) on a tile and rate it.
 
-    Without an image the texture level is left out; ``segments`` runs ``ridges`` first.
+    Without an image the texture level is left out; ``segments`` runs ``ridges`` first. A
+    flight's tiles give ``footprint_cells`` (:func:`nominal_footprint_cells`), so all are
+    analysed on grids of the same cell (:func:`level_block`); without it, each tile's size
+    sets its grids.
 
     Raises
     ------
     InputError
         An unknown level.
     """
-    return _run_levels(dem, image, bits, levels).result(frame, model)
+    return _run_levels(dem, image, bits, levels, footprint_cells).result(frame, model)
 
 
 def science_features(
-    dem: Dem, image: NDArray[Any] | None, bits: int, levels: Sequence[str] = LEVELS
+    dem: Dem,
+    image: NDArray[Any] | None,
+    bits: int,
+    levels: Sequence[str] = LEVELS,
+    footprint_cells: float | None = None,
 ) -> dict[str, float]:
     """The feature vector :func:`assess` rates (the same levels run, no richness)."""
-    return dict(_run_levels(dem, image, bits, levels).features)
+    return dict(_run_levels(dem, image, bits, levels, footprint_cells).features)
 
 
-def _run_levels(dem: Dem, image: NDArray[Any] | None, bits: int, levels: Sequence[str]) -> _Runner:
+def _run_levels(
+    dem: Dem,
+    image: NDArray[Any] | None,
+    bits: int,
+    levels: Sequence[str],
+    footprint_cells: float | None,
+) -> _Runner:
     unknown = [name for name in levels if name not in LEVELS]
     if unknown:
         raise InputError(f"unknown science levels {unknown}; the levels are {list(LEVELS)}")
     wanted = set(levels) | ({"ridges"} if "segments" in levels else set())
     if image is None:
         wanted.discard("texture")
-    runner = _Runner(dem, image, bits)
+    runner = _Runner(dem, image, bits, footprint_cells)
     for name in LEVELS:
         if name in wanted:
             runner.run(name)
@@ -263,15 +307,20 @@ def _run_levels(dem: Dem, image: NDArray[Any] | None, bits: int, levels: Sequenc
 class _Runner:
     """The levels run so far on one tile."""
 
-    def __init__(self, dem: Dem, image: NDArray[Any] | None, bits: int) -> None:
+    def __init__(
+        self, dem: Dem, image: NDArray[Any] | None, bits: int, footprint_cells: float | None
+    ) -> None:
         self.dem, self.image, self.bits = dem, image, bits
+        self.footprint_cells = footprint_cells
         self.features: dict[str, float] = {}
         self.products: dict[str, Any] = {}
         self.timings: dict[str, float] = {}
 
     def run(self, name: str) -> float:
         t0 = time.perf_counter()
-        feats, product = _run_level(name, self.dem, self.image, self.bits, self.products)
+        feats, product = _run_level(
+            name, self.dem, self.image, self.bits, self.products, self.footprint_cells
+        )
         cost = time.perf_counter() - t0
         self.features |= feats
         self.products[name] = product
@@ -405,6 +454,12 @@ class ScienceStage:
         Significant bits of the frames.
     max_waiting : int
         Frames the queue holds; the oldest leaves unassessed when a new one would exceed it.
+    settle_max : int
+        A frame is ready at the latest once the pair starting this many frames after it is in
+        the mosaic, even if later pairs still overlap it (a balloon that hovers).
+    footprint_cells : float, optional
+        The flight's scale (:func:`nominal_footprint_cells`): every tile is analysed on grids
+        of the same cell (:func:`level_block`).
     """
 
     def __init__(
@@ -413,16 +468,24 @@ class ScienceStage:
         model: RichnessModel,
         time_model: TimeModel,
         bits: int,
-        max_waiting: int = 8,
+        max_waiting: int = 12,
+        settle_max: int = 6,
+        footprint_cells: float | None = None,
     ) -> None:
         if tuple(time_model.levels) != LEVELS:
             raise InputError(f"the time model's levels must be {list(LEVELS)}")
         if max_waiting < 1:
             raise InputError(f"max_waiting must be >= 1, got {max_waiting}")
+        if settle_max < 0:
+            raise InputError(f"settle_max must be >= 0, got {settle_max}")
         self.camera, self.model, self.time_model = camera, model, time_model
         self.bits = int(bits)
-        self.max_waiting = int(max_waiting)
+        self.max_waiting, self.settle_max = int(max_waiting), int(settle_max)
+        level_block("coarse", footprint_cells)  # checks it
+        self.footprint_cells = footprint_cells
         self._waiting: deque[_Waiting] = deque()
+        #: Footprint rectangles of the frames queued lately, by frame.
+        self._seen: dict[int, tuple[float, float, float, float]] = {}
         #: Frames up to this index have their whole DEM tile in the mosaic.
         self._ready_through = -1
         _warm_up(self.bits)
@@ -441,15 +504,32 @@ class ScienceStage:
             footprint = frame_footprint(self.camera, pose, ground_z_m)
         except InputError as exc:
             return _skipped(frame, str(exc))
-        self._waiting.append(_Waiting(frame, image, pose, ground_z_m, footprint))
+        waiting = _Waiting(frame, image, pose, ground_z_m, footprint)
+        self._waiting.append(waiting)
+        self._seen[frame] = waiting.bounds
+        for old_frame in [f for f in self._seen if f < frame - 4 * self.max_waiting]:
+            del self._seen[old_frame]
         if len(self._waiting) > self.max_waiting:
             old = self._waiting.popleft()
             return _skipped(old.frame, "no time in the cycles it waited")
         return None
 
-    def mark_ready(self, through_frame: int) -> None:
-        """Frames up to ``through_frame`` have every pair over them in the mosaic."""
-        self._ready_through = max(self._ready_through, int(through_frame))
+    def pair_in(self, reference: int, index: int) -> None:
+        """The stereo pair of frames ``reference`` and ``index`` is now in the mosaic.
+
+        Pairs come in frame order and each covers only ground its second frame saw, so a
+        queued frame whose footprint the second frame's footprint misses has every pair over
+        it in the mosaic: its tile is complete (rectangles: a near miss waits one pair more).
+        """
+        last = self._seen.get(int(index))
+        for w in self._waiting:
+            if w.frame <= self._ready_through:
+                continue
+            clear = last is not None and not _overlap(last, w.bounds)
+            if w.frame < index and (clear or w.frame <= reference - self.settle_max):
+                self._ready_through = w.frame
+            else:
+                break
 
     def run(
         self,
@@ -487,7 +567,7 @@ class ScienceStage:
         valid = float(np.isfinite(z).sum() / max(int(mask.sum()), 1))
         if valid < _MIN_VALID:
             return _skipped(w.frame, f"only {valid:.0%} of its DEM tile is measured")
-        runner = _Runner(dem, w.image, self.bits)
+        runner = _Runner(dem, w.image, self.bits, self.footprint_cells)
         for name in LEVELS:
             if time_left_s is not None:
                 if self.time_model.predict_s(name) > time_left_s():
@@ -501,6 +581,10 @@ class ScienceStage:
         return replace(result, roi=roi, bounds=w.bounds)
 
 
+def _overlap(a: tuple[float, float, float, float], b: tuple[float, float, float, float]) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
 def _warm_up(bits: int) -> None:
     """Run every level once on a small made-up tile, unrecorded: the compiled kernels load
     (or compile) now, before the flight, not into the first frame's measured cost."""
@@ -509,7 +593,7 @@ def _warm_up(bits: int) -> None:
     z = np.where(r < 1.0, 8.0 * (r**2 - 1.0), 1.5 * np.exp(-4.0 * (r - 1.0)))
     dem = Dem(z.astype(np.float32), Affine(5.0, 0.0, 0.0, 0.0, -5.0, 480.0), None, math.nan)
     image = ((1.0 + 0.5 * np.sin(cols / 3.0)) * 2 ** (bits - 2)).astype(np.uint16)
-    runner = _Runner(dem, image, bits)
+    runner = _Runner(dem, image, bits, None)
     for name in LEVELS:
         runner.run(name)
 

@@ -9,16 +9,18 @@ computes the feature vector the richness rules read:
   mean, 90th percentile and spread (standard deviation), degrees, and the contrast, the 90th
   percentile over the median: steep walls on a gentle background (craters and channels cut
   into a plain) give a high contrast, rolling uplands steep everywhere a low one;
-- the spread of the slopes on a grid four times coarser (at most 64 cells a side): where the
-  DEM's noise dominates the slopes of the fine grid (a smooth plain), the relief's own slopes
-  still show there;
+- the spread of the slopes on a grid four times coarser (at most 64 cells a side when the
+  tile's size sets the grid): where the DEM's noise dominates the slopes of the fine grid (a
+  smooth plain), the relief's own slopes still show there;
 - the relief (2nd to 98th percentile of the heights, metres) and its ``log10(1 + relief)``
   (relief spans three decades between plains and uplands, the memberships are linear);
 - the roughness: the RMS of the heights about the local quadratic (metres), the relief finer
   than the fitting window.
 
 The tile is first averaged down to at most ``max_cells`` on a side (cells of whole multiples
-of the DEM's), so the coarse level's cost does not grow with the camera's resolution.
+of the DEM's), so the coarse level's cost does not grow with the camera's resolution; in
+flight, over blocks the flight's scale sets once (``block``), so every frame's statistics are
+of the same ground cell whatever its height and heading.
 """
 
 from __future__ import annotations
@@ -59,15 +61,21 @@ COARSE_FEATURES = (
 _CLASS_NAMES = ("planar", "pit", "channel", "pass", "ridge", "peak")  # codes 1..6
 
 
-def decimate(dem: Dem, max_cells: int) -> Dem:
-    """The DEM averaged over blocks of k × k cells so that neither side exceeds ``max_cells``.
+def decimate(dem: Dem, max_cells: int, block: int | None = None) -> Dem:
+    """The DEM averaged over blocks of k × k cells: ``block`` cells if given, else the fewest
+    so that neither side exceeds ``max_cells``.
 
-    A block's height is the mean of its valid cells (NaN if it has none).
+    A block's height is the mean of its valid cells (NaN if it has none). A flight gives every
+    tile the same ``block`` (:func:`ilp.onboard.science.assess.level_block`): a block set by
+    each tile's own size would change with the frame's height and heading, and the slopes and
+    noise of the averaged grid with it.
     """
     if max_cells < 8:
         raise InputError(f"max_cells must be at least 8, got {max_cells}")
+    if block is not None and (isinstance(block, bool) or not isinstance(block, int) or block < 1):
+        raise InputError(f"block must be a whole number of cells >= 1, got {block!r}")
     z = dem.as_float()
-    k = max(1, math.ceil(max(z.shape) / max_cells))
+    k = max(1, math.ceil(max(z.shape) / max_cells)) if block is None else block
     if k == 1:
         return Dem(z.astype(np.float64), dem.transform, dem.crs, None)
     rows, cols = (z.shape[0] // k) * k, (z.shape[1] // k) * k
@@ -103,6 +111,7 @@ def coarse_level(
     dem: Dem,
     *,
     max_cells: int = 256,
+    block: int | None = None,
     size: int = 3,
     slope_tolerance_deg: float = 1.0,
     curvature_tolerance: float = 1e-4,
@@ -114,7 +123,9 @@ def coarse_level(
     dem : Dem
         The DEM under the frame; NaN (or nodata) where nothing was measured.
     max_cells : int
-        The tile is averaged down to at most this many cells on a side first.
+        The tile is averaged down to at most this many cells on a side first...
+    block : int, optional
+        ... or over blocks of this many cells (:func:`decimate`).
     size : int
         The morphometric window, cells (odd, ≥ 3).
     slope_tolerance_deg, curvature_tolerance : float
@@ -126,7 +137,7 @@ def coarse_level(
         ``features`` holds :data:`COARSE_FEATURES`, NaN for statistics of a tile with no
         valid window.
     """
-    small = decimate(dem, max_cells)
+    small = decimate(dem, max_cells, block)
     z = small.as_float()
     valid = np.isfinite(z)
     out = dict.fromkeys(COARSE_FEATURES, math.nan)
@@ -153,7 +164,7 @@ def coarse_level(
         out["slope_contrast"] = float(p90 / p50) if p50 > 0 else math.nan
         residual: NDArray[np.float64] = (z - quad.coeffs[5])[ok & valid]
         out["roughness_m"] = float(np.sqrt(np.mean(residual**2))) if residual.size else math.nan
-    wide = decimate(small, max(8, max_cells // 4))
+    wide = decimate(small, max(8, max_cells // 4), None if block is None else 4)
     if np.isfinite(wide.as_float()).sum() >= size * size:
         wide_slope = morphometry.variable(morphometry.fit_quadratic(wide, size), "slope")
         if np.isfinite(wide_slope).any():

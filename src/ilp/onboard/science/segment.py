@@ -630,10 +630,10 @@ def _polyline_length(rc: NDArray[np.float64]) -> float:
     return float(np.sum(np.hypot(*np.diff(rc, axis=0).T))) if len(rc) > 1 else 0.0
 
 
-def _grid(dem: Dem, max_cells: int) -> Dem:
+def _grid(dem: Dem, max_cells: int, block: int | None = None) -> Dem:
     if isinstance(max_cells, bool) or not isinstance(max_cells, int) or max_cells < 8:
         raise InputError(f"max_cells must be an integer >= 8, got {max_cells!r}")
-    return decimate(dem, max_cells)
+    return decimate(dem, max_cells, block)
 
 
 # ------------------------------------------------------------------------------------------
@@ -645,6 +645,7 @@ def extract_ridges(
     dem: Dem,
     *,
     max_cells: int = 512,
+    block: int | None = None,
     sigma_cells: tuple[float, ...] = (1.5, 3.0),
     noise_m: float | None = None,
     snr: float = 4.0,
@@ -658,8 +659,9 @@ def extract_ridges(
     dem : Dem
         The DEM under the frame; NaN (or nodata) where nothing was measured.
     max_cells : int
-        The tile is averaged down to at most this many cells on a side first
-        (:func:`ilp.onboard.science.features.decimate`).
+        The tile is averaged down to at most this many cells on a side first...
+    block : int, optional
+        ... or over blocks of this many cells (:func:`ilp.onboard.science.features.decimate`).
     sigma_cells : tuple of float
         The scales: Gaussian smoothing before the Hessian, cells of the analysed grid. The
         crests of all scales are united (the fine scale finds small rims, the coarse one the
@@ -703,7 +705,7 @@ def extract_ridges(
     scales = tuple(sorted(_check_positive("sigma_cells", v) for v in scales))
     snr = _check_positive("snr", snr)
     flank_sigmas = _check_positive("flank_sigmas", flank_sigmas)
-    grid = _grid(dem, max_cells)
+    grid = _grid(dem, max_cells, block)
     z = grid.as_float()
     res = grid.resolution[0]
     feats = dict.fromkeys(RIDGE_FEATURES, math.nan)
@@ -1369,6 +1371,7 @@ def segment(
     ridges: Ridges,
     *,
     max_cells: int = 512,
+    block: int | None = None,
     min_diameter_cells: float = 6.0,
     max_diameter_share: float = 0.5,
     min_completeness: float = 0.6,
@@ -1386,9 +1389,9 @@ def segment(
     dem : Dem
         The DEM under the frame (the one ``ridges`` came from).
     ridges : Ridges
-        :func:`extract_ridges` of the same DEM with the same ``max_cells``: its
+        :func:`extract_ridges` of the same DEM with the same ``max_cells`` and ``block``: its
         ``crest_any_scale`` cells are the rim candidates.
-    max_cells : int
+    max_cells, block : int
         As :func:`extract_ridges`.
     min_diameter_cells, max_diameter_share : float
         Rims searched from this diameter (cells) to this share of the tile's shorter side.
@@ -1439,12 +1442,12 @@ def segment(
     min_diameter_cells = _check_positive("min_diameter_cells", min_diameter_cells)
     max_diameter_share = _check_positive("max_diameter_share", max_diameter_share)
     channel_sigma_cells = _check_positive("channel_sigma_cells", channel_sigma_cells)
-    grid = _grid(dem, max_cells)
+    grid = _grid(dem, max_cells, block)
     if grid.shape != ridges.crest.shape or grid.transform != ridges.transform:
         raise InputError(
             "ridges were extracted from another grid: shape "
             f"{ridges.crest.shape} and transform {tuple(ridges.transform)[:6]} against "
-            f"{grid.shape} and {tuple(grid.transform)[:6]} (same DEM and max_cells needed)"
+            f"{grid.shape} and {tuple(grid.transform)[:6]} (same DEM, max_cells and block needed)"
         )
     z = grid.as_float()
     res = grid.resolution[0]
