@@ -5,7 +5,8 @@ For every frame of one or more run folders (written by ``ilp fly``) this pairs
 - the feature vector of the on-board DEM under the frame: the cells of ``dem.tif`` inside the
   frame's footprint *where the navigator put the frame* (the true footprint of
   ``footprints.json`` moved by the navigation error, as the mosaic itself is in the estimated
-  frame), given to a pluggable extractor ``(dem, image) -> {name: value}``;
+  frame), given to a pluggable extractor ``(dem, image, footprint_cells) -> {name: value}``
+  with the flight's scale, so the tile is analysed on the grids the flight used;
 - the truth science score (:func:`ilp.sim.science.truth_science`) over the true footprint, on
   the terrain rebuilt from the run's scenario and seed.
 
@@ -333,9 +334,10 @@ def frame_samples(
         A run folder of ``ilp fly`` (``summary.json``, ``trajectory.csv``, ``footprints.json``,
         ``dem.tif``; ``frames/`` with ``with_images``).
     extractor : FeatureExtractor
-        ``(dem, image) -> {name: value}``; ``dem`` holds the mosaic's cells in the frame's
-        estimated footprint (NaN elsewhere), ``image`` the frame's samples as stored (uint16)
-        with ``with_images``, else None.
+        ``(dem, image, footprint_cells) -> {name: value}``; ``dem`` holds the mosaic's cells
+        in the frame's estimated footprint (NaN elsewhere), ``image`` the frame's samples as
+        stored (uint16) with ``with_images``, else None, ``footprint_cells`` the flight's
+        nominal footprint in DEM cells (from the scenario's camera and float height).
     min_measured : float
         Frames whose footprint holds a smaller share of measured cells are skipped.
     with_images : bool
