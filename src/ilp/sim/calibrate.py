@@ -30,7 +30,7 @@ import csv
 import json
 import math
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from importlib import resources
@@ -53,6 +53,7 @@ from ilp.onboard.science.assess import LEVELS, nominal_footprint_cells, science_
 from ilp.onboard.science.features import COARSE_FEATURES
 from ilp.onboard.science.fuzzy import Membership, TSSystem, load_system
 from ilp.scenario import load_scenario
+from ilp.sim.evaluate import Placement
 from ilp.sim.science import polygon_area_m2, truth_science
 from ilp.sim.world import World
 
@@ -61,9 +62,11 @@ __all__ = [
     "CalibrationResult",
     "FeatureExtractor",
     "FlightRanking",
+    "FrameTile",
     "Samples",
     "calibrate",
     "coarse_extractor",
+    "flight_tiles",
     "frame_samples",
     "full_extractor",
     "initial_rule_base",
@@ -280,20 +283,6 @@ def _scenario_of(run: Path, summary: Mapping[str, Any], root: Path | None = None
     return world
 
 
-def _estimated_polygon(
-    rec: Mapping[str, float | None], poly: NDArray[np.float64]
-) -> NDArray[np.float64]:
-    """The true footprint moved to where the navigator put the frame (position, heading)."""
-    assert rec["est_heading_deg"] is not None and rec["true_heading_deg"] is not None
-    d = math.radians(rec["est_heading_deg"] - rec["true_heading_deg"])
-    # Headings are clockwise from +y: a heading increase turns the footprint clockwise.
-    rot = np.array([[math.cos(d), math.sin(d)], [-math.sin(d), math.cos(d)]])
-    c_true = np.array([rec["true_x_m"], rec["true_y_m"]], dtype=np.float64)
-    c_est = np.array([rec["est_x_m"], rec["est_y_m"]], dtype=np.float64)
-    out: NDArray[np.float64] = (poly - c_true) @ rot.T + c_est
-    return out
-
-
 def _dem_under(src: Any, poly: NDArray[np.float64]) -> tuple[Dem, float] | None:
     """The mosaic cells inside a polygon (NaN outside it) and the measured share inside."""
     lo, hi = poly.min(axis=0), poly.max(axis=0)
@@ -314,6 +303,98 @@ def _dem_under(src: Any, poly: NDArray[np.float64]) -> tuple[Dem, float] | None:
     measured = float(np.isfinite(z[inside]).sum()) / expected
     z[~inside] = np.nan
     return Dem(z, wt, src.crs, None), measured
+
+
+@dataclass(frozen=True)
+class FrameTile:
+    """The on-board DEM under one frame of a flight, and what the truth needs to judge it.
+
+    Attributes
+    ----------
+    frame : int
+        The frame index.
+    footprint_xy_m : ndarray of shape (n, 2)
+        The frame's true ground footprint (``footprints.json``).
+    placement : Placement
+        How the navigator moved the true ground into its map (identity ``at_true_pose``).
+    dem : Dem
+        The mosaic's cells inside the placed footprint (NaN elsewhere and where unmeasured).
+    world : World
+        The simulated world of the flight (its terrain is the truth).
+    cell_m : float
+        The mosaic's cell.
+    footprint_cells : float
+        The flight's nominal footprint in DEM cells (the scale of the on-board grids).
+    """
+
+    frame: int
+    footprint_xy_m: NDArray[np.float64]
+    placement: Placement
+    dem: Dem
+    world: World
+    cell_m: float
+    footprint_cells: float
+
+
+def flight_tiles(
+    run_dir: str | Path,
+    *,
+    min_measured: float = 0.5,
+    frames: Sequence[int] | None = None,
+    scenario_root: str | Path | None = None,
+    at_true_pose: bool = False,
+    skipped: dict[str, int] | None = None,
+) -> Iterator[FrameTile]:
+    """The tile of the on-board DEM under each frame of a run, cut where the navigator put it.
+
+    Parameters are those of :func:`frame_samples`; frames left out are counted in
+    ``skipped`` (``not_localised``, ``dem_sparse``) when it is given.
+
+    Raises
+    ------
+    InputError
+        Naming the file of the run folder that is missing or malformed.
+    """
+    run = Path(run_dir)
+    if not run.is_dir():
+        raise InputError(f"{run}: not a run folder (no such folder)")
+    summary = _read_json(run / "summary.json")
+    if not isinstance(summary, dict):
+        raise InputError(f"{run / 'summary.json'}: expected a JSON object")
+    traj = _trajectory(run / "trajectory.csv")
+    polys = _footprints(run / "footprints.json")
+    world = _scenario_of(run, summary, None if scenario_root is None else Path(scenario_root))
+    cell = float((summary.get("dem") or {}).get("cell_m") or 0.0)
+    dem_path = run / "dem.tif"
+    if not dem_path.is_file():
+        raise InputError(f"{dem_path}: no such file (the flight built no DEM)")
+    count = skipped if skipped is not None else {}
+    for reason in ("not_localised", "dem_sparse"):
+        count.setdefault(reason, 0)
+    try:
+        src = rasterio.open(dem_path)
+    except RasterioIOError as exc:
+        raise InputError(f"{dem_path}: not a raster GDAL can read ({exc})") from None
+    with src:
+        if cell <= 0:
+            cell = float(src.transform.a)
+        footprint_cells = nominal_footprint_cells(
+            world.camera, world.scenario.balloon.float_height_m, cell
+        )
+        wanted = sorted(polys) if frames is None else [int(f) for f in frames]
+        for f in wanted:
+            if f not in polys or f not in traj:
+                raise InputError(f"{run}: frame {f} is not in footprints.json and trajectory.csv")
+            rec = traj[f]
+            if rec["est_heading_deg"] is None:
+                count["not_localised"] += 1
+                continue
+            place = Placement.identity() if at_true_pose else Placement.of(rec)
+            under = _dem_under(src, place(polys[f]))
+            if under is None or under[1] < min_measured:
+                count["dem_sparse"] += 1
+                continue
+            yield FrameTile(f, polys[f], place, under[0], world, cell, footprint_cells)
 
 
 def frame_samples(
@@ -363,60 +444,31 @@ def frame_samples(
         Naming the file of the run folder that is missing or malformed.
     """
     run = Path(run_dir)
-    if not run.is_dir():
-        raise InputError(f"{run}: not a run folder (no such folder)")
-    summary = _read_json(run / "summary.json")
-    if not isinstance(summary, dict):
-        raise InputError(f"{run / 'summary.json'}: expected a JSON object")
-    traj = _trajectory(run / "trajectory.csv")
-    polys = _footprints(run / "footprints.json")
-    world = _scenario_of(run, summary, None if scenario_root is None else Path(scenario_root))
-    cell = float((summary.get("dem") or {}).get("cell_m") or 0.0)
-    dem_path = run / "dem.tif"
-    if not dem_path.is_file():
-        raise InputError(f"{dem_path}: no such file (the flight built no DEM)")
     skipped = {"not_localised": 0, "dem_sparse": 0, "features_nan": 0}
     rows: list[dict[str, float]] = []
     truth: list[float] = []
     kept: list[int] = []
-    try:
-        src = rasterio.open(dem_path)
-    except RasterioIOError as exc:
-        raise InputError(f"{dem_path}: not a raster GDAL can read ({exc})") from None
-    with src:
-        if cell <= 0:
-            cell = float(src.transform.a)
-        footprint_cells = nominal_footprint_cells(
-            world.camera, world.scenario.balloon.float_height_m, cell
-        )
-        wanted = sorted(polys) if frames is None else [int(f) for f in frames]
-        for f in wanted:
-            if f not in polys or f not in traj:
-                raise InputError(f"{run}: frame {f} is not in footprints.json and trajectory.csv")
-            rec = traj[f]
-            if rec["est_heading_deg"] is None:
-                skipped["not_localised"] += 1
-                continue
-            placed = polys[f] if at_true_pose else _estimated_polygon(rec, polys[f])
-            under = _dem_under(src, placed)
-            if under is None or under[1] < min_measured:
-                skipped["dem_sparse"] += 1
-                continue
-            image = None
-            if with_images:
-                png = run / "frames" / f"frame_{f:05d}.png"
-                try:
-                    with Image.open(png) as im:
-                        image = np.asarray(im).astype(np.uint16)
-                except OSError as exc:
-                    raise InputError(f"{png}: cannot read the frame ({exc})") from None
-            feats = extractor(under[0], image, footprint_cells)
-            if not all(math.isfinite(v) for v in feats.values()):
-                skipped["features_nan"] += 1
-                continue
-            rows.append(feats)
-            truth.append(truth_science(world.terrain, polys[f], resolution_m=cell).score)
-            kept.append(f)
+    tiles = flight_tiles(
+        run, min_measured=min_measured, frames=frames, scenario_root=scenario_root,
+        at_true_pose=at_true_pose, skipped=skipped,
+    )  # fmt: skip
+    for tile in tiles:
+        image = None
+        if with_images:
+            png = run / "frames" / f"frame_{tile.frame:05d}.png"
+            try:
+                with Image.open(png) as im:
+                    image = np.asarray(im).astype(np.uint16)
+            except OSError as exc:
+                raise InputError(f"{png}: cannot read the frame ({exc})") from None
+        feats = extractor(tile.dem, image, tile.footprint_cells)
+        if not all(math.isfinite(v) for v in feats.values()):
+            skipped["features_nan"] += 1
+            continue
+        rows.append(feats)
+        terrain = tile.world.terrain
+        truth.append(truth_science(terrain, tile.footprint_xy_m, resolution_m=tile.cell_m).score)
+        kept.append(tile.frame)
     names = list(rows[0]) if rows else []
     return Samples(
         {n: np.array([r[n] for r in rows], dtype=np.float64) for n in names},

@@ -16,7 +16,7 @@ The truth is sampled bilinearly from terrain windows at about half the DEM cell.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,6 +29,7 @@ from ilp.dem import Dem
 from ilp.sim.terrain import Terrain
 
 __all__ = [
+    "Placement",
     "TileError",
     "TruthSurface",
     "coregister",
@@ -44,6 +45,43 @@ _ITERATIONS = 6
 _FIT_CELLS = 40_000
 #: Residuals beyond this many robust sigmas are left out of the fit (never out of the RMSE).
 _FIT_CLIP = 4.0
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where the navigator put a frame: true ground points move by the navigation error.
+
+    ``placed = (xy - true_centre) @ rotation.T + estimated_centre``, the rotation being the
+    heading error (headings clockwise from +y).
+    """
+
+    true_centre: NDArray[np.float64]
+    estimated_centre: NDArray[np.float64]
+    rotation: NDArray[np.float64]
+
+    @staticmethod
+    def identity() -> Placement:
+        """No navigation error."""
+        zero = np.zeros(2)
+        return Placement(zero, zero, np.eye(2))
+
+    def __call__(self, xy_m: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Points (n, 2) of the true ground in the map the navigator built."""
+        out: NDArray[np.float64] = (
+            np.asarray(xy_m, np.float64) - self.true_centre
+        ) @ self.rotation.T + self.estimated_centre
+        return out
+
+    @staticmethod
+    def of(row: Mapping[str, Any]) -> Placement:
+        """The navigation error of a localised frame's trajectory row (``true_x_m``,
+        ``true_y_m``, ``est_x_m``, ``est_y_m``, ``true_heading_deg``, ``est_heading_deg``)."""
+        d = math.radians(float(row["est_heading_deg"]) - float(row["true_heading_deg"]))
+        # Headings are clockwise from +y: a heading increase turns the footprint clockwise.
+        rot = np.array([[math.cos(d), math.sin(d)], [-math.sin(d), math.cos(d)]])
+        c_true = np.array([row["true_x_m"], row["true_y_m"]], dtype=np.float64)
+        c_est = np.array([row["est_x_m"], row["est_y_m"]], dtype=np.float64)
+        return Placement(c_true, c_est, rot)
 
 
 def truth_level(terrain: Terrain, cell_m: float) -> int:

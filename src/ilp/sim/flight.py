@@ -48,7 +48,7 @@ from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import FrameResult, Pipeline, PipelineConfig
 from ilp.onboard.science.assess import Assessment, RichnessModel
 from ilp.scenario import Scenario
-from ilp.sim.evaluate import footprint_completeness, mosaic_error, tile_error
+from ilp.sim.evaluate import Placement, footprint_completeness, mosaic_error, tile_error
 from ilp.sim.raycast import cast_rays
 from ilp.sim.reference import make_reference
 from ilp.sim.relay import FlightDownlink
@@ -273,16 +273,6 @@ def _pair_row(pair: PairDem, rows: list[dict[str, Any]], world: World) -> dict[s
     return row
 
 
-def _estimated_polygon(row: dict[str, Any], polygon: NDArray[np.float64]) -> NDArray[np.float64]:
-    """A true footprint moved to where the navigator put the frame (position and heading)."""
-    d = math.radians(row["est_heading_deg"] - row["true_heading_deg"])
-    # Heading is clockwise from +y; a heading increase turns the footprint clockwise.
-    rot = np.array([[math.cos(d), math.sin(d)], [-math.sin(d), math.cos(d)]])
-    c_true = np.array([row["true_x_m"], row["true_y_m"]])
-    c_est = np.array([row["est_x_m"], row["est_y_m"]])
-    return (polygon - c_true) @ rot.T + c_est
-
-
 def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
     tr = acq.truth
     q = _quaternion_from_matrix(tr.R_world_from_cam)
@@ -504,7 +494,7 @@ def _write_dem_products(
     }
     for r, poly in zip(rows, polygons, strict=True):
         if r["frame"] in localised and r.get("est_x_m") is not None:
-            m, a = footprint_completeness(_estimated_polygon(r, poly), valid, profile["transform"])
+            m, a = footprint_completeness(Placement.of(r)(poly), valid, profile["transform"])
             measured.append(m)
             anyvalid.append(a)
     # The first and last frames of a run are covered by one pair only.

@@ -69,7 +69,13 @@ from numpy.typing import ArrayLike, NDArray
 from ilp.errors import InputError
 from ilp.sim.terrain import Terrain
 
-__all__ = ["SCIENCE_SCALES", "TruthScience", "polygon_area_m2", "truth_science"]
+__all__ = [
+    "SCIENCE_SCALES",
+    "TruthScience",
+    "crater_area_share",
+    "polygon_area_m2",
+    "truth_science",
+]
 
 #: The saturation scales q0 of the terms (see the module docstring).
 SCIENCE_SCALES = {
@@ -133,6 +139,32 @@ class TruthScience:
 
 def _saturate(q: float, q0: float) -> float:
     return float(1.0 - math.exp(-max(q, 0.0) / q0))
+
+
+def crater_area_share(
+    diameter_m: ArrayLike, fresh: ArrayLike, central_peak: ArrayLike, area_m2: float
+) -> float:
+    """``q_c`` of the module docstring: the state-weighted disc area of craters over a footprint.
+
+    Parameters
+    ----------
+    diameter_m, fresh, central_peak : array_like
+        The craters whose centres lie in the footprint: rim diameters, whether each is fresh,
+        whether it has a central peak.
+    area_m2 : float
+        The footprint's area; each disc is clipped to it.
+
+    Returns
+    -------
+    float
+        ``Σ w_i min(π D_i² / 4, A) / A``; ``1 - exp(-q_c / SCIENCE_SCALES["crater_area_share"])``
+        is the crater term ``s_c``.
+    """
+    d = np.asarray(diameter_m, dtype=np.float64)
+    w = np.where(np.asarray(fresh, dtype=bool), _FRESH_WEIGHT, _DEGRADED_WEIGHT)
+    w = w * np.where(np.asarray(central_peak, dtype=bool), _PEAK_FACTOR, 1.0)
+    disc = np.minimum(0.25 * math.pi * d**2, area_m2)
+    return float(np.sum(w * disc) / area_m2)
 
 
 def polygon_area_m2(polygon_xy_m: NDArray[np.float64]) -> float:
@@ -222,12 +254,10 @@ def truth_science(
     cr = terrain.crater_catalog(bounds, min_diameter_m=min_crater_cells * resolution_m)
     if len(cr):
         inside = path.contains_points(np.column_stack([cr.x_m, cr.y_m]))
-        d = cr.diameter_m[inside]
-        w = np.where(cr.fresh[inside], _FRESH_WEIGHT, _DEGRADED_WEIGHT)
-        w = w * np.where(cr.central_peak_m[inside] > 0, _PEAK_FACTOR, 1.0)
-        disc = np.minimum(0.25 * math.pi * d**2, area)
         n_craters = int(inside.sum())
-        crater_share = float(np.sum(w * disc) / area)
+        crater_share = crater_area_share(
+            cr.diameter_m[inside], cr.fresh[inside], cr.central_peak_m[inside] > 0, area
+        )
     else:
         n_craters, crater_share = 0, 0.0
 
