@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import csv
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from affine import Affine
 
-from ilp.dem import Dem, write_dem
+from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.science.features import COARSE_FEATURES
 from ilp.onboard.science.fuzzy import load_system
@@ -22,7 +22,6 @@ from ilp.scenario import (
     DuneSpec,
     RidgeSpec,
     TerrainSpec,
-    load_scenario,
 )
 from ilp.sim.calibrate import (
     FULL_INPUTS,
@@ -43,6 +42,8 @@ from ilp.sim.features import Channel, Features
 from ilp.sim.science import polygon_area_m2, truth_science
 from ilp.sim.terrain import SyntheticTerrain, TerrainWindow
 from ilp.sim.world import World
+
+RunWriter = Callable[..., tuple[Path, World]]
 
 REPO = Path(__file__).resolve().parents[2]
 SMOOTH = REPO / "scenarios" / "mars-smooth-plain.yaml"
@@ -239,48 +240,11 @@ def test_shipped_richness_loads_and_ranks_held_out_frames(name: str) -> None:
 # Run folders
 # ------------------------------------------------------------------------------------------
 
-_NADIR_Q = (0.0, 1.0, 0.0, 0.0)  # world-from-camera, scalar first: image up to grid north
 
-
-def _write_run(root: Path, shift_m: tuple[float, float] = (0.0, 0.0)) -> tuple[Path, World]:
-    """A two-frame run folder: the 'on-board' DEM is the truth, in a frame shifted by shift_m."""
-    sc = load_scenario(SMOOTH, ["seed=5"])
-    world = World(sc)
-    run = root / "run"
-    run.mkdir()
-    cell = 2.0 * world.camera.gsd_m(sc.balloon.float_height_m)
-    summary = {
-        "scenario": {"name": sc.name, "file": str(SMOOTH)},
-        "seed": 5,
-        "origin": {"lat_deg": sc.location.lat_deg, "lon_deg": sc.location.lon_deg},
-        "terrain": {"resolution_m": world.resolution_m},
-        "dem": {"cell_m": cell},
-    }
-    (run / "summary.json").write_text(json.dumps(summary), encoding="utf-8")
-    centres = [(0.0, 0.0), (800.0, 100.0)]
-    half = 700.0
-    fps = [
-        {"frame": k, "polygon_xy_m": (SQUARE * half / 1000.0 + c).tolist()}
-        for k, c in enumerate(centres)
-    ]
-    (run / "footprints.json").write_text(json.dumps({"footprints": fps}), encoding="utf-8")
-    cols = ["frame", "true_x_m", "true_y_m", "est_x_m", "est_y_m"]
-    cols += [f"true_q{c}" for c in "wxyz"] + [f"est_q{c}" for c in "wxyz"]
-    with (run / "trajectory.csv").open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(cols)
-        for k, (x, y) in enumerate(centres):
-            w.writerow([k, x, y, x + shift_m[0], y + shift_m[1], *_NADIR_Q, *_NADIR_Q])
-    level = round(math.log2(cell / world.resolution_m))
-    win = world.terrain.window(-1200.0, -1200.0, 1800.0, 1200.0, level=level).heights
-    t = win.transform
-    moved = Affine(t.a, 0.0, t.c + shift_m[0], 0.0, t.e, t.f + shift_m[1])
-    write_dem(run / "dem.tif", Dem(win.array, moved, world.frame.crs, None))
-    return run, world
-
-
-def test_frame_samples_reads_the_dem_under_each_footprint(tmp_path: Path) -> None:
-    run, world = _write_run(tmp_path)
+def test_frame_samples_reads_the_dem_under_each_footprint(
+    tmp_path: Path, write_run: RunWriter
+) -> None:
+    run, world = write_run(tmp_path)
     s = frame_samples(run)
     assert len(s) == 2 and s.skipped == {"not_localised": 0, "dem_sparse": 0, "features_nan": 0}
     assert set(s.features) == set(COARSE_FEATURES)
@@ -292,11 +256,11 @@ def test_frame_samples_reads_the_dem_under_each_footprint(tmp_path: Path) -> Non
         assert s.features["relief_m"][k] == pytest.approx(ref.relief_m, rel=0.1)
 
 
-def test_frame_samples_follows_the_navigation_error(tmp_path: Path) -> None:
+def test_frame_samples_follows_the_navigation_error(tmp_path: Path, write_run: RunWriter) -> None:
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
-    base, _ = _write_run(tmp_path / "a")
-    moved, _ = _write_run(tmp_path / "b", shift_m=(120.0, -80.0))
+    base, _ = write_run(tmp_path / "a")
+    moved, _ = write_run(tmp_path / "b", shift_m=(120.0, -80.0))
     a, b = frame_samples(base), frame_samples(moved)
     for n in ("relief_m", "slope_mean_deg", "roughness_m"):
         np.testing.assert_allclose(a.features[n], b.features[n], rtol=0.02)
@@ -314,9 +278,9 @@ def test_frame_samples_follows_the_navigation_error(tmp_path: Path) -> None:
     ],
 )
 def test_bad_run_folder_names_the_file(
-    tmp_path: Path, victim: str, content: str | None, message: str
+    tmp_path: Path, write_run: RunWriter, victim: str, content: str | None, message: str
 ) -> None:
-    run, _ = _write_run(tmp_path)
+    run, _ = write_run(tmp_path)
     if content is None:
         (run / victim).unlink()
     else:
@@ -346,8 +310,8 @@ def test_written_system_reads_back_the_same(tmp_path: Path) -> None:
     np.testing.assert_allclose(back(s.features), system(s.features), rtol=1e-12)
 
 
-def test_a_flight_is_ranked_on_its_own_richness(tmp_path: Path) -> None:
-    run, _ = _write_run(tmp_path)
+def test_a_flight_is_ranked_on_its_own_richness(tmp_path: Path, write_run: RunWriter) -> None:
+    run, _ = write_run(tmp_path)
     with pytest.raises(InputError, match=r"science\.json"):
         rank_flight(run)
     frames = [{"frame": 0, "richness": 0.2}, {"frame": 1, "richness": 0.7}]

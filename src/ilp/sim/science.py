@@ -72,6 +72,7 @@ from ilp.sim.terrain import Terrain
 __all__ = [
     "SCIENCE_SCALES",
     "TruthScience",
+    "compose_score",
     "crater_area_share",
     "polygon_area_m2",
     "truth_science",
@@ -139,6 +140,14 @@ class TruthScience:
 
 def _saturate(q: float, q0: float) -> float:
     return float(1.0 - math.exp(-max(q, 0.0) / q0))
+
+
+def compose_score(craters: float, linear: float, dunes: float, topography: float) -> float:
+    """The score from its saturated terms ``s_c``, ``s_l``, ``s_d`` and ``T`` (module docstring):
+    ``0.65 (1 - (1 - s_c)(1 - s_l)(1 - 0.8 s_d)) + 0.35 T``, clipped to [0, 1]."""
+    landforms = 1.0 - (1.0 - craters) * (1.0 - linear) * (1.0 - _DUNE_WEIGHT * dunes)
+    score = _W_LANDFORMS * landforms + _W_RELIEF * topography
+    return float(min(max(score, 0.0), 1.0))
 
 
 def crater_area_share(
@@ -304,9 +313,8 @@ def truth_science(
     s_s = _saturate(slope_std, SCIENCE_SCALES["slope_std_deg"])
     landforms = 1.0 - (1.0 - s_c) * (1.0 - s_l) * (1.0 - _DUNE_WEIGHT * s_d)
     topography = (1.0 - _W_SLOPE_IN_T) * s_r + _W_SLOPE_IN_T * s_s
-    score = _W_LANDFORMS * landforms + _W_RELIEF * topography
     return TruthScience(
-        score=float(min(max(score, 0.0), 1.0)),
+        score=compose_score(s_c, s_l, s_d, topography),
         landforms=float(landforms),
         topography=float(topography),
         craters=s_c,
