@@ -234,6 +234,9 @@ def main() -> None:
     )
     print(f"  targets: coarse <= 20 ms {'meets' if coarse_ms <= 20 else 'misses'}, "
           f"full <= 300 ms {'meets' if full_ms <= 300 else 'misses'}")  # fmt: skip
+    if args.grass_runs < 1:
+        print("  --grass-runs 0: peer skipped in this run")
+        return
     with tempfile.TemporaryDirectory() as tmp:
         dem_path = write_dem(Path(tmp) / "tile.tif", dem)
         grass = run_grass_peer(dem_path, args.grass_runs)

@@ -17,6 +17,16 @@ from affine import Affine
 from numpy.typing import NDArray
 from scipy import optimize
 
+from _crater_scenes import (
+    CELL,
+    SIDE,
+    N,
+    crater_scene,
+    dense_scene,
+    fractal,
+    match_fits,
+    south_up_dem,
+)
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.science import segment as sg
@@ -33,75 +43,6 @@ from ilp.onboard.science.segment import (
 from ilp.sim import craters as sim_craters
 from ilp.sim.features import render_polyline
 
-CELL = 5.5
-N = 512
-SIDE = N * CELL
-
-
-def _fractal(n: int, rng: np.random.Generator, std_m: float, hurst: float = 0.8) -> NDArray:
-    """A periodic fractal surface by spectral synthesis (an independent background)."""
-    fy = np.fft.fftfreq(n)[:, None]
-    fx = np.fft.rfftfreq(n)[None, :]
-    f = np.hypot(fx, fy)
-    f[0, 0] = 1.0
-    amp = f ** -(hurst + 1.0)
-    amp[0, 0] = 0.0
-    spec = (rng.standard_normal(amp.shape) + 1j * rng.standard_normal(amp.shape)) * amp
-    z = np.fft.irfft2(spec, s=(n, n))
-    return np.asarray(z / z.std() * std_m)
-
-
-def _dem(grid_south_up: NDArray) -> Dem:
-    """A north-up Dem of a simulator grid (its row 0 is the south)."""
-    return Dem(grid_south_up[::-1].astype(np.float32), Affine(CELL, 0, 0, 0, -CELL, SIDE))
-
-
-def _crater_scene(
-    seed: int, n: int = 14, fresh_fraction: float = 0.5, noise_m: float = 1.0
-) -> tuple[Dem, sim_craters.Craters]:
-    """Separate craters of 12-80 cells across on a fractal, with noise and three NaN gaps."""
-    rng = np.random.default_rng(seed)
-    placed: list[tuple[float, float, float]] = []
-    while len(placed) < n:
-        d = math.exp(rng.uniform(math.log(12 * CELL), math.log(80 * CELL)))
-        x, y = rng.uniform(0.1 * SIDE, 0.9 * SIDE, 2)
-        # Apart by their ejecta reach: each crater is seen whole, the truth is unambiguous.
-        if all(math.hypot(x - a, y - b) > 1.3 * (d + e) for a, b, e in placed):
-            placed.append((x, y, d))
-    p = np.array(placed)
-    u = rng.uniform(0.0, 1.0, (n, 3))
-    raw = np.column_stack([p, u, np.zeros(n)])
-    table = sim_craters.render_table(raw, fresh_fraction, 1.0, 0.2)
-    truth = sim_craters.catalog(raw, fresh_fraction, 1.0)
-    h = _fractal(N, rng, 3.0)
-    sim_craters.render_craters(h, np.zeros_like(h), 0, 0, CELL, table)
-    h += rng.normal(0.0, noise_m, h.shape)
-    z = h[::-1].copy()
-    rows, cols = np.mgrid[:N, :N]
-    gaps = 0
-    while gaps < 3:  # gaps away from the craters (a gap in a rim is a different test)
-        r, c = rng.uniform(0, N, 2)
-        x, y = (c + 0.5) * CELL, SIDE - (r + 0.5) * CELL
-        if all(math.hypot(x - a, y - b) > 1.3 * e + 15 * CELL for a, b, e in placed):
-            z[(rows - r) ** 2 + (cols - c) ** 2 < 10**2] = np.nan
-            gaps += 1
-    return Dem(z.astype(np.float32), Affine(CELL, 0, 0, 0, -CELL, SIDE)), truth
-
-
-def _match(fits: sg.CraterFits, truth: sim_craters.Craters) -> list[int]:
-    """For each true crater the closest fit within a quarter of its diameter, else -1."""
-    out = []
-    for x, y, d in zip(truth.x_m, truth.y_m, truth.diameter_m, strict=True):
-        if len(fits) == 0:
-            out.append(-1)
-            continue
-        dist = np.hypot(fits.x_m - x, fits.y_m - y)
-        j = int(np.argmin(dist))
-        ok = dist[j] < 0.25 * d and 0.7 < fits.diameter_m[j] / d < 1.3
-        out.append(j if ok else -1)
-    return out
-
-
 # ------------------------------------------------------------------------------------------
 # Craters
 # ------------------------------------------------------------------------------------------
@@ -113,11 +54,11 @@ def test_craters_are_found_and_measured() -> None:
     d_err_fresh: list[float] = []
     d_err_degraded: list[float] = []
     for seed in (1, 2, 3):
-        dem, truth = _crater_scene(seed)
+        dem, truth = crater_scene(seed)
         seg = segment(dem, extract_ridges(dem))
         assert set(seg.features) == set(SEGMENT_FEATURES)
         fits = seg.craters
-        match = _match(fits, truth)
+        match = match_fits(fits, truth)
         total += len(truth)
         n_fresh += int(truth.fresh.sum())
         for i, j in enumerate(match):
@@ -153,10 +94,30 @@ def test_craters_are_found_and_measured() -> None:
     assert max(d_err_degraded) < 0.20
 
 
+def test_large_fresh_craters_are_found_in_a_dense_field() -> None:
+    # Small craters on a large one's floor and walls must not hide it (the rays start out at
+    # 0.6 of the template's radius), nor a slope (the template score is detrended).
+    found = total = false = fits_n = 0
+    for seed in (1, 2):
+        dem, truth = dense_scene(seed)
+        fits = segment(dem, extract_ridges(dem)).craters
+        match = np.array(match_fits(fits, truth))
+        away = (np.minimum(truth.x_m, truth.y_m) > 0.1 * SIDE) & (
+            np.maximum(truth.x_m, truth.y_m) < 0.9 * SIDE
+        )
+        big = away & (truth.diameter_m >= 20 * CELL) & truth.fresh
+        found += int((match[big] >= 0).sum())
+        total += int(big.sum())
+        fits_n += len(fits)
+        false += len(fits) - len(set(match[match >= 0].tolist()))
+    assert found >= 0.75 * total, (found, total)
+    assert false <= 0.1 * fits_n, (false, fits_n)
+
+
 def test_fresh_craters_fit_tightly() -> None:
-    dem, truth = _crater_scene(7, fresh_fraction=1.0)
+    dem, truth = crater_scene(7, fresh_fraction=1.0)
     fits = segment(dem, extract_ridges(dem)).craters
-    match = _match(fits, truth)
+    match = match_fits(fits, truth)
     assert all(j >= 0 for j in match)
     j = np.array(match)
     err = np.abs(fits.diameter_m[j] / truth.diameter_m - 1.0)
@@ -168,20 +129,20 @@ def test_fresh_craters_fit_tightly() -> None:
 @pytest.mark.parametrize("seed", [11, 12, 13])
 def test_rough_terrain_without_craters_has_few_false_craters(seed: int) -> None:
     rng = np.random.default_rng(seed)
-    h = _fractal(N, rng, 6.0, hurst=0.7) + rng.normal(0.0, 2.0, (N, N))
-    seg = segment(_dem(h), extract_ridges(_dem(h)))
+    h = fractal(N, rng, 6.0, hurst=0.7) + rng.normal(0.0, 2.0, (N, N))
+    seg = segment(south_up_dem(h), extract_ridges(south_up_dem(h)))
     assert len(seg.craters) <= 1
 
 
 def test_a_noisy_bowl_is_not_a_crater_without_a_rim_closed_enough() -> None:
     # Half a crater: the tile edge cuts it, so at most half its rim is seen.
     rng = np.random.default_rng(5)
-    h = _fractal(N, rng, 1.0)
+    h = fractal(N, rng, 1.0)
     raw = np.array([[2.0 * CELL, SIDE / 2, 60 * CELL, 0.1, 0.5, 0.5, 0.0]])
     sim_craters.render_craters(
         h, np.zeros_like(h), 0, 0, CELL, sim_craters.render_table(raw, 1.0, 1.0, 0.2)
     )
-    seg = segment(_dem(h), extract_ridges(_dem(h)))
+    seg = segment(south_up_dem(h), extract_ridges(south_up_dem(h)))
     assert len(seg.craters) == 0
 
 
@@ -191,7 +152,7 @@ def test_a_noisy_bowl_is_not_a_crater_without_a_rim_closed_enough() -> None:
 
 
 def test_crest_lines_follow_the_crater_rims() -> None:
-    dem, truth = _crater_scene(4, fresh_fraction=1.0)
+    dem, truth = crater_scene(4, fresh_fraction=1.0)
     ridges = extract_ridges(dem)
     assert set(ridges.features) == set(RIDGE_FEATURES)
     assert ridges.noise_m == pytest.approx(1.0, rel=0.3)
@@ -213,10 +174,10 @@ def test_crest_lines_follow_the_crater_rims() -> None:
 
 def test_a_wrinkle_ridge_is_a_long_prominent_line_with_a_strike() -> None:
     rng = np.random.default_rng(8)
-    h = _fractal(N, rng, 2.0) + rng.normal(0.0, 1.0, (N, N))
+    h = fractal(N, rng, 2.0) + rng.normal(0.0, 1.0, (N, N))
     xy = np.array([[300.0, 600.0], [1400.0, 1500.0], [2500.0, 2300.0]])
     render_polyline(h, np.zeros_like(h), 0, 0, CELL, xy, 150.0, 20.0, 2, 1, 0.0)
-    ridges = extract_ridges(_dem(h))
+    ridges = extract_ridges(south_up_dem(h))
     true_len = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
     # The lines near the ridge (its crest lies on the steep side of the arch, 30 m off the
     # centreline) cover most of it; the renderer tapers the ends over 10 % each.
@@ -248,8 +209,8 @@ def _distance_to_polyline(p: NDArray, xy: NDArray) -> NDArray:
 
 def test_noise_estimate_recovers_white_noise() -> None:
     rng = np.random.default_rng(3)
-    h = _fractal(N, rng, 3.0) + rng.normal(0.0, 1.5, (N, N))
-    assert estimate_noise(_dem(h)) == pytest.approx(1.5, rel=0.15)
+    h = fractal(N, rng, 3.0) + rng.normal(0.0, 1.5, (N, N))
+    assert estimate_noise(south_up_dem(h)) == pytest.approx(1.5, rel=0.15)
 
 
 # ------------------------------------------------------------------------------------------
@@ -264,7 +225,7 @@ def test_a_channel_is_traced_along_its_axis(seed: int) -> None:
     xy = np.stack([400.0 + 2000.0 * t, SIDE / 2 + 150.0 * np.sin(2 * np.pi * 1.5 * t + seed)], 1)
     true_len = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
     width, depth = 80.0, 8.0
-    h = _fractal(N, rng, 3.0)
+    h = fractal(N, rng, 3.0)
     render_polyline(h, np.zeros_like(h), 0, 0, CELL, xy, width / 2, depth, 0, 1, 0.0)
     h += rng.normal(0.0, 1.0, h.shape)
     z = h[::-1].copy()
@@ -292,7 +253,7 @@ def test_a_channel_is_traced_along_its_axis(seed: int) -> None:
 
 def _textured(rng: np.random.Generator, bits: int) -> NDArray[np.uint16]:
     full = 2**bits - 1
-    base = 0.4 + 0.15 * _fractal(1024, rng, 1.0)
+    base = 0.4 + 0.15 * fractal(1024, rng, 1.0)
     img = np.clip(base, 0, 1) * full
     return np.asarray(np.clip(rng.normal(img, 0.002 * full), 0, full), dtype=np.uint16)
 
@@ -386,6 +347,8 @@ def test_bad_input_is_an_input_error() -> None:
         segment(other, extract_ridges(dem))
     with pytest.raises(InputError, match="ridges must be"):
         segment(dem, None)  # type: ignore[arg-type]
+    with pytest.raises(InputError, match="min_template_score"):
+        segment(dem, extract_ridges(dem), min_template_score=0.0)
     with pytest.raises(InputError, match="2-D"):
         image_texture(np.zeros((4, 4, 3), np.uint16), 12)
     with pytest.raises(InputError, match="dtype"):

@@ -13,11 +13,14 @@ and its geometry:
     into polylines in map coordinates, each with its length and prominence (crest height above
     the mean of its two flanks).
 ``segments`` (:func:`segment`)
-    Joins the cells by their spatial relations. Craters: from every closed depression (a local
-    minimum of the smoothed heights) rays are cast to the first crest cell; a circle is fitted
-    to the hits (algebraic Kåsa fit, trimmed, refined by Gauss–Newton on the geometric
-    distance), re-cast from the fitted centre and refitted; a fit is a crater when its rim is
-    closed enough, round enough, holds the seed and stands high enough above its floor.
+    Joins the cells by their spatial relations. Craters: candidates (centre and radius) are the
+    peaks of the DEM's correlation with a crater's template over a pyramid of radii, the local
+    plane taken out (so a crater on a slope scores as one on the flat); from each, rays are
+    cast to the first crest cell beyond 0.6 of its radius (so the small craters on a large one's
+    floor do not stop them); a circle is fitted to the hits (algebraic Kåsa fit, trimmed,
+    refined by Gauss–Newton on the geometric distance), re-cast from the fitted circle and
+    refitted; a fit is a crater when its rim is closed enough, round enough, holds the seed and
+    stands high enough above its floor.
     Channels: valley cells (the mirror of the crest detector, at a channel's scale) of
     elongated connected shape, thinned and traced along their axis, joined across short gaps.
 ``texture`` (:func:`image_texture`)
@@ -106,6 +109,13 @@ TEXTURE_FEATURES = (
 )
 
 _N_RAYS = 48
+#: A ray looks for the rim between these multiples of the expected radius (:func:`_cast`):
+#: the template's radius first, then the fitted circle's.
+_RIM_SEARCH = ((0.6, 1.5), (0.8, 1.25))
+#: Crater templates per octave of radius, and the least share of a template's disc that must
+#: be measured (:func:`_candidates`).
+_TEMPLATES_PER_OCTAVE = 2
+_TEMPLATE_COVER = 0.7
 
 
 # ------------------------------------------------------------------------------------------
@@ -871,35 +881,40 @@ def _cast(
     hit: NDArray[np.uint8],
     r0: float,
     c0: float,
-    r_max: float,
+    rad: float,
+    search: tuple[float, float],
     ys: NDArray[np.float64],
     xs: NDArray[np.float64],
 ) -> int:
-    """Cast the rays from (r0, c0) to the first crest cell; rim points written to ys, xs.
+    """Cast the rays from (r0, c0) and take each one's crest near the radius ``rad``.
 
-    Each hit is refined to the highest point of ``zr`` (lightly smoothed heights) within ±1.5
-    cells along the ray. Returns the number of rays that hit.
+    A ray runs out from ``search[0]`` times ``rad`` to the first crest cell (``hit``) within
+    ``search[1]`` times ``rad``, over measured cells only; its rim point is the highest
+    point of ``zr`` (lightly smoothed heights) within ±1.5 cells of it, if above the centre.
+    Starting out at a share of the expected radius keeps the small craters on a large crater's
+    floor from stopping its rays. Rim points are written to ys, xs; returns the number of rays
+    that found one.
     """
     rows, cols = zs.shape
     n = 0
     z0 = _bilinear(zs, r0, c0)
+    lo = max(1.5, search[0] * rad)
+    hi = search[1] * rad
     for k in range(_N_RAYS):
         th = 2.0 * math.pi * k / _N_RAYS
         dr = math.sin(th)
         dc = math.cos(th)
-        s = 1.5
-        while s <= r_max:
-            rr = r0 + s * dr
-            cc = c0 + s * dc
-            i = int(rr + 0.5)
-            j = int(cc + 0.5)
+        s = lo
+        while s <= hi:
+            i = int(r0 + s * dr + 0.5)
+            j = int(c0 + s * dc + 0.5)
             if i < 0 or j < 0 or i >= rows or j >= cols or not ok[i, j]:
-                s = r_max + 1.0
+                s = hi + 1.0
                 break
             if hit[i, j]:
                 break
             s += 0.5
-        if s > r_max:
+        if s > hi:
             continue
         best = -1e30
         sb = s
@@ -1030,7 +1045,7 @@ def _craters(
     zd: NDArray[np.float32],
     ok: NDArray[np.bool_],
     hit: NDArray[np.uint8],
-    seeds: NDArray[np.int64],
+    seeds: NDArray[np.float64],
     r_min: float,
     r_max: float,
     min_completeness: float,
@@ -1038,7 +1053,7 @@ def _craters(
     min_depth: float,
     min_depth_ratio: float,
 ) -> NDArray[np.float64]:
-    """Crater fits from seeds.
+    """Crater fits from seeds (row, col, expected radius), cells.
 
     Rows of (row, col, R, depth, rim_height, rms, completeness, score), cells and heights.
     """
@@ -1050,15 +1065,15 @@ def _craters(
     rows, cols = zs.shape
     m = 0
     for s in range(seeds.shape[0]):
-        sr = float(seeds[s, 0])
-        sc = float(seeds[s, 1])
+        sr = seeds[s, 0]
+        sc = seeds[s, 1]
         r0, c0 = sr, sc
-        rad = -1.0
+        rad = seeds[s, 2]
         rms = 0.0
         kept = 0
         n = 0
-        for _ in range(2):
-            n = _cast(zs, zd, ok, hit, r0, c0, r_max, ys, xs)
+        for it in range(3):
+            n = _cast(zs, zd, ok, hit, r0, c0, rad, _RIM_SEARCH[min(it, 1)], ys, xs)
             if n < min_completeness * _N_RAYS:
                 rad = -1.0
                 break
@@ -1135,23 +1150,118 @@ def _craters(
     return out[:m].copy()
 
 
-def _suppress(fits: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Keep the best-scoring of fits that describe the same crater (close centres, radii)."""
-    order = np.argsort(-fits[:, 7], kind="stable")
-    kept: list[int] = []
-    for i in order:
-        r, c, rad = fits[i, 0], fits[i, 1], fits[i, 2]
+def _template(radius: float) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """A fresh simple crater's profile to twice the radius, zero-mean on the disc, and the
+    disc: a paraboloid bowl of unit depth below the rim, the rim 0.18 of the depth above the
+    surrounding ground, falling off as (r/R)^-3 (Pike 1977; ejecta after McGetchin et al.
+    1973). Degraded craters (infilled floors, low rounded rims) correlate less with it but
+    still peak at their centre and radius; a second, degraded template found no more of them
+    on the shipped terrains (crater census, docs/science-levels.md).
+    """
+    n = math.ceil(2.0 * radius)
+    y, x = np.mgrid[-n : n + 1, -n : n + 1].astype(np.float64)
+    rho = np.hypot(x, y) / radius
+    disc = rho <= 2.0
+    t = np.where(rho <= 1.0, rho**2 - 1.0 + 0.18, 0.18 * np.clip(rho, 1.0, 2.0) ** -3)
+    t = np.where(disc, t - t[disc].mean(), 0.0)
+    return t.astype(np.float32), disc.astype(np.float32)
+
+
+def _correlate(f: NDArray[np.float32], kernel: NDArray[np.float32]) -> NDArray[np.float64]:
+    """Σ f·kernel over each placement of the kernel wholly inside ``f`` (OpenCV's DFT)."""
+    return np.asarray(cv2.matchTemplate(f, kernel, cv2.TM_CCORR), dtype=np.float64)
+
+
+def _template_score(
+    f: NDArray[np.float32], measured: NDArray[np.float32], radius: float
+) -> tuple[NDArray[np.float64], int]:
+    """The detrended correlation of heights ``f`` with the crater template of ``radius`` at
+    each placement (-1 where under :data:`_TEMPLATE_COVER` of the disc is measured or the
+    bowl is not below its rim), and the template's half-width."""
+    t, disc = _template(radius)
+    n = float(disc.sum())
+    half = disc.shape[0] // 2
+    yy, xx = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32) * disc
+    mean = _correlate(f, disc) / n
+    var = _correlate(f * f, disc) / n - mean**2
+    # The local plane's part of the variance: a crater on a slope scores as one on the flat.
+    var -= (_correlate(f, xx) / n) ** 2 / float((xx**2).sum() / n)
+    var -= (_correlate(f, yy) / n) ** 2 / float((yy**2).sum() / n)
+    cov = _correlate(f, t) / n
+    ncc = cov / np.sqrt(np.maximum(var, 1e-12) * float((t**2).sum() / n))
+    cover = _correlate(measured, disc) / n
+    return np.where((cover >= _TEMPLATE_COVER) & (cov > 0), ncc, -1.0), half
+
+
+def _candidates(
+    z: NDArray[np.float64], valid: NDArray[np.bool_], r_min: float, r_max: float, ncc_min: float
+) -> NDArray[np.float64]:
+    """Crater candidates (row, col, radius, score), cells, by template matching.
+
+    The DEM (gaps filled by a smooth extension) is correlated with crater templates from
+    ``r_min`` to ``r_max`` cells, :data:`_TEMPLATES_PER_OCTAVE` an octave, on a pyramid of
+    2 × 2 block means (:func:`~ilp.onboard.science.features.decimate`) so that every template
+    stays a few cells wide. The score is the
+    normalised cross-correlation with the local plane removed from the DEM's variance: a
+    crater on a slope matches as well as one on the flat, which the plain correlation
+    coefficient does not give. Candidates are the local maxima of the score at each radius,
+    at least ``ncc_min``, where the bowl lies below its rim and most of the disc is measured.
+    """
+    out: list[NDArray[np.float64]] = [np.zeros((0, 4))]
+    grid = np.where(valid, z, np.nan)
+    scale = 1
+    radii = [r_min * 2.0 ** (i / _TEMPLATES_PER_OCTAVE) for i in range(_TEMPLATES_PER_OCTAVE)]
+    while radii[0] * scale <= r_max:
+        ok = np.isfinite(grid)
+        if min(grid.shape) < 2 * math.ceil(2.0 * radii[-1]) + 3 or ok.sum() < 16:
+            break
+        filled, _ = _filled(np.where(ok, grid, np.nan), 3.0)
+        f = np.where(ok, grid, filled).astype(np.float32)
+        f -= np.float32(f[ok].mean())
+        okf = ok.astype(np.float32)
+        for rad in radii:
+            if rad * scale > r_max:
+                break
+            score, half = _template_score(f, okf, rad)
+            peak = score >= cv2.dilate(score, np.ones((3, 3), np.uint8))
+            ij = np.argwhere(peak & (score >= ncc_min))
+            rc = (ij + half + 0.5) * scale - 0.5
+            radius = np.full(len(ij), rad * scale)
+            out.append(np.column_stack([rc, radius, score[ij[:, 0], ij[:, 1]]]))
+        grid = decimate(Dem(grid, Affine.scale(1.0, -1.0)), 8, 2).as_float()
+        scale *= 2
+    cand = np.concatenate(out).astype(np.float64)
+    cand = cand[np.argsort(-cand[:, 3], kind="stable")]
+    return cand[_distinct(cand)]
+
+
+@numba.njit(cache=True, nogil=True)
+def _distinct(circles: NDArray[np.float64]) -> NDArray[np.int64]:
+    """Indices of the circles (row, col, radius, ...; best first) that are not a better one's
+    duplicate: a centre within half the larger radius and radii within a factor 1/0.7."""
+    kept = np.empty(circles.shape[0], np.int64)
+    m = 0
+    for i in range(circles.shape[0]):
+        r, c, rad = circles[i, 0], circles[i, 1], circles[i, 2]
         dup = False
-        for j in kept:
-            rj = fits[j, 2]
-            if math.hypot(r - fits[j, 0], c - fits[j, 1]) < 0.5 * max(rad, rj) and (
+        for q in range(m):
+            j = kept[q]
+            rj = circles[j, 2]
+            if math.hypot(r - circles[j, 0], c - circles[j, 1]) < 0.5 * max(rad, rj) and (
                 0.7 < rad / rj < 1.0 / 0.7
             ):
                 dup = True
                 break
         if not dup:
-            kept.append(int(i))
-    return fits[kept]
+            kept[m] = i
+            m += 1
+    return kept[:m].copy()
+
+
+def _suppress(fits: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Keep the best-scoring of fits that describe the same crater (close centres, radii)."""
+    best = fits[np.argsort(-fits[:, 7], kind="stable")]
+    return best[_distinct(best)]
 
 
 def _disc_share(fits: NDArray[np.float64], valid: NDArray[np.bool_]) -> float:
@@ -1377,6 +1487,7 @@ def segment(
     min_completeness: float = 0.6,
     max_rms: float = 0.12,
     min_depth_ratio: float = 0.03,
+    min_template_score: float = 0.65,
     snr: float = 4.0,
     channel_sigma_cells: float = 2.5,
     min_channel_length_cells: float = 20.0,
@@ -1403,6 +1514,8 @@ def segment(
         (half a cell more is allowed for the grid).
     min_depth_ratio : float
         Least depth / diameter; the depth must also exceed ``snr`` times the noise.
+    min_template_score : float
+        Least correlation (detrended) with the crater template for a candidate, in (0, 1].
     snr : float
         As :func:`extract_ridges`, for the depth test and the valley detector.
     channel_sigma_cells : float
@@ -1439,6 +1552,8 @@ def segment(
         )
     if not (0.0 < min_completeness <= 1.0):
         raise InputError(f"min_completeness must be in (0, 1], got {min_completeness}")
+    if not (0.0 < min_template_score <= 1.0):
+        raise InputError(f"min_template_score must be in (0, 1], got {min_template_score}")
     min_diameter_cells = _check_positive("min_diameter_cells", min_diameter_cells)
     max_diameter_share = _check_positive("max_diameter_share", max_diameter_share)
     channel_sigma_cells = _check_positive("channel_sigma_cells", channel_sigma_cells)
@@ -1464,18 +1579,16 @@ def segment(
     zs, ok = _filled(z, 1.0)
     ok &= valid
     zd, _ = _filled(z, 0.7)
-    seed_z, _ = _filled(z, 2.0)
-    low = np.asarray(cv2.erode(seed_z, np.ones((5, 5), np.uint8)))
-    seeds = np.argwhere((seed_z <= low) & ok).astype(np.int64)
+    r_min = 0.5 * min_diameter_cells
+    r_max = 0.5 * max_diameter_share * min(z.shape)
+    seeds = _candidates(z, valid, r_min, r_max, min_template_score)[:, :3]
     hit = np.asarray(
         cv2.dilate(ridges.crest_any_scale.astype(np.uint8), np.ones((3, 3), np.uint8)),
         dtype=np.uint8,
     )
-    r_min = 0.5 * min_diameter_cells
-    r_max = 0.5 * max_diameter_share * min(z.shape)
     fits = _craters(
-        zs, zd, ok, hit, seeds, r_min, r_max, min_completeness, max_rms,
-        snr * noise * 0.5, min_depth_ratio,
+        zs, zd, ok, hit, np.ascontiguousarray(seeds), r_min, r_max, min_completeness,
+        max_rms, snr * noise * 0.5, min_depth_ratio,
     )  # fmt: skip
     if fits.size:
         fits = _suppress(fits)
