@@ -1201,11 +1201,10 @@ def _candidates(
     The DEM (gaps filled by a smooth extension) is correlated with crater templates from
     ``r_min`` to ``r_max`` cells, :data:`_TEMPLATES_PER_OCTAVE` an octave, on a pyramid of
     2 × 2 block means (:func:`~ilp.onboard.science.features.decimate`) so that every template
-    stays a few cells wide. The score is the
-    normalised cross-correlation with the local plane removed from the DEM's variance: a
-    crater on a slope matches as well as one on the flat, which the plain correlation
-    coefficient does not give. Candidates are the local maxima of the score at each radius,
-    at least ``ncc_min``, where the bowl lies below its rim and most of the disc is measured.
+    stays a few cells wide. The score is the normalised cross-correlation with the local plane
+    removed from the DEM's variance (:func:`_template_score`). Candidates are the local maxima
+    of the score at each radius, at least ``ncc_min``; of candidates with close centres and
+    radii the best-scoring is kept (:func:`_distinct`).
     """
     out: list[NDArray[np.float64]] = [np.zeros((0, 4))]
     grid = np.where(valid, z, np.nan)
@@ -1215,7 +1214,7 @@ def _candidates(
         ok = np.isfinite(grid)
         if min(grid.shape) < 2 * math.ceil(2.0 * radii[-1]) + 3 or ok.sum() < 16:
             break
-        filled, _ = _filled(np.where(ok, grid, np.nan), 3.0)
+        filled, _ = _filled(grid, 3.0)
         f = np.where(ok, grid, filled).astype(np.float32)
         f -= np.float32(f[ok].mean())
         okf = ok.astype(np.float32)
