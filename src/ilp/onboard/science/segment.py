@@ -1167,30 +1167,32 @@ def _template(radius: float) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     return t.astype(np.float32), disc.astype(np.float32)
 
 
-def _correlate(f: NDArray[np.float32], kernel: NDArray[np.float32]) -> NDArray[np.float64]:
+def _correlate(f: NDArray[np.float32], kernel: NDArray[np.float32]) -> NDArray[np.float32]:
     """Σ f·kernel over each placement of the kernel wholly inside ``f`` (OpenCV's DFT)."""
-    return np.asarray(cv2.matchTemplate(f, kernel, cv2.TM_CCORR), dtype=np.float64)
+    return np.asarray(cv2.matchTemplate(f, kernel, cv2.TM_CCORR), dtype=np.float32)
 
 
 def _template_score(
     f: NDArray[np.float32], measured: NDArray[np.float32], radius: float
-) -> tuple[NDArray[np.float64], int]:
+) -> tuple[NDArray[np.float32], int]:
     """The detrended correlation of heights ``f`` with the crater template of ``radius`` at
     each placement (-1 where under :data:`_TEMPLATE_COVER` of the disc is measured or the
     bowl is not below its rim), and the template's half-width."""
     t, disc = _template(radius)
-    n = float(disc.sum())
+    n = np.float32(disc.sum())
     half = disc.shape[0] // 2
     yy, xx = np.mgrid[-half : half + 1, -half : half + 1].astype(np.float32) * disc
-    mean = _correlate(f, disc) / n
-    var = _correlate(f * f, disc) / n - mean**2
-    # The local plane's part of the variance: a crater on a slope scores as one on the flat.
-    var -= (_correlate(f, xx) / n) ** 2 / float((xx**2).sum() / n)
-    var -= (_correlate(f, yy) / n) ** 2 / float((yy**2).sum() / n)
-    cov = _correlate(f, t) / n
-    ncc = cov / np.sqrt(np.maximum(var, 1e-12) * float((t**2).sum() / n))
-    cover = _correlate(measured, disc) / n
-    return np.where((cover >= _TEMPLATE_COVER) & (cov > 0), ncc, -1.0), half
+    # n² × the variance on the disc, less the local plane's part: a crater on a slope scores
+    # as one on the flat.
+    s1 = _correlate(f, disc)
+    var = n * _correlate(f * f, disc) - s1 * s1
+    var -= _correlate(f, xx) ** 2 * (n / np.float32((xx**2).sum()))
+    var -= _correlate(f, yy) ** 2 * (n / np.float32((yy**2).sum()))
+    cov = _correlate(f, t)
+    ncc = cov * np.sqrt(n / np.float32((t**2).sum())) / np.sqrt(np.maximum(var, 1e-12))
+    cover = _correlate(measured, disc)
+    keep = (cover >= _TEMPLATE_COVER * n) & (cov > 0)
+    return np.where(keep, ncc, np.float32(-1.0)).astype(np.float32), half
 
 
 def _candidates(
