@@ -1155,8 +1155,8 @@ def _template(radius: float) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     disc: a paraboloid bowl of unit depth below the rim, the rim 0.18 of the depth above the
     surrounding ground, falling off as (r/R)^-3 (Pike 1977; ejecta after McGetchin et al.
     1973). Degraded craters (infilled floors, low rounded rims) correlate less with it but
-    still peak at their centre and radius; a second, degraded template found no more of them
-    on the shipped terrains (crater census, docs/science-levels.md).
+    still peak at their centre and radius; a second, degraded template found at most 1 % more
+    of them on the shipped terrains (crater census, docs/science-levels.md).
     """
     n = math.ceil(2.0 * radius)
     y, x = np.mgrid[-n : n + 1, -n : n + 1].astype(np.float64)
