@@ -12,12 +12,14 @@ import pytest
 from scipy.stats import spearmanr
 
 from ilp.errors import InputError
-from ilp.sim.crater_census import FrameCraters, crater_term, main, survey, term_rank_correlation
+from ilp.sim.crater_census import FrameCraters, main, survey, term_rank_correlation
+from ilp.sim.craters import Craters
 from ilp.sim.science import (
     SCIENCE_SCALES,
     TruthScience,
     compose_score,
     crater_area_share,
+    crater_term,
     truth_science,
 )
 from ilp.sim.world import World
@@ -27,10 +29,10 @@ CRATERED = Path(__file__).resolve().parents[2] / "scenarios" / "mars-cratered-pl
 CENTRES = ((0.0, 0.0), (900.0, 200.0), (1800.0, -100.0))
 
 
-def _truth(craters: float, topography: float) -> TruthScience:
+def _truth(craters: float, topography: float, area_m2: float) -> TruthScience:
     score = compose_score(craters, 0.0, 0.0, topography)
     return TruthScience(score, craters, topography, craters, 0.0, 0.0, 0.0, 0.0, 0, 0.0, 0.0,
-                        0.0, 0.0, 0.0, 0.0, 1.0)  # fmt: skip
+                        0.0, 0.0, 0.0, 0.0, area_m2)  # fmt: skip
 
 
 def _frames(n: int, seed: int) -> list[FrameCraters]:
@@ -43,10 +45,10 @@ def _frames(n: int, seed: int) -> list[FrameCraters]:
         d = 50.0 * (1.0 - rng.random(m)) ** (-1.0 / 1.8)
         d = np.minimum(d, 800.0)
         fresh = rng.random(m) < 0.3
-        peak = np.zeros(m, dtype=bool)
-        s_c = crater_term(d, fresh, peak, area)
-        out.append(FrameCraters(k, rng.uniform(0, 2000, m), rng.uniform(0, 2000, m), d, fresh,
-                                peak, area, _truth(s_c, float(rng.uniform(0.2, 0.6)))))  # fmt: skip
+        x, y = rng.uniform(0, 2000, (2, m))
+        cr = Craters(x, y, d, 0.2 * d, 0.04 * d, fresh, np.zeros(m))
+        s_c = crater_term(d, fresh, np.zeros(m, dtype=bool), area)
+        out.append(FrameCraters(k, cr, _truth(s_c, float(rng.uniform(0.2, 0.6)), area)))
     return out
 
 
@@ -65,9 +67,14 @@ def test_an_exact_catalogue_ranks_perfectly_and_losses_cost_rank() -> None:
     rho = [term_rank_correlation(frames, recall_fresh=r, recall_degraded=r, trials=30)[0]
            for r in (0.3, 0.6, 0.9)]  # fmt: skip
     assert rho[0] < rho[1] < rho[2] < 1.0
+
     # Every state swapped (no randomness): the term of the swapped catalogue, by hand.
-    swapped = [crater_term(f.diameter_m, ~f.fresh, f.central_peak, f.area_m2) for f in frames]
-    exact = [crater_term(f.diameter_m, f.fresh, f.central_peak, f.area_m2) for f in frames]
+    def term(f: FrameCraters, fresh: np.ndarray) -> float:
+        return crater_term(f.craters.diameter_m, fresh, f.craters.central_peak_m > 0,
+                           f.truth.area_m2)  # fmt: skip
+
+    swapped = [term(f, ~f.craters.fresh) for f in frames]
+    exact = [term(f, f.craters.fresh) for f in frames]
     rho_term, rho_score = term_rank_correlation(frames, state_error=1.0, trials=1)
     assert rho_term == pytest.approx(spearmanr(swapped, exact).statistic)
     topo = [f.truth.topography for f in frames]
@@ -104,11 +111,11 @@ def test_the_census_of_a_run_written_from_the_truth(tmp_path: Path, write_run: R
         square = np.array([[-700.0, -700.0], [700.0, -700.0], [700.0, 700.0], [-700.0, 700.0]])
         ref = truth_science(world.terrain, square + centre, resolution_m=cell)
         assert f.truth.score == pytest.approx(ref.score)
-        assert f.diameter_m.size == ref.n_craters
-        assert crater_term(f.diameter_m, f.fresh, f.central_peak, f.area_m2) == pytest.approx(
-            ref.craters
-        )
-        n_big += int((f.diameter_m >= 60.0).sum())
+        cr = f.craters
+        assert len(cr) == ref.n_craters
+        term = crater_term(cr.diameter_m, cr.fresh, cr.central_peak_m > 0, ref.area_m2)
+        assert term == pytest.approx(ref.craters)
+        n_big += int((cr.diameter_m >= 60.0).sum())
     assert c.fresh + c.degraded == n_big > 0
     assert 0 < c.fresh_found <= c.fresh and 0 <= c.degraded_found <= c.degraded
     assert 0 < c.fits_matched <= c.fits

@@ -35,11 +35,10 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from matplotlib.path import Path as PolygonPath
 from numpy.typing import NDArray
 from rich.progress import Progress
 
@@ -47,12 +46,12 @@ from ilp.errors import InputError
 from ilp.onboard.science.assess import RichnessModel, assess
 from ilp.onboard.science.segment import Segmentation
 from ilp.sim.calibrate import flight_tiles, spearman
+from ilp.sim.craters import Craters
 from ilp.sim.science import (
-    SCIENCE_SCALES,
     TruthScience,
     compose_score,
-    crater_area_share,
-    polygon_area_m2,
+    crater_term,
+    resolvable_craters,
     truth_science,
 )
 
@@ -61,14 +60,11 @@ __all__ = [
     "Census",
     "FrameCraters",
     "Survey",
-    "crater_term",
     "main",
     "survey",
     "term_rank_correlation",
 ]
 
-#: The smallest crater the truth counts, in DEM cells across (as :func:`truth_science`).
-_MIN_CRATER_CELLS = 4.0
 #: A fit matches a true crater within this share of its diameter, diameters within 30 %.
 _MATCH_OFFSET, _MATCH_RATIO = 0.25, 1.3
 #: The catalogue errors the command line evaluates: (recall of fresh craters, of degraded
@@ -85,20 +81,14 @@ SENSITIVITY_CASES: tuple[tuple[float, float, float, float], ...] = (
 
 @dataclass(frozen=True)
 class FrameCraters:
-    """The resolvable craters whose centres lie in one frame's true footprint.
-
-    ``x_m`` and ``y_m`` are placed where the navigator put the frame (the on-board map's
-    coordinates); ``area_m2`` is the footprint's; ``truth`` the frame's truth science score
-    and its parts.
+    """The craters the truth counts in one frame's footprint
+    (:func:`~ilp.sim.science.resolvable_craters`), their centres placed where the navigator put
+    the frame (the on-board map's coordinates), and the frame's truth science score and its
+    parts (their crater term ``truth.craters``, the footprint's area ``truth.area_m2``).
     """
 
     frame: int
-    x_m: NDArray[np.float64]
-    y_m: NDArray[np.float64]
-    diameter_m: NDArray[np.float64]
-    fresh: NDArray[np.bool_]
-    central_peak: NDArray[np.bool_]
-    area_m2: float
+    craters: Craters
     truth: TruthScience
 
 
@@ -139,17 +129,6 @@ class Survey:
 
     census: Census
     frames: list[FrameCraters]
-
-
-def crater_term(
-    diameter_m: NDArray[np.float64],
-    fresh: NDArray[np.bool_],
-    central_peak: NDArray[np.bool_],
-    area_m2: float,
-) -> float:
-    """The truth's saturated crater term ``s_c`` of one frame's craters."""
-    q = crater_area_share(diameter_m, fresh, central_peak, area_m2)
-    return 1.0 - math.exp(-q / SCIENCE_SCALES["crater_area_share"])
 
 
 def _match(
@@ -199,45 +178,32 @@ def survey(
     task = progress.add_task(f"craters of {run.name}", total=len(tiles)) if progress else None
     for tile in tiles:
         poly = tile.footprint_xy_m
-        lo, hi = poly.min(axis=0), poly.max(axis=0)
-        cr = tile.world.terrain.crater_catalog(
-            (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])),
-            min_diameter_m=_MIN_CRATER_CELLS * tile.cell_m,
-        )
-        inside = (
-            PolygonPath(poly).contains_points(np.column_stack([cr.x_m, cr.y_m]))
-            if len(cr)
-            else np.zeros(0, dtype=bool)
-        )
-        xy = tile.placement(np.column_stack([cr.x_m[inside], cr.y_m[inside]]))
-        frames.append(
-            FrameCraters(
-                tile.frame, xy[:, 0].copy(), xy[:, 1].copy(), cr.diameter_m[inside],
-                cr.fresh[inside], cr.central_peak_m[inside] > 0, polygon_area_m2(poly),
-                truth_science(tile.world.terrain, poly, resolution_m=tile.cell_m),
-            )
-        )  # fmt: skip
+        true = resolvable_craters(tile.world.terrain, poly, tile.cell_m)
+        xy = tile.placement(np.column_stack([true.x_m, true.y_m]))
+        cr = replace(true, x_m=xy[:, 0].copy(), y_m=xy[:, 1].copy())
+        truth = truth_science(tile.world.terrain, poly, resolution_m=tile.cell_m)
+        frames.append(FrameCraters(tile.frame, cr, truth))
         done = assess(tile.frame, tile.dem, None, 12, model, ("segments",), tile.footprint_cells)
         seg = done.products["segments"]
         assert isinstance(seg, Segmentation)
         c = seg.craters
         fit_xy = np.column_stack([c.x_m, c.y_m])
-        d_true = cr.diameter_m[inside]
         used = np.zeros(len(c), dtype=bool)
-        for k in np.flatnonzero(d_true >= 0.5 * min_diameter_m):
-            j = _match(fit_xy, c.diameter_m, xy[k, 0], xy[k, 1], d_true[k])
+        for k in np.flatnonzero(cr.diameter_m >= 0.5 * min_diameter_m):
+            d = cr.diameter_m[k]
+            j = _match(fit_xy, c.diameter_m, cr.x_m[k], cr.y_m[k], d)
             if j >= 0:
                 used[j] = True
-            if d_true[k] < min_diameter_m:
+            if d < min_diameter_m:
                 continue
-            if cr.fresh[inside][k]:
+            if cr.fresh[k]:
                 fresh += 1
                 fresh_found += j >= 0
             else:
                 degraded += 1
                 degraded_found += j >= 0
             if j >= 0:
-                errors.append(abs(c.diameter_m[j] / d_true[k] - 1.0))
+                errors.append(abs(c.diameter_m[j] / d - 1.0))
         big = c.diameter_m >= min_diameter_m
         fits += int(big.sum())
         matched += int((big & used).sum())
@@ -299,9 +265,7 @@ def term_rank_correlation(
         raise InputError(f"diameter_noise must be >= 0, got {diameter_noise}")
     if len(frames) < 3 or trials < 1:
         raise InputError(f"need at least 3 frames and 1 trial, got {len(frames)} and {trials}")
-    exact = np.array(
-        [crater_term(f.diameter_m, f.fresh, f.central_peak, f.area_m2) for f in frames]
-    )
+    exact = np.array([f.truth.craters for f in frames])
     score = np.array([f.truth.score for f in frames])
     rng = np.random.default_rng(seed)
     rho_term, rho_score = [], []
@@ -309,11 +273,13 @@ def term_rank_correlation(
         spoiled = np.empty(len(frames))
         recomposed = np.empty(len(frames))
         for i, f in enumerate(frames):
-            n = f.diameter_m.size
-            keep = rng.random(n) < np.where(f.fresh, recall_fresh, recall_degraded)
-            d = f.diameter_m * np.exp(rng.normal(0.0, diameter_noise, n))
-            state = f.fresh ^ (rng.random(n) < state_error)
-            spoiled[i] = crater_term(d[keep], state[keep], f.central_peak[keep], f.area_m2)
+            cr = f.craters
+            n = len(cr)
+            keep = rng.random(n) < np.where(cr.fresh, recall_fresh, recall_degraded)
+            d = cr.diameter_m * np.exp(rng.normal(0.0, diameter_noise, n))
+            state = cr.fresh ^ (rng.random(n) < state_error)
+            peak = cr.central_peak_m > 0
+            spoiled[i] = crater_term(d[keep], state[keep], peak[keep], f.truth.area_m2)
             t = f.truth
             recomposed[i] = compose_score(spoiled[i], t.linear, t.dunes, t.topography)
         rho_term.append(spearman(spoiled, exact) if np.ptp(exact) > 0 else math.nan)

@@ -47,7 +47,7 @@ Laws and figures (D in km, densities per km², on Mars; a scaled terrain uses ``
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Literal
 
 import numpy as np
@@ -558,6 +558,10 @@ class Craters:
 
     def __len__(self) -> int:
         return int(self.x_m.size)
+
+    def subset(self, keep: NDArray[np.bool_]) -> Craters:
+        """The craters where ``keep`` (a boolean mask of shape (n,)) is true."""
+        return Craters(*(np.asarray(getattr(self, f.name))[keep] for f in fields(self)))
 
 
 def morphometry(

@@ -67,6 +67,7 @@ from matplotlib.path import Path as PolygonPath
 from numpy.typing import ArrayLike, NDArray
 
 from ilp.errors import InputError
+from ilp.sim.craters import Craters
 from ilp.sim.terrain import Terrain
 
 __all__ = [
@@ -74,7 +75,9 @@ __all__ = [
     "TruthScience",
     "compose_score",
     "crater_area_share",
+    "crater_term",
     "polygon_area_m2",
+    "resolvable_craters",
     "truth_science",
 ]
 
@@ -148,6 +151,32 @@ def compose_score(craters: float, linear: float, dunes: float, topography: float
     landforms = 1.0 - (1.0 - craters) * (1.0 - linear) * (1.0 - _DUNE_WEIGHT * dunes)
     score = _W_LANDFORMS * landforms + _W_RELIEF * topography
     return float(min(max(score, 0.0), 1.0))
+
+
+def resolvable_craters(
+    terrain: Terrain, polygon_xy_m: ArrayLike, resolution_m: float, min_crater_cells: float = 4.0
+) -> Craters:
+    """The craters :func:`truth_science` counts: centres in the polygon, at least
+    ``min_crater_cells`` DEM cells of ``resolution_m`` across."""
+    poly = _check_polygon(polygon_xy_m)
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+    cr = terrain.crater_catalog(bounds, min_diameter_m=min_crater_cells * resolution_m)
+    if len(cr) == 0:
+        return cr
+    return cr.subset(PolygonPath(poly).contains_points(np.column_stack([cr.x_m, cr.y_m])))
+
+
+def crater_term(
+    diameter_m: ArrayLike, fresh: ArrayLike, central_peak: ArrayLike, area_m2: float
+) -> float:
+    """The saturated crater term ``s_c`` of the craters centred in a footprint (the
+    arguments of :func:`crater_area_share`)."""
+    return _saturate_crater_share(crater_area_share(diameter_m, fresh, central_peak, area_m2))
+
+
+def _saturate_crater_share(q: float) -> float:
+    return _saturate(q, SCIENCE_SCALES["crater_area_share"])
 
 
 def crater_area_share(
@@ -260,15 +289,9 @@ def truth_science(
     bounds = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
 
     # Craters: centres inside, resolvable, area-weighted by state.
-    cr = terrain.crater_catalog(bounds, min_diameter_m=min_crater_cells * resolution_m)
-    if len(cr):
-        inside = path.contains_points(np.column_stack([cr.x_m, cr.y_m]))
-        n_craters = int(inside.sum())
-        crater_share = crater_area_share(
-            cr.diameter_m[inside], cr.fresh[inside], cr.central_peak_m[inside] > 0, area
-        )
-    else:
-        n_craters, crater_share = 0, 0.0
+    cr = resolvable_craters(terrain, poly, resolution_m, min_crater_cells)
+    n_craters = len(cr)
+    crater_share = crater_area_share(cr.diameter_m, cr.fresh, cr.central_peak_m > 0, area)
 
     # Channels, ridges (length inside) and dune fields (area share).
     feats = terrain.feature_catalog(bounds)
@@ -305,7 +328,7 @@ def truth_science(
         slope = np.degrees(np.arctan(np.hypot(gx_, gy_)))
         slope_std = float(np.std(slope[mask]))
 
-    s_c = _saturate(crater_share, SCIENCE_SCALES["crater_area_share"])
+    s_c = _saturate_crater_share(crater_share)
     crossings = (_CHANNEL_WEIGHT * channel_len + _RIDGE_WEIGHT * ridge_len) / math.sqrt(area)
     s_l = _saturate(crossings, SCIENCE_SCALES["linear_crossings"])
     s_d = _saturate(dune_share, SCIENCE_SCALES["dune_share"])

@@ -1173,11 +1173,11 @@ def _correlate(f: NDArray[np.float32], kernel: NDArray[np.float32]) -> NDArray[n
 
 
 def _template_score(
-    f: NDArray[np.float32], measured: NDArray[np.float32], radius: float
+    f: NDArray[np.float32], f2: NDArray[np.float32], measured: NDArray[np.float32], radius: float
 ) -> tuple[NDArray[np.float32], int]:
-    """The detrended correlation of heights ``f`` with the crater template of ``radius`` at
-    each placement (-1 where under :data:`_TEMPLATE_COVER` of the disc is measured or the
-    bowl is not below its rim), and the template's half-width."""
+    """The detrended correlation of heights ``f`` (their squares ``f2``) with the crater
+    template of ``radius`` at each placement (-1 where under :data:`_TEMPLATE_COVER` of the
+    disc is measured or the bowl is not below its rim), and the template's half-width."""
     t, disc = _template(radius)
     n = np.float32(disc.sum())
     half = disc.shape[0] // 2
@@ -1185,7 +1185,7 @@ def _template_score(
     # n² × the variance on the disc, less the local plane's part: a crater on a slope scores
     # as one on the flat.
     s1 = _correlate(f, disc)
-    var = n * _correlate(f * f, disc) - s1 * s1
+    var = n * _correlate(f2, disc) - s1 * s1
     var -= _correlate(f, xx) ** 2 * (n / np.float32((xx**2).sum()))
     var -= _correlate(f, yy) ** 2 * (n / np.float32((yy**2).sum()))
     cov = _correlate(f, t)
@@ -1219,11 +1219,12 @@ def _candidates(
         filled, _ = _filled(grid, 3.0)
         f = np.where(ok, grid, filled).astype(np.float32)
         f -= np.float32(f[ok].mean())
+        f2 = f * f
         okf = ok.astype(np.float32)
         for rad in radii:
             if rad * scale > r_max:
                 break
-            score, half = _template_score(f, okf, rad)
+            score, half = _template_score(f, f2, okf, rad)
             peak = score >= cv2.dilate(score, np.ones((3, 3), np.uint8))
             ij = np.argwhere(peak & (score >= ncc_min))
             rc = (ij + half + 0.5) * scale - 0.5
