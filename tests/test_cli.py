@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -75,9 +78,94 @@ def test_scenario_check(capsys: pytest.CaptureFixture[str]) -> None:
     assert "pixels_per_degree: 128.0" in text
 
 
-def test_usage_error_is_not_a_traceback(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["fly"]) != 0
-    assert "Traceback" not in capsys.readouterr().err
+#: The installed ``ilp`` command (the console script beside this interpreter).
+ILP = str(Path(sys.executable).with_name("ilp"))
+
+
+def _ilp(*args: str) -> subprocess.CompletedProcess[str]:
+    """Run the real entry point in a fresh process."""
+    return subprocess.run([ILP, *args], capture_output=True, text=True, timeout=120, check=False)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["fly"], "Missing argument"),
+        (["fly", DEFAULT], "Missing option '--out'"),
+        (["frobnicate"], "No such command 'frobnicate'"),
+        (["fly", DEFAULT, "--out", "x", "--frames", "-3"], "Invalid value for '--frames'"),
+        (["fly", DEFAULT, "--out", "x", "--frames", "many"], "Invalid value for '--frames'"),
+        (["--frobnicate"], "No such option: --frobnicate"),
+        (["terrain", "features", "--no-such-flag"], "No such option"),
+        (["science", "richness", "d.tif", "--bits", "40"], "Invalid value for '--bits'"),
+        ([], "Usage: ilp"),
+        (["terrain"], "Usage: ilp terrain"),
+    ],
+)
+def test_usage_errors_are_clicks_usage_and_exit_2(args: list[str], message: str) -> None:
+    proc = _ilp(*args)
+    assert proc.returncode == 2, (args, proc.stdout, proc.stderr)
+    text = proc.stdout + proc.stderr
+    assert "Usage: ilp" in text, text
+    assert message in text, text
+    assert "internal error:" not in text and "Traceback" not in text, text
+
+
+#: Every command of ``ilp``, as its words after ``ilp``.
+COMMANDS = [
+    ["fly"],
+    ["report"],
+    ["scenario", "check"],
+    ["terrain", "features"],
+    ["terrain", "morphometry"],
+    ["terrain", "locate"],
+    ["store", "inspect"],
+    ["store", "check"],
+    ["compress"],
+    ["passes"],
+    ["science", "richness"],
+    ["version"],
+]
+
+
+@pytest.mark.parametrize("args", [[], ["scenario"], ["terrain"], ["store"], *COMMANDS])
+def test_help_exits_0_on_every_command(args: list[str]) -> None:
+    proc = _ilp(*args, "--help")
+    assert proc.returncode == 0, (args, proc.stderr)
+    assert proc.stdout.startswith("Usage: ilp"), proc.stdout
+    assert proc.stderr == ""
+
+
+def test_every_command_has_a_help_test() -> None:
+    import typer.main
+
+    from ilp.cli import app
+
+    def paths(group: Any, prefix: tuple[str, ...]) -> set[tuple[str, ...]]:
+        found: set[tuple[str, ...]] = set()
+        for name, cmd in group.commands.items():
+            if hasattr(cmd, "commands"):
+                found |= paths(cmd, (*prefix, name))
+            else:
+                found.add((*prefix, name))
+        return found
+
+    assert paths(typer.main.get_command(app), ()) == {tuple(c) for c in COMMANDS}
+
+
+def test_version_flag_prints_what_the_version_command_prints() -> None:
+    from ilp import __version__
+
+    flag, command = _ilp("--version"), _ilp("version")
+    assert flag.returncode == command.returncode == 0
+    assert flag.stdout == command.stdout == f"{__version__}\n"
+
+
+def test_user_error_is_one_line_exit_2_not_internal() -> None:
+    proc = _ilp("store", "check", "/nonexistent/store.sqlite")
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error:") and "internal error" not in proc.stderr
+    assert "Traceback" not in proc.stderr
 
 
 def test_run_folder_that_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

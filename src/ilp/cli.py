@@ -1,25 +1,28 @@
 """The ``ilp`` command: a thin layer over the library.
 
-Every user error (a bad scenario, a missing file) is printed as one clear message with exit
-code 2; an unexpected failure prints one line (``--debug`` shows the traceback) and exits 1.
+Usage errors (a missing argument, an unknown option or command, a value out of range) get
+click's usage message and exit code 2; so does every user error (a bad scenario, a missing
+file), as one clear message. Only a bug is an internal error: one line (``--debug`` shows the
+traceback) and exit code 1.
+
+Start-up stays short: this module imports only typer; each command imports what it uses, so
+``ilp --help`` and ``ilp --version`` load no numerical library.
 """
 
 from __future__ import annotations
 
 import json
 import sys
-import traceback
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.markup import escape
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
 from ilp import __version__
 from ilp.errors import IlpError
+
+if TYPE_CHECKING:
+    from rich.console import Console
 
 __all__ = ["app", "main"]
 
@@ -29,6 +32,8 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # Plain click help and usage errors: rich's Markdown rendering alone costs 0.1 s of start-up.
+    rich_markup_mode=None,
 )
 scenario_app = typer.Typer(help="Scenario files.", no_args_is_help=True)
 app.add_typer(scenario_app, name="scenario")
@@ -37,15 +42,51 @@ terrain_app = typer.Typer(
 )
 app.add_typer(terrain_app, name="terrain")
 
-err = Console(stderr=True)
-out = Console()
 _debug = False
+_consoles: dict[bool, Console] = {}
+
+
+def _console(stderr: bool) -> Console:
+    """The rich console on stdout or stderr, made on first use (rich loads only then)."""
+    if stderr not in _consoles:
+        from rich.console import Console
+
+        _consoles[stderr] = Console(stderr=stderr)
+    return _consoles[stderr]
+
+
+def _print(*objects: Any, **kwargs: Any) -> None:
+    _console(False).print(*objects, **kwargs)
+
+
+def _table(title: str, show_header: bool = True) -> Any:
+    from rich.table import Table
+
+    return Table(title=title, show_header=show_header)
+
+
+def _escape(text: str) -> str:
+    from rich.markup import escape
+
+    return escape(text)
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        typer.echo(__version__)
+        raise typer.Exit()
 
 
 @app.callback()
 def _root(
     debug: Annotated[
         bool, typer.Option("--debug", help="Show tracebacks of internal errors.")
+    ] = False,
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_show_version, is_eager=True, help="Print the version and exit."
+        ),
     ] = False,
 ) -> None:
     global _debug
@@ -54,8 +95,8 @@ def _root(
 
 @app.command()
 def version() -> None:
-    """Print the ILP version."""
-    out.print(__version__)
+    """Print the ILP version (as ``ilp --version``)."""
+    typer.echo(__version__)
 
 
 @app.command()
@@ -80,6 +121,14 @@ def fly(
     sc = load_scenario(scenario, overrides)
     if frames is not None:
         sc = sc.with_frames(frames)
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+    )
+
     columns = (
         TextColumn("[bold]flying[/] {task.description}"),
         BarColumn(),
@@ -87,7 +136,7 @@ def fly(
         TextColumn("{task.fields[status]}"),
         TimeElapsedColumn(),
     )
-    with Progress(*columns, console=err, transient=False) as bar:
+    with Progress(*columns, console=_console(True), transient=False) as bar:
         task = bar.add_task(sc.name, total=sc.frames, status="setting up the world")
 
         def progress(done: int, planned: int | None, row: dict[str, Any]) -> None:
@@ -113,7 +162,7 @@ def fly(
 def _print_summary(s: dict[str, Any], out_dir: Path) -> None:
     from ilp.ground.report import format_area, format_length
 
-    t = Table(title=f"Flight {s['scenario']['name']}", show_header=False)
+    t = _table(title=f"Flight {s['scenario']['name']}", show_header=False)
     truth = s["truth"]
     agl = truth["height_agl_m"] or {}
     cov = s["coverage"]
@@ -135,7 +184,7 @@ def _print_summary(s: dict[str, Any], out_dir: Path) -> None:
         t.add_row("drift after frame 10", f"{drift:.2f} % of distance (max)")
     t.add_row("run time", f"{s['timings_s']['total_s']:.1f} s")
     t.add_row("run folder", str(out_dir))
-    out.print(t)
+    _print(t)
 
 
 @app.command()
@@ -146,7 +195,7 @@ def report(
     from ilp.ground.report import write_report
 
     path = write_report(run_dir)
-    out.print(f"wrote {path}")
+    _print(f"wrote {path}")
 
 
 @scenario_app.command("check")
@@ -160,7 +209,7 @@ def scenario_check(
     from ilp.scenario import load_scenario
 
     sc = load_scenario(scenario, list(set_ or []))
-    out.print(yaml.safe_dump(sc.model_dump(mode="json"), sort_keys=False), end="")
+    _print(yaml.safe_dump(sc.model_dump(mode="json"), sort_keys=False), end="")
 
 
 _SIZE = typer.Option("--size", help="Window side in cells (odd, >= 3).")
@@ -232,19 +281,19 @@ def terrain_features(
         auto_fraction=auto_fraction,
     )
     write_dem(out_path, Dem(fm.classes, dem.transform, dem.crs, float(mo.FEATURE_NODATA)))
-    out.print(f"wrote {out_path}")
+    _print(f"wrote {out_path}")
     if png is not None:
         from ilp.ground.terrain import write_feature_png
 
         write_feature_png(png, fm.classes)
-        out.print(f"wrote {png}")
-    t = Table(title="Terrain features", show_header=False)
+        _print(f"wrote {png}")
+    t = _table(title="Terrain features", show_header=False)
     t.add_row("slope tolerance", f"{fm.slope_tolerance:.4g} deg")
     t.add_row("curvature tolerance", f"{fm.curvature_tolerance:.4g}")
     valid = max(int((fm.classes > 0).sum()), 1)
     for code, name in mo.FEATURE_NAMES.items():
         t.add_row(name, f"{100.0 * (fm.classes == code).sum() / valid:.1f} %")
-    out.print(t)
+    _print(t)
 
 
 @terrain_app.command("morphometry")
@@ -280,7 +329,7 @@ def terrain_morphometry(
     write_dem(out_path, Dem(values, dem.transform, dem.crs, float("nan")), dtype="float32")
     finite = values[np.isfinite(values)]
     span = f"{finite.min():.4g} to {finite.max():.4g}" if finite.size else "no valid cell"
-    out.print(f"wrote {out_path} ({variable}: {span})")
+    _print(f"wrote {out_path} ({variable}: {span})")
 
 
 @terrain_app.command("locate")
@@ -313,7 +362,7 @@ def terrain_locate(
     if as_json:
         typer.echo(json.dumps(doc))
         return
-    t = Table(title=f"Absolute fix of {local.name} on {reference.name}", show_header=False)
+    t = _table(title=f"Absolute fix of {local.name} on {reference.name}", show_header=False)
     t.add_row("found", "yes" if doc["found"] else f"no: {doc['reason']}")
     if doc["found"]:
         dx, dy = doc["shift_m"]
@@ -330,7 +379,7 @@ def terrain_locate(
     t.add_row("confidence", f"{doc['confidence']:.2f}")
     t.add_row("peak / secondary", f"{fmt(doc['peak'], '.3f')} / {fmt(doc['secondary'], '.3f')}")
     t.add_row("reference cell", fmt(doc["cell_m"], ".1f"))
-    out.print(t)
+    _print(t)
 
 
 def _locate_document(local: Any, reference: Any, result: Any) -> dict[str, Any]:
@@ -404,41 +453,41 @@ def store_inspect(
 
     rep = inspect_store(store, top)
     if as_json:
-        out.print_json(json.dumps(rep.as_dict()))
+        _console(False).print_json(json.dumps(rep.as_dict()))
         return
     pct = 100.0 * rep.usage_bytes / rep.capacity_bytes if rep.capacity_bytes else 0.0
-    head = Table(title=f"Store {escape(str(store))}", show_header=False)
+    head = _table(title=f"Store {_escape(str(store))}", show_header=False)
     head.add_row("products", str(rep.products))
     head.add_row("events", str(rep.events))
     head.add_row("usage", f"{rep.usage_bytes:,} of {rep.capacity_bytes:,} bytes ({pct:.1f} %)")
     head.add_row("quality dropped", f"{rep.layers_dropped} layers, {rep.bytes_dropped:,} bytes")
     head.add_row("created", f"{rep.oldest_utc or '-'} .. {rep.newest_utc or '-'}")
     head.add_row("schema version", str(rep.schema_version))
-    out.print(head)
+    _print(head)
     states = list(rep.by_state)
-    t = Table(title="Products by state")
+    t = _table(title="Products by state")
     t.add_column("kind")
     for s in states:
         t.add_column(s, justify="right")
     for kind, counts in sorted(rep.by_kind.items()):
-        t.add_row(escape(kind), *(str(counts.get(s, 0)) for s in states))
+        t.add_row(_escape(kind), *(str(counts.get(s, 0)) for s in states))
     t.add_row("[b]all[/]", *(str(rep.by_state[s]["count"]) for s in states))
     t.add_row("[b]bytes[/]", *(f"{rep.by_state[s]['bytes']:,}" for s in states))
-    out.print(t)
+    _print(t)
     if rep.queue_top:
-        q = Table(title="Top of the queue")
+        q = _table(title="Top of the queue")
         for col in ("product", "kind", "priority", "to send", "confirmed", "size"):
             q.add_column(col, justify="left" if col in ("product", "kind") else "right")
         for item in rep.queue_top:
             q.add_row(
-                escape(item["product_id"]),
-                escape(item["kind"]),
+                _escape(item["product_id"]),
+                _escape(item["kind"]),
                 f"{item['priority']:.4g}",
                 f"{item['queued_bytes']:,}",
                 f"{item['confirmed_bytes']:,}",
                 f"{item['size']:,}",
             )
-        out.print(q)
+        _print(q)
 
 
 @store_app.command("check")
@@ -456,11 +505,11 @@ def store_check(
 
     problems = check_store(store, verify_payloads=not no_payloads)
     if not problems:
-        out.print("ok")
+        _print("ok")
         return
     for p in problems:
-        out.print(escape(str(p)), highlight=False)
-    err.print(f"{len(problems)} problem(s) in {escape(str(store))}", highlight=False)
+        _print(_escape(str(p)), highlight=False)
+    _console(True).print(f"{len(problems)} problem(s) in {_escape(str(store))}", highlight=False)
     raise SystemExit(1)  # main() returns it as the exit code (typer.Exit would be lost there)
 
 
@@ -533,7 +582,7 @@ def compress(
     )
     data = codec.to_jp2(cs.data) if wrap else cs.data
     dst.write_bytes(data)
-    out.print(
+    _print(
         f"{dst}: {len(data)} bytes of {budget} ({100 * len(data) / budget:.2f} %), "
         f"{cs.n_layers} layers ending at {', '.join(str(s) for s in cs.layer_sizes)} bytes"
     )
@@ -586,7 +635,7 @@ def passes(
     if as_json:
         typer.echo(json.dumps(docs))
         return
-    t = Table(title=f"Passes over {lat:g}, {lon:g}, {alt:g} m from {t0.isoformat()}")
+    t = _table(title=f"Passes over {lat:g}, {lon:g}, {alt:g} m from {t0.isoformat()}")
     for col in ("orbiter", "AOS (UTC)", "LOS (UTC)", "max el (°)", "duration (s)", "Mbit"):
         t.add_column(col, justify="left" if col[0] in "oAL" else "right")
     for d in docs:
@@ -598,9 +647,9 @@ def passes(
             f"{d['duration_s']:.0f}",
             f"{d['bytes'] * 8e-6:.1f}",
         )
-    out.print(t)
+    _print(t)
     total = sum(d["bytes"] for d in docs)
-    out.print(f"{len(docs)} passes, {total * 8e-9:.2f} Gbit in total")
+    _print(f"{len(docs)} passes, {total * 8e-9:.2f} Gbit in total")
 
 
 science_app = typer.Typer(help="The science assessment of a frame.", no_args_is_help=True)
@@ -640,49 +689,46 @@ def science_richness(
     if as_json:
         sys.stdout.write(json.dumps(doc, indent=2) + "\n")
         return
-    t = Table(title=f"Science of {dem_path.name}", show_header=False)
+    t = _table(title=f"Science of {dem_path.name}", show_header=False)
     t.add_row("richness", "n/a" if doc["richness"] is None else f"{doc['richness']:.3f}")
     t.add_row("levels run", " + ".join(a.levels))
     t.add_row("rule base", a.system or "none had its inputs")
     for name, value in doc["features"].items():
         t.add_row(name, "n/a" if value is None else f"{value:.4g}")
-    out.print(t)
+    _print(t)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``ilp`` command; returns the exit code."""
+    """Entry point of the ``ilp`` command; returns the exit code.
+
+    Click itself reports usage errors (its usage text, exit code 2) and ``--help`` (exit 0);
+    a user error (:class:`~ilp.errors.IlpError`, or the file system saying no) is one line
+    with exit code 2; anything else is a bug.
+    """
     try:
-        # Without standalone mode, click returns the code of a typer.Exit instead of exiting.
-        code = app(args=argv, standalone_mode=False)
+        app(args=argv, prog_name="ilp")
+    except SystemExit as exc:  # click's own exit: a command's end, --help or a usage error
+        code = exc.code
+        return code if isinstance(code, int) else (0 if code is None else 1)
     except IlpError as exc:
-        err.print(f"[red]error:[/] {escape(str(exc))}", highlight=False)
+        typer.echo(f"error: {exc}", err=True)
         return 2
     except OSError as exc:  # the file system said no: a full disk, a read-only folder
-        err.print(f"[red]error:[/] {escape(str(exc))}", highlight=False)
+        typer.echo(f"error: {exc}", err=True)
         return 2
     except KeyboardInterrupt:
-        err.print("interrupted")
+        typer.echo("interrupted", err=True)
         return 130
-    except SystemExit as exc:
-        return int(exc.code or 0)
     except Exception as exc:  # a bug: one line, not a traceback, unless asked
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            exc.show()
-            return exc.exit_code
-        if isinstance(exc, click.exceptions.Abort):
-            return 1
         if _debug:
+            import traceback
+
             traceback.print_exc()
         else:
-            err.print(
-                f"[red]internal error:[/] {type(exc).__name__}: {escape(str(exc))} "
-                "(rerun with --debug)",
-                highlight=False,
-            )
+            bug = f"{type(exc).__name__}: {exc}"
+            typer.echo(f"internal error: {bug} (rerun with --debug)", err=True)
         return 1
-    return code if isinstance(code, int) else 0
+    return 0
 
 
 if __name__ == "__main__":
