@@ -34,10 +34,33 @@ def mars_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return out
 
 
-def test_same_seed_same_bytes(mars_run: Path, tmp_path: Path) -> None:
-    fly(_scenario("mars-default").with_frames(6), tmp_path)
-    for name in ["trajectory.csv", *(f"frames/frame_{i:05d}.png" for i in range(6))]:
+def _science_without_times(run: Path) -> list[dict[str, object]]:
+    frames = json.loads((run / "science.json").read_text())["frames"]
+    return [{k: v for k, v in f.items() if k != "timings_s"} for f in frames]
+
+
+def test_same_seed_same_bytes_whatever_the_scheduling(mars_run: Path, tmp_path: Path) -> None:
+    # The fixture flew with the simulator on its own thread; this run takes turns on one.
+    fly(_scenario("mars-default").with_frames(6), tmp_path, concurrent=False)
+    names = [
+        "trajectory.csv",
+        "footprints.json",
+        "dem_pairs.csv",
+        "dem.tif",
+        "dem_sigma.tif",
+        "dem_valid.tif",
+        "ortho.tif",
+        "truth/dem_error.tif",
+        "truth/overview_dem.tif",
+        "reference/mola.tif",
+        "reference/hrsc.tif",
+        *(str(p.relative_to(mars_run)) for p in sorted((mars_run / "frames").rglob("*.png"))),
+        *(str(p.relative_to(mars_run)) for p in sorted((mars_run / "ground").glob("*.data"))),
+    ]
+    assert len(names) > 11 + 6 * 4 + 6  # the frames, their pyramids, what the ground got
+    for name in names:
         assert (mars_run / name).read_bytes() == (tmp_path / name).read_bytes(), name
+    assert _science_without_times(mars_run) == _science_without_times(tmp_path)
 
 
 def test_other_seed_other_world(mars_run: Path, tmp_path: Path) -> None:

@@ -398,6 +398,24 @@ class Pipeline:
                 ),
             )
 
+    def cycle_s(self, frame: Frame) -> float:
+        """The time from ``frame`` to the next trigger, from its altimeter reading alone.
+
+        The trigger rule needs nothing of the frame's processing, so the camera can be
+        triggered (and the next frame taken) while :meth:`step` still works on this one.
+        A drop-out keeps the last valid height.
+
+        Raises
+        ------
+        SensorError
+            If the frame is malformed (see :func:`ilp.onboard.sensors.check_frame`).
+        """
+        check_frame(frame)
+        height = self._height_m if frame.altimeter_range_m is None else frame.altimeter_range_m
+        cfg = self.config
+        cycle = self.camera.cycle_time_s(height, cfg.nominal_speed_mps, cfg.overlap)
+        return min(max(cycle, cfg.min_cycle_s), cfg.max_cycle_s)
+
     def step(self, frame: Frame) -> FrameResult:
         """Process one frame and say when to take the next.
 
@@ -443,12 +461,9 @@ class Pipeline:
             if fix is not None and measured is not None:
                 fused = self.fusion.add_fix(fix.frame, measured)
             timings["fix_s"] = time.perf_counter() - t0
+        cycle = self.cycle_s(frame)
         if frame.altimeter_range_m is not None:
             self._height_m = frame.altimeter_range_m
-        cycle = self.camera.cycle_time_s(
-            self._height_m, self.config.nominal_speed_mps, self.config.overlap
-        )
-        cycle = min(max(cycle, self.config.min_cycle_s), self.config.max_cycle_s)
         slowdown = self.config.processor_slowdown
         science: list[Assessment] = []
         pose = None if nav is None else nav.pose

@@ -102,7 +102,7 @@ _GAUSS_SCALE = math.sqrt(3.0) / 65536.0
 _GAUSS_MEAN = 2.0 * 65535.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def mix64(z: np.uint64) -> np.uint64:
     """The splitmix64 finaliser: a bijective, well-avalanched 64-bit mix."""
     z = (z ^ (z >> _S30)) * _M1
@@ -110,7 +110,7 @@ def mix64(z: np.uint64) -> np.uint64:
     return z ^ (z >> _S31)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def lattice_key(seed: int, stream: int, level: int) -> np.uint64:
     """The hash key of one (seed, stream, level) lattice."""
     k = mix64(np.uint64(seed) + _GOLDEN)
@@ -118,13 +118,13 @@ def lattice_key(seed: int, stream: int, level: int) -> np.uint64:
     return mix64(k ^ (np.uint64(level) * _KJ + _GOLDEN))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def lattice_hash(key: np.uint64, i: int, j: int) -> np.uint64:
     """64 random bits of global lattice node (i, j) under ``key`` (any signed indices)."""
     return mix64(key + np.uint64(i) * _GOLDEN + np.uint64(j) * _KI)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hash_gauss(h: np.uint64) -> float:
     """An approximately standard-normal number from 64 random bits.
 
@@ -135,7 +135,7 @@ def hash_gauss(h: np.uint64) -> float:
     return (float(s) - _GAUSS_MEAN) * _GAUSS_SCALE
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def hash_uniform(h: np.uint64) -> float:
     """A uniform number in [0, 1) from the top 53 of 64 random bits."""
     return float(h >> _S11) * (1.0 / 9007199254740992.0)
@@ -375,7 +375,7 @@ def crater_bins(
     return CraterBins(edges_m[:-1].copy(), density, slope, cell, capped, float(d_max_m))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _poisson(u: float, lam: float) -> int:
     """Inverse-CDF Poisson draw for a small mean."""
     p = math.exp(-lam)
@@ -388,7 +388,7 @@ def _poisson(u: float, lam: float) -> int:
     return k
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _enumerate(
     seed: int,
     stream: int,
@@ -651,7 +651,7 @@ def catalog(raw: NDArray[np.float64], fresh_fraction: float, length_scale: float
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def profile(rho: float, kind: int, depth: float, rim: float, ejecta: float, peak: float) -> float:
     """Height of a crater above the pre-impact surface at rho = r / R (reference form).
 
@@ -688,7 +688,7 @@ def profile(rho: float, kind: int, depth: float, rim: float, ejecta: float, peak
     return w * w * (ejecta * inv2 / rho + (rim - ejecta) * inv2 * inv2 * inv2)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _render_one(
     heights: NDArray[np.float64],
     albedo: NDArray[np.float64],
@@ -837,7 +837,7 @@ def _render_one(
 _BLOCK = 128
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def render_craters(
     heights: NDArray[np.float64],
     albedo: NDArray[np.float64],

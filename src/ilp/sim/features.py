@@ -339,7 +339,7 @@ def _outline_factor(
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def render_polyline(
     heights: NDArray[np.float64],
     albedo: NDArray[np.float64],
@@ -448,7 +448,7 @@ def render_polyline(
                 albedo[ja + jj, ia + ii] += albedo_delta * (1.0 - u * u) * taper
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _smooth01(t: float) -> float:
     if t <= 0.0:
         return 0.0
@@ -457,7 +457,7 @@ def _smooth01(t: float) -> float:
     return t * t * (3.0 - 2.0 * t)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def render_dune_field(
     heights: NDArray[np.float64],
     albedo: NDArray[np.float64],

@@ -26,6 +26,7 @@ import math
 import shutil
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
@@ -41,6 +42,7 @@ from ilp import __version__
 from ilp.camera import write_ros_camera_info
 from ilp.dem import Dem, write_dem
 from ilp.errors import InputError
+from ilp.mars import FlightFrame
 from ilp.onboard.mapping.builder import PairDem
 from ilp.onboard.nav.bundle import AltimeterModel
 from ilp.onboard.nav.fusion import FusionConfig
@@ -48,12 +50,13 @@ from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import FrameResult, Pipeline, PipelineConfig
 from ilp.onboard.science.assess import Assessment, RichnessModel
 from ilp.scenario import Scenario
+from ilp.sim.concurrent import SimulatorThread
 from ilp.sim.evaluate import Placement, footprint_completeness, mosaic_error, tile_error
 from ilp.sim.raycast import cast_rays
 from ilp.sim.reference import make_reference
 from ilp.sim.relay import FlightDownlink
 from ilp.sim.sensors import Acquisition, SimSensors, altimeter_axis_cam
-from ilp.sim.world import World
+from ilp.sim.world import Drift, World
 from ilp.streams import stream
 
 __all__ = [
@@ -245,8 +248,18 @@ DEM_PAIR_COLUMNS = [
 ]
 
 
-def _pair_row(pair: PairDem, rows: list[dict[str, Any]], world: World) -> dict[str, Any]:
-    """One stereo pair's record, with its error against the truth."""
+def _pair_guess(pair: PairDem, rows: list[dict[str, Any]]) -> tuple[float, float]:
+    """Where the truth is expected relative to a pair's tile: true minus estimated position
+    of its reference frame."""
+    ref = next(r for r in reversed(rows) if r["frame"] == pair.reference_index)
+    return (ref["true_x_m"] - ref["est_x_m"], ref["true_y_m"] - ref["est_y_m"])
+
+
+def _pair_row(
+    pair: PairDem, guess: tuple[float, float], world: World
+) -> tuple[dict[str, Any], float]:
+    """One stereo pair's record, with its error against the truth, and the time that took."""
+    t0 = time.perf_counter()
     row: dict[str, Any] = {
         "reference_frame": pair.reference_index,
         "frame": pair.index,
@@ -256,9 +269,7 @@ def _pair_row(pair: PairDem, rows: list[dict[str, Any]], world: World) -> dict[s
         "skipped": pair.reason,
     }
     if pair.tile is None:
-        return row
-    ref = next(r for r in reversed(rows) if r["frame"] == pair.reference_index)
-    guess = (ref["true_x_m"] - ref["est_x_m"], ref["true_y_m"] - ref["est_y_m"])
+        return row, time.perf_counter() - t0
     err = tile_error(pair.tile.dem, pair.tile.valid & ~pair.tile.filled, world.terrain, guess)
     if err is not None:
         row |= {
@@ -270,10 +281,10 @@ def _pair_row(pair: PairDem, rows: list[dict[str, Any]], world: World) -> dict[s
             "shift_y_m": err.shift_m[1],
             "shift_z_m": err.shift_m[2],
         }
-    return row
+    return row, time.perf_counter() - t0
 
 
-def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
+def _row(acq: Acquisition, result: FrameResult, plane: FlightFrame) -> dict[str, Any]:
     tr = acq.truth
     q = _quaternion_from_matrix(tr.R_world_from_cam)
     sun = acq.sun_dir_world
@@ -311,7 +322,7 @@ def _row(acq: Acquisition, result: FrameResult, world: World) -> dict[str, Any]:
     est = result.estimate
     if est is not None:
         p = est.p_cam_in_world
-        lat, lon = world.frame.geographic_from_plane(p[0], p[1])
+        lat, lon = plane.geographic_from_plane(p[0], p[1])
         qe = _quaternion_from_matrix(est.R_world_from_cam)
         row |= {
             "est_x_m": p[0],
@@ -440,22 +451,47 @@ def _write_csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> No
             writer.writerow([_fmt(row.get(c)) for c in columns])
 
 
-def _write_dem_products(
+def _truth_products(
     pipeline: Pipeline,
+    mosaic: dict[str, Path] | None,
+    world: World,
+    out: Path,
+    rows: list[dict[str, Any]],
+    polygons: list[NDArray[np.float64]],
+    pairs: list[dict[str, Any]],
+    onboard_mola: Dem | None,
+) -> tuple[dict[str, str], dict[str, Any], float]:
+    """Everything after the frames that needs the truth (on the simulator's thread): the DEM
+    mosaic's error and the DEM part of the summary, the truth overview and the reference
+    DEMs. Returns the products written, the DEM record and the time it took."""
+    t0 = time.perf_counter()
+    # The frames are done: free the tile cache before the products synthesise large areas.
+    world.terrain.clear_cache()
+    dem = _dem_record(pipeline, mosaic, world, out, rows, polygons, pairs)
+    world.terrain.clear_cache()
+    products = _write_products(world, out, rows, polygons, onboard_mola)
+    products |= dem.pop("products")
+    products["science"] = "science.json"
+    return products, dem, time.perf_counter() - t0
+
+
+def _dem_record(
+    pipeline: Pipeline,
+    paths: dict[str, Path] | None,
     world: World,
     out: Path,
     rows: list[dict[str, Any]],
     polygons: list[NDArray[np.float64]],
     pairs: list[dict[str, Any]],
 ) -> dict[str, Any]:
-    """Write the on-board mosaics, the error raster, and the DEM part of the summary."""
+    """The error raster of the on-board mosaics (``paths``: the files the mosaic wrote, or
+    ``None`` without a pair), and the DEM part of the summary."""
     builder = pipeline.dem
     gsd = world.camera.gsd_m(world.scenario.balloon.float_height_m)
     record: dict[str, Any] = {"available": False, "products": {}, "gsd_m": gsd}
-    if builder is None or builder.pairs == 0:
+    if builder is None or paths is None:
         record["reason"] = "no stereo pair was localised"
         return record
-    paths = builder.mosaic.write(out)
     record["products"] = {
         "dem": "dem.tif",
         "dem_sigma": "dem_sigma.tif",
@@ -546,14 +582,51 @@ def _scenario_digest(scenario: Scenario) -> str:
     return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
+@dataclass(frozen=True)
+class _Shot:
+    """What the simulator made at one trigger: the frame with its truth (``acq`` is ``None``
+    once the flight's duration is over), the frame's ground footprint and the balloon's
+    drift then, and how long moving the world there took."""
+
+    acq: Acquisition | None
+    polygon: NDArray[np.float64] | None
+    drift: Drift
+    dynamics_s: float
+
+
+def _shoot(world: World, sensors: SimSensors, t_s: float) -> _Shot:
+    """Move the world to ``t_s`` and take a frame (on the simulator's thread)."""
+    t0 = time.perf_counter()
+    sensors.wait_until(t_s)
+    dynamics = time.perf_counter() - t0
+    frame = sensors.read()
+    acq = sensors.last if frame is not None else None
+    polygon = _footprint(acq, world) if acq is not None else None
+    return _Shot(acq, polygon, world.drift(), dynamics)
+
+
+def _timed(fn: Callable[..., Any], *args: Any) -> float:
+    """Run ``fn(*args)``; its wall time in seconds."""
+    t0 = time.perf_counter()
+    fn(*args)
+    return time.perf_counter() - t0
+
+
 def fly(
     scenario: Scenario,
     out_dir: str | Path,
     scenario_file: str | None = None,
     progress: Callable[[int, int | None, dict[str, Any]], None] | None = None,
     status: Callable[[str], None] | None = None,
+    concurrent: bool = True,
 ) -> FlightResult:
     """Fly a scenario in the simulator and write its run folder.
+
+    The simulator (world, camera, truth comparisons, the truth products) runs on its own
+    thread beside the flight software (:class:`~ilp.sim.concurrent.SimulatorThread`): the
+    next frame is taken while the flight software works on this one, and the products of the
+    truth are written while the relay passes after the flight are flown. The same seed gives
+    the same run folder either way.
 
     Parameters
     ----------
@@ -568,14 +641,28 @@ def fly(
         Called after each frame with (frames done, frames planned or None, the frame's row).
     status : callable, optional
         Called with a short description of each stage after the frames (the products).
+    concurrent : bool
+        Run the simulator beside the flight software (the default), or both on this thread
+        one after the other.
 
     Returns
     -------
     FlightResult
         The run folder and its summary (also written as ``summary.json``).
     """
+    with SimulatorThread(concurrent) as sim:
+        return _fly(scenario, Path(out_dir), scenario_file, progress, status, sim)
+
+
+def _fly(
+    scenario: Scenario,
+    out: Path,
+    scenario_file: str | None,
+    progress: Callable[[int, int | None, dict[str, Any]], None] | None,
+    status: Callable[[str], None] | None,
+    sim: SimulatorThread,
+) -> FlightResult:
     t_start = time.perf_counter()
-    out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: the run folder is a file, not a folder")
     frames_dir = out / "frames"
@@ -588,9 +675,11 @@ def fly(
     timings = {"setup_s": 0.0, "dynamics_s": 0.0, "terrain_s": 0.0, "prepare_s": 0.0}
     timings["render_s"] = 0.0
     timings |= {"onboard_s": 0.0, **dict.fromkeys(_ONBOARD_STAGES, 0.0)}
-    timings |= {"dem_truth_s": 0.0, "io_s": 0.0, "products_s": 0.0}
+    timings |= {"dem_truth_s": 0.0, "io_s": 0.0, "products_s": 0.0, "wait_s": 0.0}
 
     world = World(scenario)
+    # This thread's own flight frame: the world's belongs to the simulator's thread.
+    plane = FlightFrame(scenario.location.lat_deg, scenario.location.lon_deg)
     write_ros_camera_info(frames_dir / "camera.yaml", world.camera)
     sensors = SimSensors(world, end_s=scenario.duration_s)
     if scenario.thrusters.enabled:
@@ -600,9 +689,28 @@ def fly(
     # The mission knows where and how the gondola was released (the start pose) and how its
     # altimeter is calibrated (beam axis, noise).
     start = world.truth()
+    drift = world.drift()
+    # From here on the world is the simulator thread's: the uploaded reference and the first
+    # frame are made there while this thread sets up the store and predicts the passes.
+    reference_job = sim.submit(_uploaded_reference, world, start.p_cam_in_world, nominal_speed)
+    pending: Future[_Shot] | None = sim.submit(_shoot, world, sensors, 0.0)
     axis = altimeter_axis_cam(scenario.altimeter)
-    onboard_mola = _uploaded_reference(world, start.p_cam_in_world, nominal_speed)
     richness_model = RichnessModel.shipped()
+    downlink = None
+    if scenario.downlink.enabled:
+        downlink = FlightDownlink(
+            scenario,
+            out,
+            world.utc(0.0),
+            (start.lat_deg, start.lon_deg, float(start.p_cam_in_world[2])),
+            nominal_speed,
+            lambda t_s: drift.position_at(t_s, plane),
+            status,
+            richness_model,
+        )
+        # The passes due at release (the first frame's are the same: it is taken at t = 0).
+        downlink.passes_until(world.utc(0.0))
+    onboard_mola = reference_job.result()
     config = PipelineConfig(
         overlap=scenario.camera.overlap,
         nominal_speed_mps=max(nominal_speed, 1e-3),
@@ -626,18 +734,6 @@ def fly(
         bits=scenario.camera.bits,
     )
     pipeline = Pipeline(world.camera, config)
-    downlink = None
-    if scenario.downlink.enabled:
-        downlink = FlightDownlink(
-            scenario,
-            out,
-            world.utc(0.0),
-            (start.lat_deg, start.lon_deg, float(start.p_cam_in_world[2])),
-            nominal_speed,
-            world.position_at,
-            status,
-            richness_model,
-        )
     footprint_half_m = 0.5 * max(world.camera.footprint_m(scenario.balloon.float_height_m))
     timings["setup_s"] = time.perf_counter() - t_start
     timings["downlink_s"] = 0.0
@@ -648,22 +744,30 @@ def fly(
     assessments: list[tuple[Assessment, int]] = []
     #: Each step's time on the flight computer (measured, so not part of trajectory.csv).
     steps: list[dict[str, Any]] = []
-    pairs: list[dict[str, Any]] = []
+    #: Each stereo pair's record, compared with the truth on the simulator's thread.
+    pair_jobs: list[Future[tuple[dict[str, Any], float]]] = []
+    #: The frames' pyramids written by the simulator's thread (their times, for io_s).
+    write_jobs: list[Future[float]] = []
     polygons: list[NDArray[np.float64]] = []
-    t_next = 0.0
-    while planned is None or len(rows) < planned:
+    while pending is not None:
         t0 = time.perf_counter()
-        sensors.wait_until(t_next)
-        timings["dynamics_s"] += time.perf_counter() - t0
-        frame = sensors.read()
-        if frame is None:
+        shot = pending.result()
+        pending = None
+        timings["wait_s"] += time.perf_counter() - t0
+        timings["dynamics_s"] += shot.dynamics_s
+        drift = shot.drift
+        acq = shot.acq
+        if acq is None or shot.polygon is None:
             break
+        frame = acq.frame
+        # The trigger needs only the altimeter: the simulator takes the next frame meanwhile.
+        if planned is None or len(rows) + 1 < planned:
+            t_next = frame.t_s + pipeline.cycle_s(frame)
+            pending = sim.submit(_shoot, world, sensors, t_next)
         if downlink is not None:
             t0 = time.perf_counter()
             downlink.passes_until(world.utc(frame.t_s))
             timings["downlink_s"] += time.perf_counter() - t0
-        acq = sensors.last
-        assert acq is not None
         timings["terrain_s"] += acq.timings_s["terrain_s"]
         timings["prepare_s"] += acq.timings_s["prepare_s"]
         timings["render_s"] += acq.timings_s["render_s"]
@@ -672,17 +776,16 @@ def fly(
         timings["onboard_s"] += time.perf_counter() - t0
         for key, value in result.timings_s.items():
             timings[key] += value
-        t0 = time.perf_counter()
-        _write_pyramid(frames_dir, frame.index, result.pyramid)
-        polygons.append(_footprint(acq, world))
-        row = _row(acq, result, world)
+        pyramid = (frames_dir, frame.index, result.pyramid)
+        write_jobs.append(sim.submit(_timed, _write_pyramid, *pyramid))
+        polygons.append(shot.polygon)
+        row = _row(acq, result, plane)
         rows.append(row)
         by_frame[row["frame"]] = row
-        timings["io_s"] += time.perf_counter() - t0
         if result.dem is not None:
-            t0 = time.perf_counter()
-            pairs.append(_pair_row(result.dem, rows, world))
-            timings["dem_truth_s"] += time.perf_counter() - t0
+            pair_jobs.append(
+                sim.submit(_pair_row, result.dem, _pair_guess(result.dem, rows), world)
+            )
         if downlink is not None:
             t0 = time.perf_counter()
             downlink.add_frame(row, frame.image, scenario.camera.bits, footprint_half_m)
@@ -703,19 +806,15 @@ def fly(
         )
         if progress is not None:
             progress(len(rows), planned, row)
-        t_next = result.next_trigger_s
 
     if not rows:
         raise InputError("the flight produced no frame: check frames/duration_s")
     t0 = time.perf_counter()
-    last_pairs = pipeline.finish()
-    t1 = time.perf_counter()
-    timings["onboard_s"] += t1 - t0
-    for pair in last_pairs:
+    for pair in pipeline.finish():
         for key, value in pair.timings_s.items():
             timings[key] += value
-        pairs.append(_pair_row(pair, rows, world))
-    timings["dem_truth_s"] += time.perf_counter() - t1
+        pair_jobs.append(sim.submit(_pair_row, pair, _pair_guess(pair, rows), world))
+    timings["onboard_s"] += time.perf_counter() - t0
     t0 = time.perf_counter()
     last = rows[-1]
     for a in pipeline.finish_science():
@@ -725,6 +824,14 @@ def fly(
         assessments.append((a, -1))
     timings["science_s"] += time.perf_counter() - t0
     _write_science(out / "science.json", assessments, steps, scenario.processor.slowdown)
+    t0 = time.perf_counter()
+    pairs = []
+    for job in pair_jobs:
+        pair_row, seconds = job.result()
+        pairs.append(pair_row)
+        timings["dem_truth_s"] += seconds
+    timings["io_s"] += sum(job.result() for job in write_jobs)
+    timings["wait_s"] += time.perf_counter() - t0
     t0 = time.perf_counter()
     _write_csv(out / "trajectory.csv", TRAJECTORY_COLUMNS, rows)
     footprint_cell = max(world.camera.footprint_m(scenario.balloon.float_height_m)) / 200.0
@@ -741,30 +848,32 @@ def fly(
     _write_csv(out / "dem_pairs.csv", DEM_PAIR_COLUMNS, pairs)
     timings["io_s"] += time.perf_counter() - t0
 
-    # The frames are done: free the tile cache before the products synthesise large areas.
-    world.terrain.clear_cache()
     if status is not None:
-        status("writing the DEM mosaic and comparing it with the truth")
+        status("writing the DEM mosaic")
     t0 = time.perf_counter()
-    dem = _write_dem_products(pipeline, world, out, rows, polygons, pairs)
-    shutil.rmtree(out / "work", ignore_errors=True)
-    world.terrain.clear_cache()
-    if status is not None:
-        status("writing the truth overview and the reference DEMs")
-    products = _write_products(world, out, rows, polygons, onboard_mola)
-    products |= dem.pop("products")
-    products["science"] = "science.json"
-    timings["products_s"] = time.perf_counter() - t0
+    mosaic = None
+    if pipeline.dem is not None and pipeline.dem.pairs > 0:
+        mosaic = pipeline.dem.mosaic.write(out)
+    # The truth's products on the simulator's thread, the relay passes after the flight here.
+    truth_job = sim.submit(
+        _truth_products, pipeline, mosaic, world, out, rows, polygons, pairs, onboard_mola
+    )
     downlink_summary = None
     if downlink is not None:
         if status is not None:
             status("storing the DEM tiles and flying the relay passes after the last frame")
-        t0 = time.perf_counter()
+        t1 = time.perf_counter()
         end_utc = world.utc(rows[-1]["t_s"])
         downlink.finish(end_utc, out / "dem.tif", rows[-1]["frame"])
         downlink_summary = downlink.summary()
         downlink.close()
-        timings["downlink_s"] += time.perf_counter() - t0
+        timings["downlink_s"] += time.perf_counter() - t1
+    if status is not None:
+        status("writing the truth overview and the reference DEMs")
+    products, dem, truth_s = truth_job.result()
+    shutil.rmtree(out / "work", ignore_errors=True)
+    timings["products_s"] = truth_s
+    timings["post_flight_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
     summary = _summary(scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings)
     summary["dem"] = dem

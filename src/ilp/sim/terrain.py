@@ -108,7 +108,7 @@ _CHUNK_CELLS = 1024
 # --------------------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fractal_ranges(
     top: int, stop: int, i0: int, j0: int, ni: int, nj: int
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
@@ -128,7 +128,7 @@ def _fractal_ranges(
     return lo_i, hi_i, lo_j, hi_j
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fractal_scratch_parts(
     top: int, stop: int, i0: int, j0: int, ni: int, nj: int
 ) -> tuple[int, int]:
@@ -151,7 +151,7 @@ def _fractal_scratch_size(top: int, stop: int, i0: int, j0: int, ni: int, nj: in
     return int(2 * half + tmp)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _fractal_window(
     seed: int,
     stream: int,
@@ -245,7 +245,7 @@ def _fractal_window(
         a = child
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _albedo_compose(
     coarse: NDArray[np.float64],
     ci0: int,
@@ -292,7 +292,7 @@ def _albedo_compose(
             out[r, c] = (row[k] + fx[c] * (row[k1] - row[k])) * (1.0 + texture * g)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _finish(
     h: NDArray[np.float64],
     a: NDArray[np.float64],
@@ -318,7 +318,7 @@ def _finish(
             oa[col + c] = min(max(ar[c], a_lo), a_hi)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _block_mean_into(
     h: NDArray[np.float64],
     a: NDArray[np.float64],
@@ -360,7 +360,7 @@ def _block_mean_into(
             oa[col + c] = sa[c] * inv
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cubic_weights(t: float) -> tuple[float, float, float, float]:
     """Catmull–Rom (Keys a = -1/2) weights of the four samples around fraction t."""
     t2 = t * t
@@ -373,7 +373,7 @@ def _cubic_weights(t: float) -> tuple[float, float, float, float]:
     )
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _cubic_sample(
     base: NDArray[np.float64],
     x_left: float,

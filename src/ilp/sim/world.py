@@ -24,7 +24,7 @@ from ilp.sim.terrain import TerrainWindow, make_terrain
 from ilp.sim.wind import NoWind, ProfileWind
 from ilp.streams import stream
 
-__all__ = ["TruthState", "World", "camera_model"]
+__all__ = ["Drift", "TruthState", "World", "camera_model"]
 
 #: Levels of the terrain pyramid used to bound the relief under a footprint (coarse, cheap).
 _COARSE_LEVEL = 5
@@ -57,6 +57,32 @@ class TruthState:
     def height_above_ground_m(self) -> float:
         """Height of the camera above the terrain straight below it, metres."""
         return float(self.p_cam_in_world[2] - self.ground_height_m)
+
+
+@dataclass(frozen=True)
+class Drift:
+    """The balloon at one instant, moved on at its velocity to later times.
+
+    For times past the flight (the relay passes after the last frame), where integrating
+    hours of turbulent drift would cost more than the pass geometry needs. A value, so the
+    flight's thread can use it while the simulator's thread moves the world on.
+    """
+
+    t_s: float
+    x_m: float
+    y_m: float
+    alt_m: float
+    vx_mps: float
+    vy_mps: float
+
+    def position_at(self, t_s: float, frame: mars.FlightFrame) -> tuple[float, float, float]:
+        """Latitude, longitude (deg) and altitude (m) at ``t_s``, through ``frame`` (the
+        caller's: a flight frame is used from one thread)."""
+        dt = t_s - self.t_s
+        lat, lon = frame.geographic_from_plane(
+            self.x_m + dt * self.vx_mps, self.y_m + dt * self.vy_mps
+        )
+        return float(lat), float(lon), self.alt_m
 
 
 class World:
@@ -129,17 +155,14 @@ class World:
             self._state = np.asarray(self._solution.state_at(t_s), dtype=np.float64)
             self._t_s = t_s
 
-    def position_at(self, t_s: float) -> tuple[float, float, float]:
-        """Latitude, longitude (deg) and altitude (m) at ``t_s``, without integrating.
+    def drift(self) -> Drift:
+        """The balloon's state now, to be moved on at its velocity (see :class:`Drift`)."""
+        return Drift(self._t_s, *(float(v) for v in self._state[:5]))
 
-        The state now, moved on at the current velocity: for times past the flight (the relay
-        passes after the last frame), where integrating hours of turbulent drift would cost
-        more than the pass geometry needs.
-        """
-        dt = t_s - self._t_s
-        x, y = self._state[0] + dt * self._state[3], self._state[1] + dt * self._state[4]
-        lat, lon = self.frame.geographic_from_plane(x, y)
-        return float(lat), float(lon), float(self._state[2])
+    def position_at(self, t_s: float) -> tuple[float, float, float]:
+        """Latitude, longitude (deg) and altitude (m) at ``t_s``, without integrating (the
+        state now, moved on at the current velocity: :meth:`Drift.position_at`)."""
+        return self.drift().position_at(t_s, self.frame)
 
     def truth(self) -> TruthState:
         """The true camera state now."""
