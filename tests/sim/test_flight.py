@@ -22,16 +22,38 @@ def _scenario(name: str, *overrides: str) -> Scenario:
     return load_scenario(ROOT / "scenarios" / f"{name}.yaml", [*SMALL, *overrides])
 
 
-def _rows(run: Path) -> list[dict[str, str]]:
-    with (run / "trajectory.csv").open() as fh:
+def _csv(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
         return list(csv.DictReader(fh))
+
+
+def _rows(run: Path) -> list[dict[str, str]]:
+    return _csv(run / "trajectory.csv")
 
 
 @pytest.fixture(scope="module")
 def mars_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("mars")
-    fly(_scenario("mars-default").with_frames(6), out)
+    fly(_scenario("mars-default").with_frames(6), out, products="full")
     return out
+
+
+def test_full_products_add_each_pairs_tiles(mars_run: Path) -> None:
+    import rasterio
+
+    summary = json.loads((mars_run / "summary.json").read_text())
+    assert summary["products_level"] == "full" and summary["products"]["pairs"] == "pairs/"
+    pairs = _csv(mars_run / "dem_pairs.csv")
+    built = [p for p in pairs if not p["skipped"]]
+    assert built
+    dem_crs = rasterio.open(mars_run / "dem.tif").crs
+    for p in built:
+        stem = mars_run / "pairs" / f"pair_{int(p['reference_frame']):05d}_{int(p['frame']):05d}"
+        with rasterio.open(f"{stem}_dem.tif") as src:
+            heights = src.read(1)
+            assert src.crs == dem_crs
+        assert np.isfinite(heights).any()
+        assert rasterio.open(f"{stem}_ortho.tif").shape == heights.shape
 
 
 def _science_without_times(run: Path) -> list[dict[str, object]]:

@@ -30,7 +30,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -60,11 +60,15 @@ from ilp.sim.world import Drift, World
 from ilp.streams import stream
 
 __all__ = [
+    "MINIMAL_PRODUCTS",
+    "PRODUCT_LEVELS",
     "SUMMARY_SCHEMA",
     "SUMMARY_SCHEMA_VERSION",
     "TRAJECTORY_COLUMNS",
     "FlightResult",
+    "ProductLevel",
     "fly",
+    "prune_run_folder",
 ]
 
 #: Per-stage timings of the on-board loop (FrameResult.timings_s), summed over the flight.
@@ -605,6 +609,64 @@ def _shoot(world: World, sensors: SimSensors, t_s: float) -> _Shot:
     return _Shot(acq, polygon, world.drift(), dynamics)
 
 
+#: What a run folder keeps: ``ilp fly --products`` (docs/run-folder.md).
+ProductLevel = Literal["minimal", "standard", "full"]
+PRODUCT_LEVELS: tuple[ProductLevel, ...] = ("minimal", "standard", "full")
+#: The files a ``minimal`` run folder keeps (for campaigns): the summary, the trajectory,
+#: the on-board DEM and the report.
+MINIMAL_PRODUCTS = (
+    "summary.json",
+    "trajectory.csv",
+    "dem.tif",
+    "dem_sigma.tif",
+    "dem_valid.tif",
+    "report.html",
+)
+
+
+def _check_level(level: str) -> None:
+    if level not in PRODUCT_LEVELS:
+        raise InputError(f"products must be one of {', '.join(PRODUCT_LEVELS)}, got {level!r}")
+
+
+def prune_run_folder(out_dir: str | Path, level: ProductLevel) -> None:
+    """Keep only what ``level`` keeps of a flown run folder (after its report is written).
+
+    ``minimal`` removes everything but :data:`MINIMAL_PRODUCTS` (the frames, the store and
+    what the ground received go, so a rerun cannot resume it) and lists what is left in
+    ``summary.json``; the other levels keep the folder as :func:`fly` wrote it.
+    """
+    _check_level(level)
+    if level != "minimal":
+        return
+    out = Path(out_dir)
+    for entry in out.iterdir():
+        if entry.name in MINIMAL_PRODUCTS:
+            continue
+        if entry.is_dir():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+    path = out / "summary.json"
+    summary = json.loads(path.read_text(encoding="utf-8"))
+    summary["products"] = {k: v for k, v in summary["products"].items() if (out / v).exists()}
+    summary["products_level"] = level
+    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+
+
+def _write_pair_tiles(folder: Path, pair: PairDem) -> None:
+    """A stereo pair's DEM and ortho tiles (``products: full``): ``pair_RRRRR_NNNNN_dem.tif``
+    (heights, NaN where the pair measured nothing) and ``..._ortho.tif``."""
+    if pair.tile is None or pair.ortho is None:
+        return
+    folder.mkdir(parents=True, exist_ok=True)
+    stem = folder / f"pair_{pair.reference_index:05d}_{pair.index:05d}"
+    tile = pair.tile.dem
+    heights = np.where(pair.tile.valid, tile.array, np.nan).astype(np.float32)
+    write_dem(f"{stem}_dem.tif", Dem(heights, tile.transform, tile.crs, float("nan")))
+    write_dem(f"{stem}_ortho.tif", pair.ortho.image, dtype="float32")
+
+
 def _timed(fn: Callable[..., Any], *args: Any) -> float:
     """Run ``fn(*args)``; its wall time in seconds."""
     t0 = time.perf_counter()
@@ -619,6 +681,8 @@ def fly(
     progress: Callable[[int, int | None, dict[str, Any]], None] | None = None,
     status: Callable[[str], None] | None = None,
     concurrent: bool = True,
+    products: ProductLevel = "standard",
+    stage: Callable[[str, int, int | None], None] | None = None,
 ) -> FlightResult:
     """Fly a scenario in the simulator and write its run folder.
 
@@ -640,10 +704,18 @@ def fly(
     progress : callable, optional
         Called after each frame with (frames done, frames planned or None, the frame's row).
     status : callable, optional
-        Called with a short description of each stage after the frames (the products).
+        Called with a line of news now and then (a relay pass flown, memory pressure).
     concurrent : bool
         Run the simulator beside the flight software (the default), or both on this thread
         one after the other.
+    products : {"minimal", "standard", "full"}
+        What the run folder keeps (docs/run-folder.md): ``full`` adds each stereo pair's DEM
+        and ortho tiles (``pairs/``); ``minimal`` is :func:`prune_run_folder`'s to apply
+        after the report.
+    stage : callable, optional
+        Called with (stage, done, total or None) as the stages after the frames go:
+        ``"mosaic"``, ``"passes"`` (the relay passes after the last frame, counted),
+        ``"products"`` (the truth's products still being written).
 
     Returns
     -------
@@ -651,16 +723,34 @@ def fly(
         The run folder and its summary (also written as ``summary.json``).
     """
     with SimulatorThread(concurrent) as sim:
-        return _fly(scenario, Path(out_dir), scenario_file, progress, status, sim)
+        if products not in PRODUCT_LEVELS:
+            raise InputError(
+                f"products must be one of {', '.join(PRODUCT_LEVELS)}, got {products!r}"
+            )
+        news = _News(progress, status, stage)
+        return _fly(scenario, Path(out_dir), scenario_file, news, sim, products)
+
+
+@dataclass(frozen=True)
+class _News:
+    """The callbacks a flight reports its progress to (any may be ``None``)."""
+
+    progress: Callable[[int, int | None, dict[str, Any]], None] | None
+    status: Callable[[str], None] | None
+    stage: Callable[[str, int, int | None], None] | None
+
+    def at(self, name: str, done: int = 0, total: int | None = None) -> None:
+        if self.stage is not None:
+            self.stage(name, done, total)
 
 
 def _fly(
     scenario: Scenario,
     out: Path,
     scenario_file: str | None,
-    progress: Callable[[int, int | None, dict[str, Any]], None] | None,
-    status: Callable[[str], None] | None,
+    news: _News,
     sim: SimulatorThread,
+    products_level: ProductLevel,
 ) -> FlightResult:
     t_start = time.perf_counter()
     if out.exists() and not out.is_dir():
@@ -672,6 +762,7 @@ def _fly(
         stale.unlink()
     spill = out / "work" / "mosaic"
     shutil.rmtree(spill, ignore_errors=True)
+    shutil.rmtree(out / "pairs", ignore_errors=True)
     timings = {"setup_s": 0.0, "dynamics_s": 0.0, "terrain_s": 0.0, "prepare_s": 0.0}
     timings["render_s"] = 0.0
     timings |= {"onboard_s": 0.0, **dict.fromkeys(_ONBOARD_STAGES, 0.0)}
@@ -705,7 +796,7 @@ def _fly(
             (start.lat_deg, start.lon_deg, float(start.p_cam_in_world[2])),
             nominal_speed,
             lambda t_s: drift.position_at(t_s, plane),
-            status,
+            news.status,
             richness_model,
         )
         # The passes due at release (the first frame's are the same: it is taken at t = 0).
@@ -782,6 +873,8 @@ def _fly(
         row = _row(acq, result, plane)
         rows.append(row)
         by_frame[row["frame"]] = row
+        if result.dem is not None and products_level == "full":
+            write_jobs.append(sim.submit(_timed, _write_pair_tiles, out / "pairs", result.dem))
         if result.dem is not None:
             pair_jobs.append(
                 sim.submit(_pair_row, result.dem, _pair_guess(result.dem, rows), world)
@@ -804,8 +897,8 @@ def _fly(
                 "overran": result.overran,
             }
         )
-        if progress is not None:
-            progress(len(rows), planned, row)
+        if news.progress is not None:
+            news.progress(len(rows), planned, row)
 
     if not rows:
         raise InputError("the flight produced no frame: check frames/duration_s")
@@ -813,6 +906,8 @@ def _fly(
     for pair in pipeline.finish():
         for key, value in pair.timings_s.items():
             timings[key] += value
+        if products_level == "full":
+            write_jobs.append(sim.submit(_timed, _write_pair_tiles, out / "pairs", pair))
         pair_jobs.append(sim.submit(_pair_row, pair, _pair_guess(pair, rows), world))
     timings["onboard_s"] += time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -848,8 +943,7 @@ def _fly(
     _write_csv(out / "dem_pairs.csv", DEM_PAIR_COLUMNS, pairs)
     timings["io_s"] += time.perf_counter() - t0
 
-    if status is not None:
-        status("writing the DEM mosaic")
+    news.at("mosaic")
     t0 = time.perf_counter()
     mosaic = None
     if pipeline.dem is not None and pipeline.dem.pairs > 0:
@@ -860,16 +954,17 @@ def _fly(
     )
     downlink_summary = None
     if downlink is not None:
-        if status is not None:
-            status("storing the DEM tiles and flying the relay passes after the last frame")
+        news.at("passes")
         t1 = time.perf_counter()
         end_utc = world.utc(rows[-1]["t_s"])
-        downlink.finish(end_utc, out / "dem.tif", rows[-1]["frame"])
+        downlink.finish(
+            end_utc, out / "dem.tif", rows[-1]["frame"], lambda k, n: news.at("passes", k, n)
+        )
         downlink_summary = downlink.summary()
         downlink.close()
         timings["downlink_s"] += time.perf_counter() - t1
-    if status is not None:
-        status("writing the truth overview and the reference DEMs")
+    if not truth_job.done():
+        news.at("products")
     products, dem, truth_s = truth_job.result()
     shutil.rmtree(out / "work", ignore_errors=True)
     timings["products_s"] = truth_s
@@ -877,6 +972,9 @@ def _fly(
     timings["total_s"] = time.perf_counter() - t_start
     summary = _summary(scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings)
     summary["dem"] = dem
+    summary["products_level"] = products_level
+    if products_level == "full":
+        summary["products"]["pairs"] = "pairs/"
     summary["science"] = _science_summary(assessments, steps, scenario.processor.slowdown)
     if downlink_summary is not None:
         summary["downlink"] = downlink_summary

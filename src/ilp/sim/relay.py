@@ -523,18 +523,31 @@ class FlightDownlink:
         self.downlink.set_richness(assessment.frame, utc, assessment.richness, assessment.roi)
         self.provisional_richness = assessment.richness
 
-    def finish(self, end: datetime, dem_path: Path | None, last_frame: int) -> None:
-        """Store the DEM tiles, then fly the tail's passes until nothing is left to send."""
+    def finish(
+        self,
+        end: datetime,
+        dem_path: Path | None,
+        last_frame: int,
+        progress: Callable[[int, int], None] | None = None,
+    ) -> None:
+        """Store the DEM tiles, then fly the tail's passes until nothing is left to send.
+
+        ``progress`` is called with (passes of the tail flown or skipped, passes in the tail)
+        before the first and after each; the tail ends early once everything is confirmed.
+        """
         if dem_path is not None and dem_path.exists():
             self._add_dem(dem_path, _iso(end), last_frame)
         limit = end + timedelta(seconds=self.scenario.downlink.tail_s)
         self._extend(limit)
-        for p in list(self.schedule):
-            if p.aos < end or p.aos > limit:
-                continue
+        tail = [p for p in self.schedule if end <= p.aos <= limit]
+        for done, p in enumerate(tail):
+            if progress is not None:
+                progress(done, len(tail))
             if not self.downlink.pending():
                 break
             self.passes_until(p.aos)
+        if progress is not None:
+            progress(len(tail), len(tail))
 
     def _add_dem(self, path: Path, utc: str, frame: int) -> None:
         import rasterio
