@@ -113,3 +113,18 @@ def test_coregistration_takes_out_a_large_vertical_offset() -> None:
     err = coregister(x, y, h, truth)
     assert err.shift_m == pytest.approx((-30.0, 12.0, 450.0), abs=0.5)
     assert err.rmse_coregistered_m == pytest.approx(2.0, rel=0.05)
+
+
+def test_truth_sampling_agrees_with_scipy_map_coordinates() -> None:
+    from scipy.ndimage import map_coordinates
+
+    from ilp.sim.evaluate import _bilinear
+
+    rng = np.random.default_rng(3)
+    arr = rng.normal(size=(70, 90))
+    row = np.concatenate([rng.uniform(-2.0, 72.0, 20_000), [0.0, 69.0, 69.0, 0.0, 68.999999]])
+    col = np.concatenate([rng.uniform(-2.0, 92.0, 20_000), [0.0, 89.0, 0.0, 89.0, 88.999999]])
+    ref = map_coordinates(arr, np.vstack([row, col]), order=1, mode="constant", cval=np.nan)
+    got = _bilinear(arr, row, col)
+    assert np.array_equal(np.isnan(got), np.isnan(ref))
+    assert np.nanmax(np.abs(got - ref)) < 1e-12

@@ -665,11 +665,16 @@ class ProductStore:
             cur.execute("UPDATE budget SET capacity_bytes = ?", (capacity_bytes,))
 
     def reclaim(self) -> int:
-        """Give the pages freed by deletions back to the file system; returns pages freed."""
+        """Give the pages freed by deletions back to the file system; returns pages freed.
+
+        The write-ahead log is checkpointed into the file and truncated too, so the file
+        and its log together shrink to what the store holds.
+        """
         self._check_writable()
         before = self._con.execute("PRAGMA freelist_count").fetchone()[0]
         self._con.executescript("PRAGMA incremental_vacuum;")  # stepped to the end
         after = self._con.execute("PRAGMA freelist_count").fetchone()[0]
+        self._con.execute("PRAGMA wal_checkpoint(TRUNCATE)").fetchone()
         return int(before - after)
 
     # ------------------------------------------------------------------ transactions

@@ -20,10 +20,10 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+import numba
 import numpy as np
 from matplotlib.path import Path as PolygonPath
 from numpy.typing import NDArray
-from scipy.ndimage import map_coordinates
 
 from ilp.dem import Dem
 from ilp.sim.terrain import Terrain
@@ -89,6 +89,30 @@ def truth_level(terrain: Terrain, cell_m: float) -> int:
     return max(0, round(math.log2(max(cell_m / terrain.resolution_m, 1.0))) - 1)
 
 
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _bilinear(
+    arr: NDArray[np.float64], row: NDArray[np.float64], col: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """Bilinear values of ``arr`` at fractional (row, col) cell-centre indices, NaN outside
+    [0, n - 1] (scipy's ``map_coordinates(order=1, mode="constant", cval=nan)``, in one pass
+    with no GIL: a fifth of its time, so the truth checks keep up with the flight)."""
+    nr, nc = arr.shape
+    out = np.empty(row.size)
+    for k in range(row.size):
+        r, c = row[k], col[k]
+        if not (r >= 0.0 and c >= 0.0 and r <= nr - 1 and c <= nc - 1):
+            out[k] = np.nan
+            continue
+        r0 = min(int(r), nr - 2) if nr > 1 else 0
+        c0 = min(int(c), nc - 2) if nc > 1 else 0
+        fr, fc = r - r0, c - c0
+        r1, c1 = min(r0 + 1, nr - 1), min(c0 + 1, nc - 1)
+        top = (1.0 - fc) * arr[r0, c0] + fc * arr[r0, c1]
+        bottom = (1.0 - fc) * arr[r1, c0] + fc * arr[r1, c1]
+        out[k] = (1.0 - fr) * top + fr * bottom
+    return out
+
+
 class TruthSurface:
     """Bilinear truth heights and gradients over one terrain window."""
 
@@ -99,17 +123,14 @@ class TruthSurface:
         gy, gx = np.gradient(self.h, cell)
         self.gx, self.gy = gx, -gy  # rows run south
 
-    def _idx(self, x: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
-        col = (x - self.t.c) / self.t.a - 0.5
-        row = (y - self.t.f) / self.t.e - 0.5
-        return np.vstack([row, col])
-
     def sample(
         self, x: NDArray[np.float64], y: NDArray[np.float64], field: str = "h"
     ) -> NDArray[np.float64]:
         """Heights (``"h"``) or gradients (``"gx"``, ``"gy"``) at points; NaN outside."""
-        arr = getattr(self, field)
-        return map_coordinates(arr, self._idx(x, y), order=1, mode="constant", cval=np.nan)
+        arr = np.ascontiguousarray(getattr(self, field), dtype=np.float64)
+        col = (np.asarray(x, np.float64) - self.t.c) / self.t.a - 0.5
+        row = (np.asarray(y, np.float64) - self.t.f) / self.t.e - 0.5
+        return _bilinear(arr, row.ravel(), col.ravel()).reshape(np.shape(row))
 
 
 @dataclass(frozen=True)

@@ -56,6 +56,7 @@ from ilp.sim.raycast import cast_rays
 from ilp.sim.reference import make_reference
 from ilp.sim.relay import FlightDownlink
 from ilp.sim.sensors import Acquisition, SimSensors, altimeter_axis_cam
+from ilp.sim.terrain import Terrain, make_terrain
 from ilp.sim.world import Drift, World
 from ilp.streams import stream
 
@@ -463,19 +464,16 @@ def _truth_products(
     rows: list[dict[str, Any]],
     polygons: list[NDArray[np.float64]],
     pairs: list[dict[str, Any]],
-    onboard_mola: Dem | None,
 ) -> tuple[dict[str, str], dict[str, Any], float]:
-    """Everything after the frames that needs the truth (on the simulator's thread): the DEM
-    mosaic's error and the DEM part of the summary, the truth overview and the reference
-    DEMs. Returns the products written, the DEM record and the time it took."""
+    """The truth's products after the frames on the simulator's thread: the DEM mosaic's
+    error and the DEM part of the summary, and the truth overview. Returns the products
+    written, the DEM record and the time it took."""
     t0 = time.perf_counter()
     # The frames are done: free the tile cache before the products synthesise large areas.
     world.terrain.clear_cache()
     dem = _dem_record(pipeline, mosaic, world, out, rows, polygons, pairs)
     world.terrain.clear_cache()
-    products = _write_products(world, out, rows, polygons, onboard_mola)
-    products |= dem.pop("products")
-    products["science"] = "science.json"
+    products = _write_overview(world, out, rows, polygons) | dem.pop("products")
     return products, dem, time.perf_counter() - t0
 
 
@@ -949,9 +947,7 @@ def _fly(
     if pipeline.dem is not None and pipeline.dem.pairs > 0:
         mosaic = pipeline.dem.mosaic.write(out)
     # The truth's products on the simulator's thread, the relay passes after the flight here.
-    truth_job = sim.submit(
-        _truth_products, pipeline, mosaic, world, out, rows, polygons, pairs, onboard_mola
-    )
+    truth_job = sim.submit(_truth_products, pipeline, mosaic, world, out, rows, polygons, pairs)
     downlink_summary = None
     if downlink is not None:
         news.at("passes")
@@ -963,11 +959,15 @@ def _fly(
         downlink_summary = downlink.summary()
         downlink.close()
         timings["downlink_s"] += time.perf_counter() - t1
-    if not truth_job.done():
-        news.at("products")
-    products, dem, truth_s = truth_job.result()
+    news.at("products")
+    t1 = time.perf_counter()
+    terrain = make_terrain(scenario.terrain, world.resolution_m, scenario.seed, plane)
+    products = _write_references(scenario, terrain, plane, out, rows, polygons, onboard_mola)
+    references_s = time.perf_counter() - t1
+    truth, dem, truth_s = truth_job.result()
+    products |= truth | {"science": "science.json"}
     shutil.rmtree(out / "work", ignore_errors=True)
-    timings["products_s"] = truth_s
+    timings["products_s"] = truth_s + references_s
     timings["post_flight_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
     summary = _summary(scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings)
@@ -1010,14 +1010,10 @@ def _uploaded_reference(
     return make_reference(world.terrain, world.frame, spec, bounds, stream(world.seed, "mola"))
 
 
-def _write_products(
-    world: World,
-    out: Path,
-    rows: list[dict[str, Any]],
-    polygons: list[NDArray[np.float64]],
-    onboard_mola: Dem | None = None,
+def _write_overview(
+    world: World, out: Path, rows: list[dict[str, Any]], polygons: list[NDArray[np.float64]]
 ) -> dict[str, str]:
-    products: dict[str, str] = {}
+    """The truth under the track (``truth/overview_dem.tif``), on the simulator's thread."""
     footprint = max(world.camera.footprint_m(world.scenario.balloon.float_height_m))
     bounds = _bounds(rows, polygons, 0.5 * footprint)
     span = max(bounds[2] - bounds[0], bounds[3] - bounds[1])
@@ -1026,20 +1022,30 @@ def _write_products(
     crs = world.frame.crs
     overview = Dem(window.heights.array.astype(np.float32), window.heights.transform, crs, None)
     write_dem(out / "truth" / "overview_dem.tif", overview)
-    products["truth_overview_dem"] = "truth/overview_dem.tif"
-    for name, spec in (
-        ("mola", world.scenario.reference.mola),
-        ("hrsc", world.scenario.reference.hrsc),
-    ):
+    return {"truth_overview_dem": "truth/overview_dem.tif"}
+
+
+def _write_references(
+    scenario: Scenario,
+    terrain: Terrain,
+    frame: FlightFrame,
+    out: Path,
+    rows: list[dict[str, Any]],
+    polygons: list[NDArray[np.float64]],
+    onboard_mola: Dem | None = None,
+) -> dict[str, str]:
+    """The orbital reference DEMs over the track (``reference/``) from ``terrain`` and
+    ``frame`` (the calling thread's own: the truth is a function of the seed, so a second
+    instance of it gives the same heights)."""
+    products: dict[str, str] = {}
+    for name, spec in (("mola", scenario.reference.mola), ("hrsc", scenario.reference.hrsc)):
         if not spec.enabled:
             continue
         if name == "mola" and onboard_mola is not None:
             dem = onboard_mola  # the product the flight used on board, as uploaded
         else:
             ref_bounds = _bounds(rows, polygons, spec.margin_m)
-            dem = make_reference(
-                world.terrain, world.frame, spec, ref_bounds, stream(world.seed, name)
-            )
+            dem = make_reference(terrain, frame, spec, ref_bounds, stream(scenario.seed, name))
         write_dem(out / "reference" / f"{name}.tif", dem)
         products[f"reference_{name}"] = f"reference/{name}.tif"
     return products

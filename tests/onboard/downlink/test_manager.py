@@ -92,6 +92,24 @@ def test_everything_delivered_byte_for_byte_then_deleted(
     assert store.check() == []
 
 
+def test_a_pass_gives_the_freed_pages_back_to_the_file_system(
+    store: ProductStore, tmp_path: Path
+) -> None:
+    dl = Downlink(store, DownlinkConfig(margin=0.0))
+    _fill(dl, 12)  # twelve raw frames: the file's high-water mark
+
+    def on_disk() -> int:  # the file and its write-ahead log
+        return sum(p.stat().st_size for p in tmp_path.glob("store.sqlite*"))
+
+    high = on_disk()
+    assert high > 12 * SIDE * SIDE * 2
+    work = dl.plan(_utc(200), 50_000_000)
+    _fly(dl, work, Receiver(tmp_path / "ground"), 0.0, _utc(260))
+    assert all(s.state is ProductState.DELETED for s in store.summaries())
+    assert on_disk() < 0.25 * high
+    assert store.check() == []
+
+
 def test_a_short_pass_sends_every_base_then_the_next_refines(
     store: ProductStore, tmp_path: Path
 ) -> None:

@@ -583,6 +583,9 @@ class Downlink:
         for s in self.store.summaries([ProductState.QUEUED]):
             self.store.unqueue(s.product_id, t_utc=utc)
         self._planned = {}
+        # The pass's deletions (and the raw frames encoded for it) give their pages back to
+        # the file system: without it the file keeps the high-water mark of the raw frames.
+        self.store.reclaim()
 
     def recover(self, utc: str) -> int:
         """After a crash: take back what an interrupted pass left queued; returns how many."""
