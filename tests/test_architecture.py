@@ -30,7 +30,16 @@ def test_onboard_never_imports_sim_or_ground() -> None:
 
 
 def test_domain_modules_stay_pure() -> None:
-    for mod in ("mars", "camera", "dem", "errors", "morphometry", "scenario", "streams"):
+    for mod in (
+        "mars",
+        "camera",
+        "dem",
+        "errors",
+        "morphometry",
+        "_morphometry_numba",
+        "scenario",
+        "streams",
+    ):
         for name in _imports(SRC / f"{mod}.py"):
             assert not name.startswith(
                 ("ilp.sim", "ilp.onboard", "ilp.ground", "ilp.hardware", "ilp.cli")

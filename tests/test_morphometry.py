@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -189,8 +191,15 @@ FEATURE_SETS = {
 }
 
 
+@pytest.fixture(params=["numpy", "numba"])
+def kernels(request, monkeypatch):
+    """Run ilp.morphometry's NumPy kernels, or its numba ones (the same bits either way)."""
+    monkeypatch.setattr(mo, "_use_numba", lambda: request.param == "numba")
+    return request.param
+
+
 @pytest.mark.parametrize("name", sorted(FEATURE_SETS))
-def test_features_match_grass(name):
+def test_features_match_grass(name, kernels):
     source, kwargs = FEATURE_SETS[name]
     grass = _read(name)
     ours = mo.features(read_dem(GRASS / f"{source}.tif"), **kwargs).classes
@@ -204,7 +213,7 @@ def test_features_match_grass(name):
 
 @pytest.mark.parametrize("variable", mo.VARIABLES)
 @pytest.mark.parametrize(("tag", "size", "exponent"), [("a", 3, 0.0), ("b", 9, 1.5)])
-def test_variables_match_grass(variable, tag, size, exponent):
+def test_variables_match_grass(variable, tag, size, exponent, kernels):
     grass = _read(f"rough_{tag}_{variable}").astype(np.float64)
     ours = mo.morphometry(read_dem(GRASS / "rough.tif"), variable, size, exponent)
     assert np.array_equal(np.isnan(ours), np.isnan(grass))
@@ -214,6 +223,85 @@ def test_variables_match_grass(variable, tag, size, exponent):
         diff = np.abs((ours[ok] - grass[ok] + 180.0) % 360.0 - 180.0)
     # The reference is float32: 6e-8 relative rounding; allow 1e-6.
     assert np.all(diff <= 1e-6 * np.abs(grass[ok]) + 1e-12)
+
+
+# ------------------------------------------------------------------------------------------
+# The two kernels: NumPy (a process without numba) and numba, bit for bit
+# ------------------------------------------------------------------------------------------
+
+
+def _bits(a: np.ndarray) -> bytes:
+    return np.ascontiguousarray(a).view(np.uint8).tobytes()  # -0.0 and 0.0 differ here
+
+
+def _kernel_dems() -> dict[str, Dem]:
+    rng = np.random.default_rng(11)
+    z = np.cumsum(rng.normal(0.0, 3.0, (37, 23)), axis=0) + 900.0
+    z[15:18, 9:11] = np.nan
+    dems = {
+        "rough": read_dem(GRASS / "rough.tif"),
+        "rect": read_dem(GRASS / "rect.tif"),
+        "walk": Dem(z, Affine(2.0, 0, 0, 0, -2.0, 0)),
+        "strip": Dem(rng.normal(size=(6, 301)).astype(np.float32), Affine(1.0, 0, 0, 0, -1.0, 0)),
+        "flat": Dem(np.full((12, 12), 7.0), Affine(1.0, 0, 0, 0, -1.0, 0)),
+    }
+    # Planes at the slope tolerance: the atan decides, not the tan² test.
+    for deg in (1.0, 3.0):
+        x = np.arange(21) * 1.0
+        plane = np.add.outer(np.zeros(21), math.tan(math.radians(deg)) * x) + 5.0
+        dems[f"plane{deg:g}"] = Dem(plane, Affine(1.0, 0, 0, 0, -1.0, 0))
+    return dems
+
+
+KERNEL_FITS = [
+    dict(size=3),
+    dict(size=5, constrained=True, zscale=2.5),
+    dict(size=9, exponent=1.5),
+    dict(size=5, exponent=1.0, constrained=True),
+]
+KERNEL_TOLERANCES = [
+    dict(),
+    dict(slope_tolerance=0.0, curvature_tolerance=0.0),
+    dict(slope_tolerance=3.0, curvature_tolerance=0.001),
+    dict(slope_tolerance=95.0),
+    dict(auto_fraction=0.3),
+]
+
+
+def test_numpy_and_numba_kernels_give_the_same_bits(monkeypatch):
+    def run(engine: str, fn, *args, **kwargs):
+        monkeypatch.setattr(mo, "_use_numba", lambda: engine == "numba")
+        return fn(*args, **kwargs)
+
+    for name, dem in _kernel_dems().items():
+        for fit in KERNEL_FITS:
+            if min(dem.shape) < fit["size"]:
+                continue
+            a = run("numba", mo.fit_quadratic, dem, **fit).coeffs
+            b = run("numpy", mo.fit_quadratic, dem, **fit).coeffs
+            assert _bits(a) == _bits(b), (name, fit)
+            for tol in KERNEL_TOLERANCES:
+                fa = run("numba", mo.features, dem, **fit, **tol)
+                fb = run("numpy", mo.features, dem, **fit, **tol)
+                assert np.array_equal(fa.classes, fb.classes), (name, fit, tol)
+                assert _bits(np.float64(fa.curvature_tolerance)) == _bits(
+                    np.float64(fb.curvature_tolerance)
+                ), (name, fit, tol)
+
+
+def test_the_features_command_loads_no_numba_scipy_opencv_or_rich(tmp_path):
+    # ``ilp terrain features`` starts in about a third of a second less without them.
+    code = (
+        "import sys\n"
+        "from ilp.cli import main\n"
+        f"assert main(['terrain', 'features', {str(GRASS / 'rough.tif')!r}, "
+        f"{str(tmp_path / 'f.tif')!r}, '--size', '9']) == 0\n"
+        "print(sorted(m for m in ('numba', 'scipy', 'cv2', 'rich', 'matplotlib') "
+        "if m in sys.modules))\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
 
 
 # ------------------------------------------------------------------------------------------
@@ -237,6 +325,18 @@ def test_edges_and_nodata_halo(size):
     # NaN heights count as invalid too.
     nan_dem = Dem(np.where(z == -32768.0, np.nan, z), dem.transform)
     assert np.array_equal(np.isnan(mo.morphometry(nan_dem, "slope", size)), expected)
+
+
+@pytest.mark.parametrize("size", [3, 5, 9, 15, 33, 101])
+def test_no_data_halo_is_a_box_dilation(size):
+    import cv2
+
+    rng = np.random.default_rng(size)
+    for shape, share in [((40, 57), 0.01), ((9, 130), 0.2), ((64, 64), 0.5)]:
+        mask = rng.random(shape) < share
+        box = np.ones((size, size), np.uint8)
+        expected = cv2.dilate(mask.astype(np.uint8), box, borderType=cv2.BORDER_CONSTANT)
+        assert np.array_equal(mo._grown(mask, size), expected.astype(bool)), shape
 
 
 def test_dem_smaller_than_the_window_is_all_nodata():

@@ -10,9 +10,18 @@ is fitted by weighted least squares, x growing east and y growing *south* (down 
 j rows away is ``1 / (sqrt(i² + j²) + 1) ** exponent`` (distances in cells). The fit is linear
 in the heights, so each coefficient is one fixed correlation kernel (:func:`fit_kernels`), not
 a per-cell solve. Unweighted (exponent 0, the default) the kernels are combinations of six
-separable box moments and the map is one row-by-row numba scan of 1-D sums; weighted, the
-kernels are applied as 2-D correlations (OpenCV, float64). ``zscale`` multiplies a…e (not f)
-before any variable is formed.
+separable box moments and the map is one row-by-row scan of 1-D sums; weighted, the kernels
+are applied as 2-D correlations (OpenCV, float64). ``zscale`` multiplies a…e (not f) before
+any variable is formed.
+
+The scan and the classification of coefficient maps have two kernels that give the same bits:
+numba's (:mod:`ilp._morphometry_numba`), run when the process has loaded numba already (a
+flight, the science levels: many small grids), and NumPy's here, vectorised over strips of
+rows with each cell's operations in numba's order, run otherwise (``ilp terrain features``:
+numba's import and cache load alone take about 0.5 s, more than the NumPy scan of a 2048² DEM
+takes; on one core that scan takes about 1.3 times numba's). This module imports neither numba
+nor SciPy (:func:`noise_thresholds` imports SciPy when called) nor OpenCV (the weighted fit
+does).
 
 Variables (names as ``r.param.scale``'s ``method``): ``elev`` (f, the fitted height),
 ``slope`` (degrees), ``aspect`` (degrees, the downslope direction counted from west: 0 west,
@@ -33,14 +42,13 @@ the curvature tolerance that leaves a wanted share of non-planar cells.
 from __future__ import annotations
 
 import math
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import Any, Literal, get_args
 
-import cv2
-import numba
 import numpy as np
 from numpy.typing import NDArray
-from scipy import optimize, special
 
 from ilp.dem import Dem
 from ilp.errors import InputError
@@ -317,8 +325,11 @@ def fit_quadratic(
         # Σ jᵖ iᵠ z (and, constrained, the centre height), so one fused pass of 1-D sums
         # replaces six 2-D correlations.
         op, bias = _box_operator(kernels)
-        _box_scan(z, bad, h, op, bias, zscale, ref, _COEFFS, 0.0, 0.0, out, _NO_U8, _NO_F8)
+        box_scan, _ = _kernels()
+        box_scan(z, bad, h, op, bias, zscale, ref, _COEFFS, 0.0, 0.0, out, _NO_U8, _NO_F8)
         return Quadratic(out, zscale)
+    import cv2
+
     mask = bad.astype(bool)
     for k, name in enumerate("abcdef"):
         if name not in coefficients:
@@ -350,15 +361,41 @@ def _prepare(dem: Dem, size: int) -> tuple[NDArray[np.float64], NDArray[np.uint8
     ref = float(np.mean(z, where=valid)) if valid.any() else 0.0
     z -= ref
     z[~valid] = 0.0
-    bad = (~valid).astype(np.uint8)
-    if not valid.all():
-        grown = cv2.dilate(bad, np.ones((size, size), np.uint8), borderType=cv2.BORDER_CONSTANT)
-        bad = np.asarray(grown, dtype=np.uint8)
+    bad = _grown(~valid, size).view(np.uint8) if not valid.all() else np.zeros(z.shape, np.uint8)
     bad[:h, :] = 1
     bad[-h:, :] = 1
     bad[:, :h] = 1
     bad[:, -h:] = 1
     return z, bad, ref
+
+
+def _widen(a: NDArray[np.bool_], k: int, axis: int) -> None:
+    """``a[i] |= a[i + k]`` along ``axis``: each window [i, i + w) becomes [i, i + w + k)."""
+    n = a.shape[axis]
+    dst = [slice(None), slice(None)]
+    src = [slice(None), slice(None)]
+    dst[axis], src[axis] = slice(0, n - k), slice(k, n)
+    a[tuple(dst)] |= a[tuple(src)]
+
+
+def _grown(mask: NDArray[np.bool_], size: int) -> NDArray[np.bool_]:
+    """True wherever the size × size window about the cell holds a True (cells outside: False).
+
+    A box dilation (as OpenCV's ``dilate`` with a constant border) in O(log size) shifted ORs
+    per axis (a window of w cells ORed with itself w further on covers 2w), on a copy padded
+    by the half-window so that the edges need no case.
+    """
+    h = size // 2
+    grown = np.pad(mask, h)
+    for axis in (0, 1):
+        width = 1
+        while 2 * width <= size:
+            _widen(grown, width, axis)
+            width *= 2
+        if width < size:
+            _widen(grown, size - width, axis)
+    # The window [i, i + size) of the padded grid is [i - h, i + h] of the mask.
+    return np.ascontiguousarray(grown[: mask.shape[0], : mask.shape[1]])
 
 
 def _box_operator(kernels: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -385,60 +422,63 @@ def _box_operator(kernels: NDArray[np.float64]) -> tuple[NDArray[np.float64], ND
 _COEFFS, _CLASSES, _CRITICAL = 0, 1, 2  # what a box scan writes
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _combine(
-    op: NDArray[np.float64],
-    bias: NDArray[np.float64],
-    n: int,
-    zc: float,
-    m0: float,
-    m1: float,
-    m2: float,
-    m3: float,
-    m4: float,
-    m5: float,
-) -> float:
-    """Coefficient n from the six box moments and the centre height."""
-    return (
-        bias[n] * zc
-        + op[n, 0] * m0
-        + op[n, 1] * m1
-        + op[n, 2] * m2
-        + op[n, 3] * m3
-        + op[n, 4] * m4
-        + op[n, 5] * m5
-    )
+#: Cells in a row strip of the NumPy kernels: each working array stays near 256 kB, in cache.
+_STRIP_CELLS = 32768
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _row_sums(
-    z: NDArray[np.float64],
-    r: int,
-    h: int,
-    s0: NDArray[np.float64],
-    s1: NDArray[np.float64],
-    s2: NDArray[np.float64],
+def _use_numba() -> bool:
+    """Whether the numba kernels run: only in a process that has loaded numba already.
+
+    Both kernels give the same bits. A process that imported numba for other work (a flight,
+    the science levels: many small grids) runs the compiled scans; one that did not (``ilp
+    terrain features``) runs the NumPy ones and pays no numba start-up (its import and the
+    cache load of the kernels take about 0.5 s, longer than the NumPy scan of a 2048² DEM).
+    """
+    return "numba" in sys.modules
+
+
+def _kernels() -> tuple[Callable[..., None], Callable[..., None]]:
+    """The (box scan, cell map) kernels to run: numba's or NumPy's (see :func:`_use_numba`)."""
+    if _use_numba():
+        from ilp import _morphometry_numba as jit
+
+        return jit.box_scan, jit.map_cells
+    return _box_scan, _map_cells
+
+
+def _add_scaled(
+    acc: NDArray[np.float64],
+    x: NDArray[np.float64],
+    f: float,
+    tmp: NDArray[np.float64],
+    first: bool,
+    exact_zeros: bool,
 ) -> None:
-    """Σ z, Σ j z, Σ j² z over the window row (j = -h…h columns) of every cell of row r."""
-    cols = z.shape[1]
-    # Cell by cell with the sums in registers: fewer memory operations than sweeping the
-    # three arrays once per window column.
-    for c in range(h, cols - h):
-        a0 = 0.0
-        a1 = 0.0
-        a2 = 0.0
-        for j in range(-h, h + 1):
-            v = z[r, c + j]
-            fj = float(j)
-            a0 += v
-            a1 += fj * v
-            a2 += fj * fj * v
-        s0[c] = a0
-        s1[c] = a1
-        s2[c] = a2
+    """``acc += f * x`` with ``f * x`` rounded first, as the numba kernels do.
+
+    ``first``: ``acc`` is not set yet and the kernels' ``0.0 + f * x`` is meant. Exact for
+    f = ±1 without the product. A term ±0 (and 0.0 + y for y = -0) changes a sum only
+    where it is a zero, and then only the zero's sign: such terms are skipped unless
+    ``exact_zeros`` (coefficient maps, where a zero's sign reaches the aspect's atan2).
+    """
+    if first:
+        if f == 1.0:
+            np.copyto(acc, x)
+        elif f == -1.0:
+            np.negative(x, out=acc)
+        else:
+            np.multiply(x, f, out=acc)
+        if exact_zeros:
+            acc += 0.0
+    elif f == 1.0:
+        acc += x
+    elif f == -1.0:
+        acc -= x  # a - x is a + (-x) in IEEE arithmetic
+    elif f != 0.0 or exact_zeros:
+        np.multiply(x, f, out=tmp)
+        acc += tmp
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _box_scan(
     z: NDArray[np.float64],
     bad: NDArray[np.uint8],
@@ -454,78 +494,83 @@ def _box_scan(
     classes: NDArray[np.uint8],
     critical: NDArray[np.float64],
 ) -> None:
-    """One pass of the unweighted fit over the grid, row by row, where ``bad`` is 0.
+    """One pass of the unweighted fit over the grid where ``bad`` is 0 (NumPy).
 
-    Writes, per ``mode``, the coefficients into ``coeffs`` (6, rows, cols), the classes into
-    ``classes`` or the critical curvatures into ``critical`` (rows, cols); the other outputs
-    are not touched. Row sums live in a ring of ``2h + 1`` rows: memory stays O(cols).
+    The twin of ``ilp._morphometry_numba.box_scan`` (same arguments and outputs: the
+    coefficients into ``coeffs`` (6, rows, cols), the classes into ``classes`` or the
+    critical curvatures into ``critical``, per ``mode``), with each cell's operations in the
+    same order, so the same bits. Vectorised over strips of whole rows taken as one run of
+    cells (contiguous, so every operation streams): a cell's neighbour j columns away is j
+    cells along the run, and the cells of the edge band, which wrap into the next row, are
+    computed but never written. The row sums of each input row are formed once (a strip's
+    first 2h rows are the previous strip's last); memory is O(strip × cols).
     """
     rows, cols = z.shape
-    size = 2 * h + 1
-    ring0 = np.zeros((size, cols))
-    ring1 = np.zeros((size, cols))
-    ring2 = np.zeros((size, cols))
-    m0 = np.zeros(cols)
-    m1 = np.zeros(cols)
-    m2 = np.zeros(cols)
-    m3 = np.zeros(cols)
-    m4 = np.zeros(cols)
-    m5 = np.zeros(cols)
-    slot = np.zeros(size, dtype=np.int64)
+    if rows <= 2 * h or cols <= 2 * h:
+        return
+    exact = mode == _COEFFS
+    zf = np.ascontiguousarray(z).reshape(-1)
+    strip = max(1, min(rows - 2 * h, _STRIP_CELLS // cols))
+    run = strip * cols
+    halo = 2 * h * cols
     tan2 = _tan2(slope_tol)
-    for r in range(size - 1):
-        _row_sums(z, r, h, ring0[r], ring1[r], ring2[r])
-    for r in range(h, rows - h):
-        k = (r + h) % size
-        _row_sums(z, r + h, h, ring0[k], ring1[k], ring2[k])
-        for i in range(size):
-            slot[i] = (r - h + i) % size
-        for c in range(h, cols - h):
-            # The six moments of this cell from the ring's row sums, in registers.
-            b0 = 0.0
-            b1 = 0.0
-            b2 = 0.0
-            b3 = 0.0
-            b4 = 0.0
-            b5 = 0.0
-            for i in range(-h, h + 1):
-                k = slot[i + h]
-                t0 = ring0[k, c]
-                t1 = ring1[k, c]
-                fi = float(i)
-                b0 += ring2[k, c]
-                b1 += fi * fi * t0
-                b2 += fi * t1
-                b3 += t1
-                b4 += fi * t0
-                b5 += t0
-            m0[c] = b0
-            m1[c] = b1
-            m2[c] = b2
-            m3[c] = b3
-            m4[c] = b4
-            m5[c] = b5
-        for c in range(h, cols - h):
-            if bad[r, c]:
-                continue
-            zc = z[r, c]
-            q0 = _combine(op, bias, 0, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
-            q1 = _combine(op, bias, 1, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
-            q2 = _combine(op, bias, 2, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
-            q3 = _combine(op, bias, 3, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
-            q4 = _combine(op, bias, 4, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c]) * zscale
-            if mode == 0:
-                coeffs[0, r, c] = q0
-                coeffs[1, r, c] = q1
-                coeffs[2, r, c] = q2
-                coeffs[3, r, c] = q3
-                coeffs[4, r, c] = q4
-                f = _combine(op, bias, 5, zc, m0[c], m1[c], m2[c], m3[c], m4[c], m5[c])
-                coeffs[5, r, c] = f + ref
-            elif mode == 1:
-                classes[r, c] = _class_of(q0, q1, q2, q3, q4, slope_tol, tan2, curv_tol)
-            else:
-                critical[r, c] = _critical_of(q0, q1, q2, q3, q4, slope_tol, tan2)
+    # Row sums Σ z, Σ j z, Σ j² z of the strip's input rows; zeros where never written (the
+    # first and last h cells: edge cells), so every value stays finite.
+    sums = np.zeros((3, run + halo))
+    tmp = np.empty(run + halo)
+    moments = np.empty((6, run))
+    q = np.empty((6, run))
+    for r0 in range(h, rows - h, strip):
+        n = min(strip, rows - h - r0)
+        first = 0
+        if r0 > h:  # the previous (whole) strip's last 2h rows of sums are this one's first
+            sums[:, :halo] = sums[:, run:]
+            first = halo
+        # The new input rows' sums, for the cells whose window row lies inside z.
+        lo, hi = first + h, n * cols + halo - h
+        base = (r0 - h) * cols
+        s0, s1, s2 = sums[:, lo:hi]
+        t = tmp[lo:hi]
+        for j in range(-h, h + 1):
+            v = zf[base + lo + j : base + hi + j]
+            fj = float(j)
+            _add_scaled(s0, v, 1.0, t, j == -h, exact)
+            _add_scaled(s1, v, fj, t, j == -h, exact)
+            _add_scaled(s2, v, fj * fj, t, j == -h, exact)
+        # The six moments of each output cell from the row sums of its window's rows.
+        cells = n * cols
+        m = moments[:, :cells]
+        t = tmp[:cells]
+        for i in range(-h, h + 1):
+            s0, s1, s2 = sums[:, (h + i) * cols : (h + i) * cols + cells]
+            fi = float(i)
+            top = i == -h
+            _add_scaled(m[0], s2, 1.0, t, top, exact)
+            _add_scaled(m[1], s0, fi * fi, t, top, exact)
+            _add_scaled(m[2], s1, fi, t, top, exact)
+            _add_scaled(m[3], s1, 1.0, t, top, exact)
+            _add_scaled(m[4], s0, fi, t, top, exact)
+            _add_scaled(m[5], s0, 1.0, t, top, exact)
+        # Coefficient k: bias_k z_centre + Σ op_kj m_j, left to right; a…e times zscale.
+        zc = zf[r0 * cols : r0 * cols + cells]
+        for k in range(6 if exact else 5):
+            qk = q[k, :cells]
+            np.multiply(zc, bias[k], out=qk)
+            for j in range(6):
+                if op[k, j] != 0.0 or exact:  # a term ±0: see _add_scaled
+                    np.multiply(m[j], op[k, j], out=t)
+                    qk += t
+            if k == 5:
+                qk += ref
+            elif zscale != 1.0:  # x * 1 is x
+                qk *= zscale
+        ok = bad[r0 : r0 + n] == 0
+        if mode == _COEFFS:
+            np.copyto(coeffs[:, r0 : r0 + n], q[:, :cells].reshape(6, n, cols), where=ok)
+        else:
+            values = _cells(q[:5, :cells], slope_tol, tan2, curv_tol, mode)
+            target = classes if mode == _CLASSES else critical
+            np.copyto(target[r0 : r0 + n], values.reshape(n, cols), where=ok)
 
 
 # ------------------------------------------------------------------------------------------
@@ -613,7 +658,14 @@ _NO_C8 = np.zeros((1, 1, 1))
 _DEG = 180.0 / math.pi
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
+#: A cell's class from its index: 3 cat(maxic) + cat(minic) when level, 9 + cat(crosc) when
+#: sloping, where cat(x) is 0 below -tol, 2 above +tol and 1 otherwise (NaN too).
+_CLASS_OF_INDEX = np.array(
+    [PIT, PIT, PIT, CHANNEL, PLANAR, PLANAR, PASS, RIDGE, PEAK, CHANNEL, PLANAR, RIDGE],
+    dtype=np.uint8,
+)
+
+
 def _tan2(slope_tol: float) -> float:
     """tan² of the slope tolerance (inf from 90°: no slope exceeds it)."""
     if slope_tol >= 90.0:
@@ -622,62 +674,70 @@ def _tan2(slope_tol: float) -> float:
     return t * t
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _sloping(g2: float, slope_tol: float, tan2: float) -> bool:
-    """GRASS's ``atan(sqrt(d² + e²)) in degrees > slope_tol``, the atan only near the edge."""
-    if g2 > tan2 * (1.0 + 1e-9):
-        return True
-    if g2 < tan2 * (1.0 - 1e-9):
-        return False
-    return math.atan(math.sqrt(g2)) * _DEG > slope_tol
+def _cells(
+    coeffs: NDArray[np.float64], slope_tol: float, tan2: float, tol: float, mode: int
+) -> NDArray[Any]:
+    """Classes (mode 1, uint8) or critical curvatures (mode 2) of coefficient arrays (NumPy).
 
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _class_of(
-    a: float, b: float, c: float, d: float, e: float, slope_tol: float, tan2: float, tol: float
-) -> int:
-    """The six-class rule of one cell (coefficients zscaled)."""
-    g2 = d * d + e * e
-    if _sloping(g2, slope_tol, tan2):
-        # Sloping: only the curvature across the slope tells ridge from channel.
-        crosc = -2.0 * (b * d * d + a * e * e - c * d * e) / g2
-        if crosc > tol:
-            return RIDGE
-        if crosc < -tol:
-            return CHANNEL
-        return PLANAR
-    root = math.sqrt((a - b) * (a - b) + c * c)
-    maxic = -a - b + root
-    minic = -a - b - root
-    if maxic > tol:
-        if minic > tol:
-            return PEAK
-        if minic < -tol:
-            return PASS
-        return RIDGE
-    if maxic < -tol:
-        return PIT  # minic <= maxic < -tol
-    if minic < -tol:
-        return CHANNEL
-    return PLANAR
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
-def _critical_of(
-    a: float, b: float, c: float, d: float, e: float, slope_tol: float, tan2: float
-) -> float:
-    """The curvature tolerance below which the cell stops being planar.
-
-    A sloping cell is not planar iff |crosc| > tol; a level one iff |a + b| + sqrt((a - b)² +
-    c²) > tol (maxic > tol or minic < -tol).
+    ``coeffs`` is (5, ...): a…e, zscaled. Per cell the numba kernels' rule and operations in
+    their order (``_class_of``, ``_critical_of`` in ``ilp._morphometry_numba``): sloping iff
+    d² + e² exceeds tan² of the tolerance (the atan only within 1e-9 of it), then crosc
+    against ±tol; level, maxic and minic against ±tol. The critical curvature is |crosc|
+    (sloping) or |a + b| + sqrt((a - b)² + c²) (level).
     """
-    g2 = d * d + e * e
-    if _sloping(g2, slope_tol, tan2):
-        return abs(2.0 * (b * d * d + a * e * e - c * d * e) / g2)
-    return abs(a + b) + math.sqrt((a - b) * (a - b) + c * c)
+    a, b, c, d, e = coeffs
+    with np.errstate(all="ignore"):  # level cells divide by d² + e² = 0; the result is unused
+        g2 = d * d
+        t = e * e
+        g2 += t
+        sloping = g2 > tan2 * (1.0 + 1e-9)
+        for k in np.flatnonzero(~sloping & ~(g2 < tan2 * (1.0 - 1e-9))).tolist():
+            sloping.flat[k] = math.atan(math.sqrt(float(g2.flat[k]))) * _DEG > slope_tol
+        s = b * d  # crosc = -2 (b d d + a e e - c d e) / g2
+        s *= d
+        np.multiply(a, e, out=t)
+        t *= e
+        s += t
+        np.multiply(c, d, out=t)
+        t *= e
+        s -= t
+        s *= -2.0
+        s /= g2
+        root = np.subtract(a, b, out=g2)  # sqrt((a - b)² + c²)
+        root *= root
+        np.multiply(c, c, out=t)
+        root += t
+        np.sqrt(root, out=root)
+        nab = np.negative(a, out=t)  # -a - b = -(a + b) exactly
+        nab -= b
+        # The two branches are merged arithmetically: a masked copy branches on each cell
+        # and costs ten times more where level and sloping cells mix.
+        if mode == _CRITICAL:
+            np.abs(s, out=s)
+            np.abs(nab, out=nab)
+            nab += root
+            bits, other = nab.view(np.int64), s.view(np.int64)  # exact: a select on the bits
+            other ^= bits
+            other &= -sloping.view(np.int8).astype(np.int64)
+            bits ^= other
+            return nab
+
+        def cat(x: NDArray[np.float64]) -> NDArray[np.int8]:
+            out = (x > tol).view(np.int8) - (x < -tol).view(np.int8)
+            out += 1
+            return out
+
+        index = cat(s)
+        index += 9
+        level = cat(np.add(nab, root, out=s))  # maxic
+        level *= 3
+        level += cat(np.subtract(nab, root, out=nab))  # minic
+        index -= level
+        index *= sloping.view(np.int8)
+        index += level
+        return np.take(_CLASS_OF_INDEX, index)
 
 
-@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _map_cells(
     coeffs: NDArray[np.float64],
     mode: int,
@@ -686,22 +746,19 @@ def _map_cells(
     classes: NDArray[np.uint8],
     critical: NDArray[np.float64],
 ) -> None:
-    """Classes (mode 1) or critical curvatures (mode 2) from coefficient maps; NaN: skipped."""
+    """Classes (mode 1) or critical curvatures (mode 2) from coefficient maps; NaN: skipped.
+
+    The NumPy twin of ``ilp._morphometry_numba.map_cells``, by strips of rows.
+    """
     _, rows, cols = coeffs.shape
     tan2 = _tan2(slope_tol)
-    for i in range(rows):
-        for j in range(cols):
-            a = coeffs[0, i, j]
-            b = coeffs[1, i, j]
-            c = coeffs[2, i, j]
-            d = coeffs[3, i, j]
-            e = coeffs[4, i, j]
-            if not (a == a and b == b and c == c and d == d and e == e):
-                continue  # no fit: no data
-            if mode == 1:
-                classes[i, j] = _class_of(a, b, c, d, e, slope_tol, tan2, curv_tol)
-            else:
-                critical[i, j] = _critical_of(a, b, c, d, e, slope_tol, tan2)
+    strip = max(1, _STRIP_CELLS // max(cols, 1))
+    target = classes if mode == _CLASSES else critical
+    for r0 in range(0, rows, strip):
+        q = coeffs[:, r0 : r0 + strip]
+        ok = ~np.isnan(q).any(axis=0)
+        if ok.any():
+            np.copyto(target[r0 : r0 + strip], _cells(q, slope_tol, tan2, curv_tol, mode), where=ok)
 
 
 def _fraction(classes: NDArray[np.uint8]) -> float:
@@ -757,6 +814,7 @@ def features(
     classes = np.zeros((rows, cols), dtype=np.uint8)
     if rows < size or cols < size:
         return FeatureMap(classes, slope_tolerance, curvature_tolerance, float("nan"))
+    box_scan, map_cells = _kernels()
     if exponent == 0.0:
         # The unweighted fit classifies in one row-by-row scan, no coefficient maps.
         z, bad, ref = _prepare(dem, size)
@@ -764,7 +822,7 @@ def features(
         h = (size - 1) // 2
 
         def scan(mode: int, tol: float, cls: NDArray[np.uint8], crit: NDArray[np.float64]) -> None:
-            _box_scan(
+            box_scan(
                 z, bad, h, op, bias, zscale, ref, mode, slope_tolerance, tol, _NO_C8, cls, crit
             )
 
@@ -772,7 +830,7 @@ def features(
         coeffs = fit_quadratic(dem, size, exponent, zscale, constrained, "abcde").coeffs[:5]
 
         def scan(mode: int, tol: float, cls: NDArray[np.uint8], crit: NDArray[np.float64]) -> None:
-            _map_cells(coeffs, mode, slope_tolerance, tol, cls, crit)
+            map_cells(coeffs, mode, slope_tolerance, tol, cls, crit)
 
     if auto_fraction is not None:
         crit = np.full((rows, cols), np.nan)
@@ -815,6 +873,8 @@ def feature_rgb(classes: NDArray[np.integer]) -> NDArray[np.uint8]:
 
 def _level_exceedance(t: float, su: float, r: NDArray[np.float64], w: NDArray[np.float64]) -> float:
     """P(|u| + r > t) for u ~ N(0, su²) and r given by quadrature nodes and weights."""
+    from scipy import special
+
     inside = r < t
     p_ok = np.sum(w[inside] * special.erf((t - r[inside]) / (su * math.sqrt(2.0))))
     return 1.0 - float(p_ok)
@@ -858,6 +918,9 @@ def noise_thresholds(
         raise InputError(f"sigma must be finite and > 0, got {sigma}")
     if not (0.0 < false_alarm < 1.0):
         raise InputError(f"false_alarm must be in (0, 1), got {false_alarm}")
+    # scipy.optimize alone takes ~0.4 s to import: only the commands that need it pay.
+    from scipy import optimize, special
+
     zscale = _check_zscale(zscale)
     k = fit_kernels(size, cell, exponent, constrained).reshape(6, -1)
     cov = (zscale * sigma) ** 2 * (k[:5] @ k[:5].T)
