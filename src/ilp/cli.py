@@ -12,6 +12,7 @@ Start-up stays short: this module imports only typer; each command imports what 
 from __future__ import annotations
 
 import json
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -44,6 +45,13 @@ app.add_typer(terrain_app, name="terrain")
 
 _debug = False
 _consoles: dict[bool, Console] = {}
+_quick_exit = False  # set by _allow_quick_exit
+
+
+def _allow_quick_exit() -> None:
+    """Let :func:`main` end the process at once: this command's files are written and closed."""
+    global _quick_exit
+    _quick_exit = True
 
 
 def _console(stderr: bool) -> Console:
@@ -63,6 +71,18 @@ def _table(title: str, show_header: bool = True) -> Any:
     from rich.table import Table
 
     return Table(title=title, show_header=show_header)
+
+
+def _echo_table(title: str, rows: list[tuple[str, str]]) -> None:
+    """A two-column table as plain text, for the commands whose start-up counts.
+
+    rich's import and first render take about 0.1 s, a tenth of ``ilp terrain features`` on a
+    2048² DEM.
+    """
+    width = max(len(name) for name, _ in rows)
+    typer.echo(title)
+    for name, value in rows:
+        typer.echo(f"  {name:<{width}}  {value}")
 
 
 def _escape(text: str) -> str:
@@ -261,6 +281,8 @@ def terrain_features(
 
     Writes a uint8 GeoTIFF on the DEM's grid and CRS, nodata 0 (edges, windows with no data).
     """
+    import numpy as np
+
     from ilp import morphometry as mo
     from ilp.dem import Dem, read_dem, write_dem
 
@@ -280,20 +302,28 @@ def terrain_features(
         constrained=constrained,
         auto_fraction=auto_fraction,
     )
-    write_dem(out_path, Dem(fm.classes, dem.transform, dem.crs, float(mo.FEATURE_NODATA)))
-    _print(f"wrote {out_path}")
+    # LZW: a quarter of deflate's time on a class map (40 ms against 180 ms for 2048²), and
+    # smaller; every TIFF reader has it.
+    classes = Dem(fm.classes, dem.transform, dem.crs, float(mo.FEATURE_NODATA))
+    write_dem(out_path, classes, compress="lzw")
+    typer.echo(f"wrote {out_path}")
     if png is not None:
         from ilp.ground.terrain import write_feature_png
 
         write_feature_png(png, fm.classes)
-        _print(f"wrote {png}")
-    t = _table(title="Terrain features", show_header=False)
-    t.add_row("slope tolerance", f"{fm.slope_tolerance:.4g} deg")
-    t.add_row("curvature tolerance", f"{fm.curvature_tolerance:.4g}")
-    valid = max(int((fm.classes > 0).sum()), 1)
-    for code, name in mo.FEATURE_NAMES.items():
-        t.add_row(name, f"{100.0 * (fm.classes == code).sum() / valid:.1f} %")
-    _print(t)
+        typer.echo(f"wrote {png}")
+    counts = [int(np.count_nonzero(fm.classes == code)) for code in mo.FEATURE_NAMES]
+    valid = max(sum(counts), 1)
+    rows = [
+        ("slope tolerance", f"{fm.slope_tolerance:.4g} deg"),
+        ("curvature tolerance", f"{fm.curvature_tolerance:.4g}"),
+    ]
+    rows += [
+        (name, f"{100.0 * n / valid:.1f} %")
+        for name, n in zip(mo.FEATURE_NAMES.values(), counts, strict=True)
+    ]
+    _echo_table("Terrain features", rows)
+    _allow_quick_exit()
 
 
 @terrain_app.command("morphometry")
@@ -704,7 +734,26 @@ def main(argv: list[str] | None = None) -> int:
     Click itself reports usage errors (its usage text, exit code 2) and ``--help`` (exit 0);
     a user error (:class:`~ilp.errors.IlpError`, or the file system saying no) is one line
     with exit code 2; anything else is a bug.
+
+    As the process's own entry (``argv`` None: the console script, ``python -m ilp.cli``),
+    after a command that has closed everything it wrote and asked for it (``_quick_exit``),
+    the process ends at once with the exit code: the interpreter's teardown would only
+    collect and free the heap numpy, GDAL and pydantic built (about 0.1 s; no atexit work is
+    pending on those paths).
     """
+    code = _run(argv)
+    if argv is None and _quick_exit:
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()
+            except (OSError, ValueError):  # a closed or broken pipe: nothing more to say
+                pass
+        os._exit(code)
+    return code
+
+
+def _run(argv: list[str] | None) -> int:
+    """Run one command line; the exit code (see :func:`main`)."""
     try:
         app(args=argv, prog_name="ilp")
     except SystemExit as exc:  # click's own exit: a command's end, --help or a usage error
