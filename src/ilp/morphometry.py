@@ -360,8 +360,11 @@ def _prepare(dem: Dem, size: int) -> tuple[NDArray[np.float64], NDArray[np.uint8
     z = dem.array.astype(np.float64)
     ref = float(np.mean(z, where=valid)) if valid.any() else 0.0
     z -= ref
-    z[~valid] = 0.0
-    bad = _grown(~valid, size).view(np.uint8) if not valid.all() else np.zeros(z.shape, np.uint8)
+    if valid.all():
+        bad = np.zeros(z.shape, np.uint8)
+    else:
+        z[~valid] = 0.0
+        bad = _grown(~valid, size).view(np.uint8)
     bad[:h, :] = 1
     bad[-h:, :] = 1
     bad[:, :h] = 1
