@@ -36,7 +36,8 @@ ROOT = Path(__file__).resolve().parents[1]
 STAGES = (
     "setup_s", "dynamics_s", "terrain_s", "prepare_s", "render_s", "onboard_s", "navigation_s",
     "stereo_s", "grid_s", "fix_s", "science_s", "dem_truth_s", "io_s", "downlink_s",
-    "products_s", "post_flight_s", "wait_s", "report_s", "total_s",
+    "tail_s", "products_s", "dem_error_s", "overview_s", "references_s", "post_flight_s",
+    "wait_s", "report_s", "total_s",
 )  # fmt: skip
 #: Files compared between the two schedules.
 SAME_BYTES = ("trajectory.csv", "dem.tif", "ortho.tif", "frames/frame_00001.png")

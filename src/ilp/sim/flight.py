@@ -464,17 +464,18 @@ def _truth_products(
     rows: list[dict[str, Any]],
     polygons: list[NDArray[np.float64]],
     pairs: list[dict[str, Any]],
-) -> tuple[dict[str, str], dict[str, Any], float]:
+) -> tuple[dict[str, str], dict[str, Any], dict[str, float]]:
     """The truth's products after the frames on the simulator's thread: the DEM mosaic's
     error and the DEM part of the summary, and the truth overview. Returns the products
-    written, the DEM record and the time it took."""
+    written, the DEM record and the time each took (``dem_error_s``, ``overview_s``)."""
     t0 = time.perf_counter()
     # The frames are done: free the tile cache before the products synthesise large areas.
     world.terrain.clear_cache()
     dem = _dem_record(pipeline, mosaic, world, out, rows, polygons, pairs)
     world.terrain.clear_cache()
+    t1 = time.perf_counter()
     products = _write_overview(world, out, rows, polygons) | dem.pop("products")
-    return products, dem, time.perf_counter() - t0
+    return products, dem, {"dem_error_s": t1 - t0, "overview_s": time.perf_counter() - t1}
 
 
 def _dem_record(
@@ -958,16 +959,18 @@ def _fly(
         )
         downlink_summary = downlink.summary()
         downlink.close()
-        timings["downlink_s"] += time.perf_counter() - t1
+        timings["tail_s"] = time.perf_counter() - t1
+        timings["downlink_s"] += timings["tail_s"]
     news.at("products")
     t1 = time.perf_counter()
     terrain = make_terrain(scenario.terrain, world.resolution_m, scenario.seed, plane)
     products = _write_references(scenario, terrain, plane, out, rows, polygons, onboard_mola)
-    references_s = time.perf_counter() - t1
+    timings["references_s"] = time.perf_counter() - t1
     truth, dem, truth_s = truth_job.result()
     products |= truth | {"science": "science.json"}
     shutil.rmtree(out / "work", ignore_errors=True)
-    timings["products_s"] = truth_s + references_s
+    timings |= truth_s
+    timings["products_s"] = truth_s["dem_error_s"] + truth_s["overview_s"] + timings["references_s"]
     timings["post_flight_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - t_start
     summary = _summary(scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings)
