@@ -4,8 +4,9 @@ The DEM is simulated Mars terrain (``ilp.sim.terrain``, default terrain spec: fr
 channels, ridges, dunes) at 10 m cells, 20.5 km square, float32. ILP's
 ``ilp.morphometry.features`` runs on ONE core (numba, OpenCV and BLAS pinned to one thread);
 the figure is the median over ``--runs`` after a warm-up, for the computation from the array in
-memory (numba's kernels: this process has numba loaded; and NumPy's, which a process without
-numba runs), and once more with the GeoTIFF read and the class GeoTIFF written.
+memory (numba's kernels: this process has numba loaded; the same kernels compiled ahead of
+time, which a process without numba runs; and their NumPy twins, run when those are not built),
+and once more with the GeoTIFF read and the class GeoTIFF written.
 
 Whole commands, process start to exit, in the same run: ``ilp terrain features DEM.tif OUT.tif
 --size 9`` (the venv's console script, as a subprocess, the thread pins inherited, Python's
@@ -189,14 +190,20 @@ def main() -> None:
         ours = features(dem, size=SIZE)  # warm-up: numba's cache load, OpenCV's first call
         warm = time.perf_counter() - t0
         compute = timed(args.runs, lambda: features(dem, size=SIZE))
-        # NumPy's kernels, as a process that has not loaded numba runs them (same bits).
-        use_numba = morphometry._use_numba
-        morphometry._use_numba = lambda: False
+        # The kernels a process without numba runs (the same bits): compiled ahead of time
+        # (python -m ilp.warmup builds them), else the NumPy twins.
+        use_numba, aot = morphometry._use_numba, morphometry._aot_kernels
+        aot_kernels: list[float] = []
         try:
+            morphometry._use_numba = lambda: False
+            if aot() is not None:
+                same_aot = bool(np.array_equal(features(dem, size=SIZE).classes, ours.classes))
+                aot_kernels = timed(args.runs, lambda: features(dem, size=SIZE))
+            morphometry._aot_kernels = lambda: None
             same_numpy = bool(np.array_equal(features(dem, size=SIZE).classes, ours.classes))
             numpy_kernels = timed(args.runs, lambda: features(dem, size=SIZE))
         finally:
-            morphometry._use_numba = use_numba
+            morphometry._use_numba, morphometry._aot_kernels = use_numba, aot
         features(dem, size=SIZE, exponent=1.0)  # exponent != 0: the 2-D correlation path
         weighted = timed(max(1, args.runs // 2), lambda: features(dem, size=SIZE, exponent=1.0))
 
@@ -221,7 +228,13 @@ def main() -> None:
     )
     print(f"  ILP features, one core, in memory: {median_ms(compute)} median of {args.runs} "
           f"(min {1e3 * min(compute):.1f}; warm-up {1e3 * warm:.0f} ms)")  # fmt: skip
-    print(f"  ILP features, NumPy kernels (a process without numba), in memory: "
+    if aot_kernels:
+        print(f"  ILP features, kernels compiled ahead of time (what a process without numba "
+              f"runs), in memory: {median_ms(aot_kernels)} (min {1e3 * min(aot_kernels):.1f}; "
+              f"classes identical to numba's: {same_aot})")  # fmt: skip
+    else:
+        print("  (no ahead-of-time kernels: python -m ilp.warmup builds them)")
+    print(f"  ILP features, NumPy kernels (without the ahead-of-time ones), in memory: "
           f"{median_ms(numpy_kernels)} (min {1e3 * min(numpy_kernels):.1f}; "
           f"classes identical to numba's: {same_numpy})")  # fmt: skip
     print(f"  ILP features with GeoTIFF read + write: {median_ms(with_io)}")

@@ -191,10 +191,22 @@ FEATURE_SETS = {
 }
 
 
-@pytest.fixture(params=["numpy", "numba"])
+ENGINES = ["numpy", "numba", "aot"]
+
+
+def _use_kernels(monkeypatch, engine: str) -> None:
+    """Make ilp.morphometry run one of its kernels: NumPy's, numba's jitted or ahead of time."""
+    aot = mo._aot_kernels()
+    if engine == "aot" and aot is None:
+        pytest.skip("the ahead-of-time kernels are not built (python -m ilp.warmup)")
+    monkeypatch.setattr(mo, "_use_numba", lambda: engine == "numba")
+    monkeypatch.setattr(mo, "_aot_kernels", lambda: aot if engine == "aot" else None)
+
+
+@pytest.fixture(params=ENGINES)
 def kernels(request, monkeypatch):
-    """Run ilp.morphometry's NumPy kernels, or its numba ones (the same bits either way)."""
-    monkeypatch.setattr(mo, "_use_numba", lambda: request.param == "numba")
+    """Run each of ilp.morphometry's kernels in turn (the same bits all)."""
+    _use_kernels(monkeypatch, request.param)
     return request.param
 
 
@@ -226,7 +238,7 @@ def test_variables_match_grass(variable, tag, size, exponent, kernels):
 
 
 # ------------------------------------------------------------------------------------------
-# The two kernels: NumPy (a process without numba) and numba, bit for bit
+# The kernels: numba's jitted and ahead of time, NumPy's, bit for bit
 # ------------------------------------------------------------------------------------------
 
 
@@ -268,21 +280,23 @@ KERNEL_TOLERANCES = [
 ]
 
 
-def test_numpy_and_numba_kernels_give_the_same_bits(monkeypatch):
-    def run(engine: str, fn, *args, **kwargs):
-        monkeypatch.setattr(mo, "_use_numba", lambda: engine == "numba")
-        return fn(*args, **kwargs)
+@pytest.mark.parametrize("engine", ["numpy", "aot"])
+def test_the_kernels_give_numbas_bits(engine, monkeypatch):
+    def run(which: str, fn, *args, **kwargs):
+        with monkeypatch.context() as m:
+            _use_kernels(m, which)
+            return fn(*args, **kwargs)
 
     for name, dem in _kernel_dems().items():
         for fit in KERNEL_FITS:
             if min(dem.shape) < fit["size"]:
                 continue
             a = run("numba", mo.fit_quadratic, dem, **fit).coeffs
-            b = run("numpy", mo.fit_quadratic, dem, **fit).coeffs
+            b = run(engine, mo.fit_quadratic, dem, **fit).coeffs
             assert _bits(a) == _bits(b), (name, fit)
             for tol in KERNEL_TOLERANCES:
                 fa = run("numba", mo.features, dem, **fit, **tol)
-                fb = run("numpy", mo.features, dem, **fit, **tol)
+                fb = run(engine, mo.features, dem, **fit, **tol)
                 assert np.array_equal(fa.classes, fb.classes), (name, fit, tol)
                 assert _bits(np.float64(fa.curvature_tolerance)) == _bits(
                     np.float64(fb.curvature_tolerance)

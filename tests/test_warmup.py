@@ -4,7 +4,8 @@ Two fresh interpreters: the first runs ``python -m ilp.warmup`` (what ``scripts/
 with the cache already full it only loads), the second counts numba's compile events
 (``numba.core.event``, ``"numba:compile"``: a dispatcher compiling, which a cache hit never
 broadcasts) while it flies 3 small frames of the default scenario and runs ``ilp terrain
-features`` (unweighted, weighted and with ``--auto-fraction``). None may compile.
+features`` (unweighted, weighted and with ``--auto-fraction``). None may compile, and the
+morphometry kernels compiled ahead of time (for processes without numba) must be there.
 """
 
 from __future__ import annotations
@@ -50,7 +51,9 @@ with tempfile.TemporaryDirectory() as tmp:
     out = str(Path(tmp) / "features.tif")
     for extra in ([], ["--exponent", "1"], ["--auto-fraction", "0.3"]):
         assert main(["terrain", "features", dem, out, "--size", "9", *extra]) == 0
-print(json.dumps(sorted(compiled)))
+from ilp import morphometry
+
+print(json.dumps({"compiled": sorted(compiled), "aot": morphometry._aot_kernels() is not None}))
 """
 
 
@@ -64,5 +67,9 @@ def test_nothing_compiles_after_the_warm_up() -> None:
         [sys.executable, "-c", CHECK, str(ROOT)], capture_output=True, text=True, cwd=ROOT
     )
     assert check.returncode == 0, check.stderr
-    compiled = json.loads(check.stdout.strip().splitlines()[-1])
-    assert compiled == [], "compiled after the warm-up:\n  " + "\n  ".join(compiled)
+    found = json.loads(check.stdout.strip().splitlines()[-1])
+    assert found["compiled"] == [], "compiled after the warm-up:\n  " + "\n  ".join(
+        found["compiled"]
+    )
+    # And the morphometry kernels of the processes without numba are built ahead of time.
+    assert found["aot"], warm.stdout

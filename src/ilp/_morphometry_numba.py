@@ -1,8 +1,10 @@
-"""The numba kernels of :mod:`ilp.morphometry` (loaded only by a process that has numba).
+"""The numba kernels of :mod:`ilp.morphometry`, and their ahead-of-time build.
 
-:mod:`ilp.morphometry` runs these when numba is already imported (a flight, the science
-levels: many small grids, no start-up to pay) and its NumPy kernels otherwise (a one-shot
-command: numba's import and cache load alone take about 0.5 s). Both do the same
+:mod:`ilp.morphometry` runs these jitted when numba is already imported (a flight, the science
+levels: many small grids, no start-up to pay); otherwise (a one-shot command, where numba's
+import and cache load alone take about 0.5 s) the same kernels compiled ahead of time into an
+extension module that needs no numba (:func:`build_ahead_of_time`, run at set-up by
+``python -m ilp.warmup``), or, without that module, its NumPy twins. All do the same
 floating-point operations in the same order, so they give the same bits
 (``tests/test_morphometry.py`` checks it); numba compiles without fast-math, so nothing is
 reassociated or fused.
@@ -11,14 +13,16 @@ reassociated or fused.
 from __future__ import annotations
 
 import math
+import warnings
+from pathlib import Path
 
 import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from ilp.morphometry import CHANNEL, PASS, PEAK, PIT, PLANAR, RIDGE
+from ilp.morphometry import _AOT_SIGNATURES, CHANNEL, PASS, PEAK, PIT, PLANAR, RIDGE, _aot_module
 
-__all__ = ["box_scan", "map_cells"]
+__all__ = ["box_scan", "build_ahead_of_time", "map_cells"]
 
 _DEG = 180.0 / math.pi
 
@@ -255,3 +259,38 @@ def map_cells(
                 classes[i, j] = _class_of(a, b, c, d, e, slope_tol, tan2, curv_tol)
             else:
                 critical[i, j] = _critical_of(a, b, c, d, e, slope_tol, tan2)
+
+
+def build_ahead_of_time() -> Path:
+    """Compile :func:`box_scan` and :func:`map_cells` into an extension module next to this file.
+
+    numba's ahead-of-time compiler (``numba.pycc``, for the generic x86-64 CPU, so the module
+    runs on any machine this Python runs on) writes ``ilp/<name>.<ext>``, where the name
+    (``ilp.morphometry._aot_module``) carries a hash of this file: an edit of the kernels
+    makes :mod:`ilp.morphometry` ignore the old module until the next build. Earlier builds
+    are removed. Needs a C compiler; takes about 10 s.
+
+    Returns
+    -------
+    Path
+        The module file.
+    """
+    from importlib.machinery import EXTENSION_SUFFIXES
+
+    here = Path(__file__).resolve().parent
+    name = _aot_module()
+    for old in here.glob("_morphometry_aot_*"):
+        old.unlink()
+    with warnings.catch_warnings():
+        # numba.pycc is "pending deprecation" with no replacement yet; it is numba 0.68's AOT.
+        warnings.simplefilter("ignore")
+        from numba.pycc import CC
+
+        cc = CC(name)
+        cc.output_dir = str(here)
+        cc.verbose = False
+        for export, kernel in (("box_scan", box_scan), ("map_cells", map_cells)):
+            cc.export(export, _AOT_SIGNATURES[export])(kernel.py_func)
+        cc.compile()
+    built = [here / f"{name}{suffix}" for suffix in EXTENSION_SUFFIXES]
+    return next(p for p in built if p.exists())

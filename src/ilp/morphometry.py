@@ -14,14 +14,15 @@ separable box moments and the map is one row-by-row scan of 1-D sums; weighted, 
 are applied as 2-D correlations (OpenCV, float64). ``zscale`` multiplies a…e (not f) before
 any variable is formed.
 
-The scan and the classification of coefficient maps have two kernels that give the same bits:
-numba's (:mod:`ilp._morphometry_numba`), run when the process has loaded numba already (a
-flight, the science levels: many small grids), and NumPy's here, vectorised over strips of
-rows with each cell's operations in numba's order, run otherwise (``ilp terrain features``:
-numba's import and cache load alone take about 0.5 s, more than the NumPy scan of a 2048² DEM
-takes; on one core that scan takes about 1.3 times numba's). This module imports neither numba
-nor SciPy (:func:`noise_thresholds` imports SciPy when called) nor OpenCV (the weighted fit
-does).
+The scan and the classification of coefficient maps are numba kernels
+(:mod:`ilp._morphometry_numba`), run jitted when the process has loaded numba already (a
+flight, the science levels: many small grids). A process without numba (``ilp terrain
+features``: numba's import and cache load alone take about 0.5 s, more than the scan of a
+2048² DEM) runs the same kernels compiled ahead of time at set-up into an extension module
+that needs no numba, or, if that module is missing, NumPy twins here, vectorised over strips
+of rows with each cell's operations in numba's order (about 1.4 times slower on one core). All
+give the same bits. This module imports neither numba nor SciPy (:func:`noise_thresholds`
+imports SciPy when called) nor OpenCV (the weighted fit does).
 
 Variables (names as ``r.param.scale``'s ``method``): ``elev`` (f, the fitted height),
 ``slope`` (degrees), ``aspect`` (degrees, the downslope direction counted from west: 0 west,
@@ -41,10 +42,14 @@ the curvature tolerance that leaves a wanted share of non-planar cells.
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import importlib
 import math
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal, get_args
 
 import numpy as np
@@ -440,12 +445,50 @@ def _use_numba() -> bool:
     return "numba" in sys.modules
 
 
+#: The argument types of the kernels compiled ahead of time (numba.pycc's notation): the
+#: arrays are C-contiguous, the integers int64, the scalars float64, as this module passes them.
+_AOT_SIGNATURES = {
+    "box_scan": "void(f8[:,::1], u1[:,::1], i8, f8[:,::1], f8[::1], f8, f8, i8, f8, f8, "
+    "f8[:,:,::1], u1[:,::1], f8[:,::1])",
+    "map_cells": "void(f8[:,:,::1], i8, f8, f8, u1[:,::1], f8[:,::1])",
+}
+
+
+def _aot_module() -> str:
+    """The name of the ahead-of-time module of the numba kernels as their source is now.
+
+    A hash of ``_morphometry_numba.py`` (read, not imported: that would import numba), so a
+    module built from an earlier version of the kernels is never loaded.
+    """
+    source = Path(__file__).with_name("_morphometry_numba.py").read_bytes()
+    return "_morphometry_aot_" + hashlib.sha256(source).hexdigest()[:16]
+
+
+@functools.cache
+def _aot_kernels() -> tuple[Callable[..., None], Callable[..., None]] | None:
+    """The (box scan, cell map) compiled ahead of time, or None if not built for this source."""
+    try:
+        module = importlib.import_module(f"ilp.{_aot_module()}")
+    except (ImportError, OSError):
+        return None
+    return module.box_scan, module.map_cells
+
+
 def _kernels() -> tuple[Callable[..., None], Callable[..., None]]:
-    """The (box scan, cell map) kernels to run: numba's or NumPy's (see :func:`_use_numba`)."""
+    """The (box scan, cell map) kernels to run.
+
+    numba's jitted ones when numba is loaded (:func:`_use_numba`); otherwise the same kernels
+    compiled ahead of time at set-up (``python -m ilp.warmup``: no numba to import, 0.4 ms to
+    load); without that module, the NumPy twins (about 1.4 times slower on one core). All give
+    the same bits.
+    """
     if _use_numba():
         from ilp import _morphometry_numba as jit
 
         return jit.box_scan, jit.map_cells
+    aot = _aot_kernels()
+    if aot is not None:
+        return aot
     return _box_scan, _map_cells
 
 

@@ -1,4 +1,4 @@
-"""Fill numba's on-disk cache at set-up, so that the first call in a fresh process loads.
+"""Fill numba's on-disk cache and build the ahead-of-time kernels at set-up: no first call compiles.
 
 Every numba function of ILP is compiled with ``cache=True``: its machine code goes to the
 ``__pycache__`` folder beside its source (an ``*.nbi`` index and ``*.nbc`` code per function)
@@ -20,8 +20,11 @@ compiled for the argument types they give it and stored:
   downlink off, as it has no numba code and the first flight ran it;
 - a truth terrain from a DEM file (``terrain.source: file``, its bicubic base);
 - terrain features and morphometry of float32 and float64 DEMs with the options of ``ilp
-  terrain features`` and ``ilp terrain morphometry``, in a process that has numba (one
-  without it runs :mod:`ilp.morphometry`'s NumPy twins of those kernels, which need no cache).
+  terrain features`` and ``ilp terrain morphometry``, in a process that has numba;
+- and, for the processes without numba (``ilp terrain features``: numba's import and cache
+  load alone take about 0.5 s), the morphometry kernels compiled ahead of time into an
+  extension module (:func:`ilp._morphometry_numba.build_ahead_of_time`, about 10 s, once per
+  version of the kernels; without a C compiler those processes run the kernels' NumPy twins).
 
 Longer flights compile nothing more: after this warm-up a 20-frame flight (science in flight,
 absolute fixes) and the laboratory's own lamp compiled no function (measured with numba's
@@ -110,6 +113,26 @@ def _file_terrain() -> None:
         terrain.synthesize(-500.0, -500.0, 500.0, 500.0)
 
 
+def _ahead_of_time() -> str:
+    """Build the morphometry kernels' ahead-of-time module unless it is built for this source.
+
+    Returns what happened: ``"built"``, ``"up to date"`` or why it could not be built (then
+    the processes without numba run the NumPy twins of the kernels).
+    """
+    from ilp import morphometry
+
+    if morphometry._aot_kernels() is not None:
+        return "up to date"
+    from ilp._morphometry_numba import build_ahead_of_time
+
+    try:
+        build_ahead_of_time()
+    except Exception as exc:  # no C compiler, no setuptools: the NumPy twins serve
+        return f"not built ({type(exc).__name__}: {exc})"
+    morphometry._aot_kernels.cache_clear()
+    return "built" if morphometry._aot_kernels() is not None else "not loadable"
+
+
 def warm_up(root: Path = ROOT) -> dict[str, Any]:
     """Run the paths users run once; numba compiles and caches what they need.
 
@@ -122,9 +145,10 @@ def warm_up(root: Path = ROOT) -> dict[str, Any]:
     -------
     dict
         ``"seconds"``: each step's time (``flight``, ``lab``, ``file terrain``,
-        ``morphometry``) and the
-        ``total``; ``"compiled"``: how many numba functions (signatures) were compiled (0 when
-        the cache already held everything).
+        ``morphometry``, ``ahead of time``) and the ``total``; ``"compiled"``: how many numba
+        functions (signatures) the steps before the ahead-of-time build compiled (0 when the
+        cache already held everything); ``"ahead_of_time"``: what became of the
+        ahead-of-time module (see :func:`_ahead_of_time`).
     """
     from numba.core import event
 
@@ -161,8 +185,11 @@ def warm_up(root: Path = ROOT) -> dict[str, Any]:
             seconds[name] = time.perf_counter() - t0
     finally:
         event.unregister("numba:compile", listener)
+    t0 = time.perf_counter()
+    aot = _ahead_of_time()
+    seconds["ahead of time"] = time.perf_counter() - t0
     seconds["total"] = sum(seconds.values())
-    return {"seconds": seconds, "compiled": compiled}
+    return {"seconds": seconds, "compiled": compiled, "ahead_of_time": aot}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -177,7 +204,8 @@ def main(argv: list[str] | None = None) -> int:
         f"warm-up: numba cache filled in {s['total']:.1f} s, {done['compiled']} functions "
         f"compiled (default flight, 3 small frames {s['flight']:.1f} s; laboratory, 2 frames "
         f"{s['lab']:.1f} s; a DEM-file terrain {s['file terrain']:.1f} s; terrain features and "
-        f"morphometry {s['morphometry']:.1f} s)"
+        f"morphometry {s['morphometry']:.1f} s); morphometry kernels ahead of time: "
+        f"{done['ahead_of_time']} ({s['ahead of time']:.1f} s)"
     )
     return 0
 
