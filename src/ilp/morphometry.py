@@ -435,12 +435,13 @@ _STRIP_CELLS = 32768
 
 
 def _use_numba() -> bool:
-    """Whether the numba kernels run: only in a process that has loaded numba already.
+    """Whether the jitted numba kernels run: only in a process that has loaded numba already.
 
-    Both kernels give the same bits. A process that imported numba for other work (a flight,
-    the science levels: many small grids) runs the compiled scans; one that did not (``ilp
-    terrain features``) runs the NumPy ones and pays no numba start-up (its import and the
-    cache load of the kernels take about 0.5 s, longer than the NumPy scan of a 2048² DEM).
+    A process that imported numba for other work (a flight, the science levels: many small
+    grids) runs them; one that did not (``ilp terrain features``) runs the same kernels
+    compiled ahead of time, or their NumPy twins (see :func:`_kernels`), and pays no numba
+    start-up (its import and the cache load take about 0.5 s, longer than the scan of a 2048²
+    DEM).
     """
     return "numba" in sys.modules
 
