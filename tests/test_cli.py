@@ -168,6 +168,19 @@ def test_user_error_is_one_line_exit_2_not_internal() -> None:
     assert "Traceback" not in proc.stderr
 
 
+def test_minimal_products_keep_the_summary_trajectory_dems_and_report(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    args = ["fly", DEFAULT, "--out", str(out), "--frames", "3", "--products", "minimal", *SMALL]
+    assert main(args) == 0
+    kept = {"summary.json", "trajectory.csv", "dem.tif", "dem_sigma.tif", "dem_valid.tif"}
+    assert {p.name for p in out.iterdir()} == kept | {"report.html"}
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["products_level"] == "minimal"
+    assert all((out / path).exists() for path in summary["products"].values())
+    assert set(summary["products"].values()) == kept - {"summary.json"}
+    assert _ilp("fly", DEFAULT, "--out", str(out), "--products", "some").returncode == 2
+
+
 def test_run_folder_that_is_a_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     target = tmp_path / "run"
     target.write_text("not a folder")

@@ -15,7 +15,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
@@ -119,6 +119,16 @@ def version() -> None:
     typer.echo(__version__)
 
 
+_STAGES = {
+    "setup": "setting up the world",
+    "frames": "frames",
+    "mosaic": "writing the DEM mosaic",
+    "passes": "relay passes after the flight",
+    "products": "truth products",
+    "report": "writing the report",
+}
+
+
 @app.command()
 def fly(
     scenario: Annotated[Path, typer.Argument(help="Scenario YAML file.")],
@@ -129,11 +139,20 @@ def fly(
         list[str] | None,
         typer.Option("--set", help="Override a scenario field: key.sub=value (repeatable)."),
     ] = None,
+    products: Annotated[
+        Literal["minimal", "standard", "full"],
+        typer.Option(
+            "--products",
+            help="What the run folder keeps: minimal (summary, trajectory, DEMs, report), "
+            "standard (everything), full (and each stereo pair's tiles).",
+        ),
+    ] = "standard",
     report: Annotated[bool, typer.Option(help="Write report.html at the end.")] = True,
 ) -> None:
     """Fly a scenario in the simulator and write the run folder with its report."""
     from ilp.scenario import load_scenario
     from ilp.sim.flight import fly as run_flight
+    from ilp.sim.flight import prune_run_folder
 
     overrides = list(set_ or [])
     if seed is not None:
@@ -146,20 +165,35 @@ def fly(
         MofNCompleteColumn,
         Progress,
         TextColumn,
-        TimeElapsedColumn,
+        TimeRemainingColumn,
     )
 
+    # One bar: the stage, its progress and the time left in it (rich's estimate from the
+    # stage's own pace; a stage of unknown length shows none).
     columns = (
-        TextColumn("[bold]flying[/] {task.description}"),
+        TextColumn(f"[bold]{_escape(sc.name)}[/]"),
+        TextColumn("{task.description:<30}"),
         BarColumn(),
         MofNCompleteColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
         TextColumn("{task.fields[status]}"),
-        TimeElapsedColumn(),
     )
     with Progress(*columns, console=_console(True), transient=False) as bar:
-        task = bar.add_task(sc.name, total=sc.frames, status="setting up the world")
+        task = bar.add_task(_STAGES["setup"], total=None, status="")
+        current = ["setup"]
+
+        def stage(name: str, done: int, total: int | None) -> None:
+            if name != current[0]:
+                current[0] = name
+                bar.reset(task, description=_STAGES[name], status="")
+            # rich reads total=None as "unchanged": a stage of unknown length is set so here.
+            next(t for t in bar.tasks if t.id == task).total = total
+            bar.update(task, completed=done)
 
         def progress(done: int, planned: int | None, row: dict[str, Any]) -> None:
+            if current[0] != "frames":
+                stage("frames", 0, planned)
             status = f"t={row['t_s']:.0f}s  h={row['true_height_agl_m']:.0f}m"
             bar.update(task, completed=done, total=planned, status=status)
 
@@ -169,13 +203,16 @@ def fly(
             scenario_file=str(scenario),
             progress=progress,
             status=lambda text: bar.update(task, status=text),
+            products=products,
+            stage=stage,
         )
         if report:
             from ilp.ground.report import write_report
 
-            bar.update(task, status="writing the report")
+            stage("report", 0, 1)
             write_report(out_dir)
-            bar.update(task, status="done")
+            stage("report", 1, 1)
+        prune_run_folder(out_dir, products)
     _print_summary(result.summary, out_dir)
 
 
@@ -754,8 +791,14 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(argv: list[str] | None) -> int:
     """Run one command line; the exit code (see :func:`main`)."""
+    args = sys.argv[1:] if argv is None else list(argv)
+    if args == ["version"]:
+        # Answered before the parser: typer builds a pydantic adapter for every option it
+        # processes, and importing pydantic alone takes 0.15 s ("ilp --version" is eager).
+        typer.echo(__version__)
+        return 0
     try:
-        app(args=argv, prog_name="ilp")
+        app(args=args, prog_name="ilp")
     except SystemExit as exc:  # click's own exit: a command's end, --help or a usage error
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 1)
