@@ -339,10 +339,10 @@ def terrain_features(
         constrained=constrained,
         auto_fraction=auto_fraction,
     )
-    # LZW: a quarter of deflate's time on a class map (40 ms against 180 ms for 2048²), and
-    # smaller; every TIFF reader has it.
+    # PackBits (run lengths, baseline TIFF: every reader has it): on a 2048² class map 22 ms
+    # and 1.4 MB, against LZW's 55 ms and 0.5 MB and deflate's 200 ms and 0.6 MB.
     classes = Dem(fm.classes, dem.transform, dem.crs, float(mo.FEATURE_NODATA))
-    write_dem(out_path, classes, compress="lzw")
+    write_dem(out_path, classes, compress="packbits")
     typer.echo(f"wrote {out_path}")
     if png is not None:
         from ilp.ground.terrain import write_feature_png
