@@ -223,6 +223,57 @@ def test_terrain_features_writes_classes_and_png(tmp_path: Path) -> None:
     assert np.array_equal(np.asarray(Image.open(png).convert("RGB")), feature_rgb(expected))
 
 
+PLAIN_LINES = [
+    [],
+    ["--size", "9"],
+    ["--size=9", "--constrained", "--zscale", "-2", "--png", "x.png"],
+    ["--slope-tolerance", ".5", "--curvature-tolerance", "2E-4", "--size", "+3"],
+    ["--auto-fraction", "0.3", "--exponent", "1.5", "--false-alarm", "1."],
+    ["--noise-sigma", "0.25", "--size", "007"],
+]
+
+
+@pytest.mark.parametrize("line", PLAIN_LINES)
+def test_plain_terrain_features_lines_parse_as_typer_would(line: list[str]) -> None:
+    # ``ilp terrain features`` parses a plain command line itself (typer's coercion imports
+    # pydantic, 0.2 s of the command): the same values as typer's, defaults included.
+    import inspect
+
+    import typer.main
+
+    from ilp.cli import _simple_call, app
+
+    args = [str(ROUGH), "out.tif", *line]
+    command = typer.main.get_command(app).commands["terrain"].commands["features"]
+    typer_values = command.make_context("features", list(args)).params
+    call = _simple_call(["terrain", "features", *args])
+    assert call is not None
+    defaults = {k: p.default for k, p in inspect.signature(call.func).parameters.items()}
+    assert {**defaults, **call.keywords} == typer_values
+
+
+@pytest.mark.parametrize(
+    "line",
+    [
+        ["--help"],
+        ["--size", "5.0"],  # typer's int accepts it: left to typer
+        ["--size", "9", "--size", "5"],
+        ["--size"],
+        ["--no-such-flag"],
+        ["--constrained=1"],
+        ["--slope-tolerance", "nan"],
+        ["--png", ""],
+        ["extra.tif"],
+    ],
+)
+def test_other_terrain_features_lines_are_left_to_typer(line: list[str]) -> None:
+    from ilp.cli import _simple_call
+
+    assert _simple_call(["terrain", "features", str(ROUGH), "out.tif", *line]) is None
+    assert _simple_call(["terrain", "features", str(ROUGH)]) is None
+    assert _simple_call(["--debug", "terrain", "features", str(ROUGH), "out.tif"]) is None
+
+
 def test_terrain_features_auto_fraction_and_noise(tmp_path: Path) -> None:
     import numpy as np
     import rasterio

@@ -303,14 +303,14 @@ def test_the_kernels_give_numbas_bits(engine, monkeypatch):
                 ), (name, fit, tol)
 
 
-def test_the_features_command_loads_no_numba_scipy_opencv_or_rich(tmp_path):
-    # ``ilp terrain features`` starts in about a third of a second less without them.
+def test_the_features_command_loads_no_numba_scipy_opencv_rich_or_pydantic(tmp_path):
+    # ``ilp terrain features`` starts in about half a second less without them.
     code = (
         "import sys\n"
         "from ilp.cli import main\n"
         f"assert main(['terrain', 'features', {str(GRASS / 'rough.tif')!r}, "
         f"{str(tmp_path / 'f.tif')!r}, '--size', '9']) == 0\n"
-        "print(sorted(m for m in ('numba', 'scipy', 'cv2', 'rich', 'matplotlib') "
+        "print(sorted(m for m in ('numba', 'scipy', 'cv2', 'rich', 'matplotlib', 'pydantic') "
         "if m in sys.modules))\n"
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)

@@ -11,11 +11,16 @@ Start-up stays short: this module imports only typer; each command imports what 
 
 from __future__ import annotations
 
+import functools
+import inspect
 import json
 import os
+import re
 import sys
+import types
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal, Union, get_args, get_origin
 
 import typer
 
@@ -789,6 +794,96 @@ def main(argv: list[str] | None = None) -> int:
     return code
 
 
+#: Commands whose plain command lines are parsed here, not by typer (see _simple_call).
+_SIMPLE = {("terrain", "features"): "terrain_features"}
+#: The values _simple_call takes as numbers; any other spelling is left to typer's coercion.
+_INTEGER = re.compile(r"[+-]?[0-9]+")
+_FLOAT = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+#: Parameter settings a plain option has at their defaults (else typer parses the line).
+_PLAIN_INFO = {
+    "callback": None,
+    "envvar": None,
+    "prompt": False,
+    "is_eager": False,
+    "parser": None,
+    "click_type": None,
+    "min": None,
+    "max": None,
+    "exists": False,
+    "resolve_path": False,
+    "count": False,
+}
+
+
+def _simple_call(args: list[str]) -> Callable[[], None] | None:
+    """A command line of a ``_SIMPLE`` command as a call, parsed here; None: leave it to typer.
+
+    typer coerces every option through pydantic: importing it takes 0.15 s and each option's
+    adapter 5 ms more, a fifth of ``ilp terrain features`` on a 2048² DEM. A plain line (the
+    command's arguments, and ``--option value`` or ``--option=value`` for its int, float and
+    path options and ``--flag`` for its flags, each at most once) is parsed from the command's
+    own signature into the same values typer would give; anything else (``--help``, an unknown
+    or repeated option, a number not written plainly, a missing argument) goes to typer,
+    which also reports every usage error.
+    """
+    name = _SIMPLE.get((args[0], args[1])) if len(args) >= 2 else None
+    if name is None:
+        return None
+    command = globals()[name]
+    positional: list[tuple[str, Any]] = []
+    options: dict[str, tuple[str, Any]] = {}
+    for pname, param in inspect.signature(command, eval_str=True).parameters.items():
+        kind, info = get_args(param.annotation)
+        if any(getattr(info, k, v) != v for k, v in _PLAIN_INFO.items()):
+            return None
+        if get_origin(kind) in (Union, types.UnionType):
+            kind = next(a for a in get_args(kind) if a is not type(None))
+        if kind not in (int, float, bool, Path):
+            return None
+        if isinstance(info, typer.models.ArgumentInfo):
+            positional.append((pname, kind))
+            continue
+        # typer.Option("--name", ...) in an annotation holds the name as its default until
+        # typer moves it into param_decls (in place, the first time it builds the command).
+        for decl in (info.default, *(info.param_decls or ())):
+            if isinstance(decl, str) and decl.startswith("--"):
+                options[decl] = (pname, kind)
+    values: dict[str, Any] = {}
+    rest = args[2:]
+    while rest:
+        token, rest = rest[0], rest[1:]
+        if not token.startswith("-"):
+            if not positional or not token:
+                return None
+            pname, kind = positional.pop(0)
+            values[pname] = Path(token)
+            continue
+        key, eq, value = token.partition("=")
+        if key not in options or options[key][0] in values:
+            return None
+        pname, kind = options[key]
+        if kind is bool:
+            if eq:
+                return None
+            values[pname] = True
+            continue
+        if not eq:
+            if not rest:
+                return None
+            value, rest = rest[0], rest[1:]
+        if kind is Path and value:
+            values[pname] = Path(value)
+        elif kind is int and _INTEGER.fullmatch(value):
+            values[pname] = int(value)
+        elif kind is float and _FLOAT.fullmatch(value):
+            values[pname] = float(value)
+        else:
+            return None
+    if positional:
+        return None
+    return functools.partial(command, **values)
+
+
 def _run(argv: list[str] | None) -> int:
     """Run one command line; the exit code (see :func:`main`)."""
     args = sys.argv[1:] if argv is None else list(argv)
@@ -798,7 +893,11 @@ def _run(argv: list[str] | None) -> int:
         typer.echo(__version__)
         return 0
     try:
-        app(args=args, prog_name="ilp")
+        simple = _simple_call(args)
+        if simple is not None:
+            simple()
+        else:
+            app(args=args, prog_name="ilp")
     except SystemExit as exc:  # click's own exit: a command's end, --help or a usage error
         code = exc.code
         return code if isinstance(code, int) else (0 if code is None else 1)
