@@ -6,7 +6,10 @@ file), as one clear message. Only a bug is an internal error: one line (``--debu
 traceback) and exit code 1.
 
 Start-up stays short: this module imports only typer; each command imports what it uses, so
-``ilp --help`` and ``ilp --version`` load no numerical library.
+``ilp --help`` and ``ilp --version`` load no numerical library. ``ilp terrain features``, a
+drop-in for GRASS's ``r.param.scale`` whose whole run counts, goes further: a plain command
+line is parsed here (typer's coercion would import pydantic), and the process ends as soon as
+its files are closed (see :func:`main`).
 """
 
 from __future__ import annotations
