@@ -551,28 +551,31 @@ class FlightDownlink:
 
     def _add_dem(self, path: Path, utc: str, frame: int) -> None:
         import rasterio
+        from rasterio.windows import Window
 
         size = self.scenario.downlink.dem_tile_cells
+        # Tile by tile: the mosaic's bounding box of a diagonal 100 km track is ~10⁸ cells,
+        # which read whole (and copied) took over a gigabyte.
         with rasterio.open(path) as src:
-            heights = src.read(1).astype(np.float32)
             nodata = src.nodata
             cell = abs(src.transform.a)
             transform, crs = src.transform, src.crs
-        if nodata is not None:
-            heights[heights == nodata] = np.nan
-        for r in range(0, heights.shape[0], size):
-            for c in range(0, heights.shape[1], size):
-                tile = heights[r : r + size, c : c + size]
-                if not np.isfinite(tile).any():
-                    continue
-                # Rated at every science level: the flight is over, there is time.
-                dem = Dem(tile, transform @ Affine.translation(c, r), crs, float("nan"))
-                rated = assess(-1, dem, None, self.scenario.camera.bits, self.model)
-                richness = rated.richness if math.isfinite(rated.richness) else 0.0
-                self.downlink.add_dem_tile(
-                    f"r{r // size:03d}c{c // size:03d}", utc, tile, frame=frame,
-                    richness=richness, meta={"row0": r, "col0": c, "cell_m": cell},
-                )  # fmt: skip
+            for r in range(0, src.height, size):
+                for c in range(0, src.width, size):
+                    window = Window(c, r, min(size, src.width - c), min(size, src.height - r))
+                    tile = src.read(1, window=window).astype(np.float32)
+                    if nodata is not None:
+                        tile[tile == nodata] = np.nan
+                    if not np.isfinite(tile).any():
+                        continue
+                    # Rated at every science level: the flight is over, there is time.
+                    dem = Dem(tile, transform @ Affine.translation(c, r), crs, float("nan"))
+                    rated = assess(-1, dem, None, self.scenario.camera.bits, self.model)
+                    richness = rated.richness if math.isfinite(rated.richness) else 0.0
+                    self.downlink.add_dem_tile(
+                        f"r{r // size:03d}c{c // size:03d}", utc, tile, frame=frame,
+                        richness=richness, meta={"row0": r, "col0": c, "cell_m": cell},
+                    )  # fmt: skip
 
     def summary(self) -> dict[str, Any]:
         """The ``downlink`` section of summary.json (docs/run-folder.md)."""
