@@ -159,11 +159,6 @@ class World:
         """The balloon's state now, to be moved on at its velocity (see :class:`Drift`)."""
         return Drift(self._t_s, *(float(v) for v in self._state[:5]))
 
-    def position_at(self, t_s: float) -> tuple[float, float, float]:
-        """Latitude, longitude (deg) and altitude (m) at ``t_s``, without integrating (the
-        state now, moved on at the current velocity: :meth:`Drift.position_at`)."""
-        return self.drift().position_at(t_s, self.frame)
-
     def truth(self) -> TruthState:
         """The true camera state now."""
         t = self._t_s
