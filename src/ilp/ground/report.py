@@ -24,6 +24,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 import rasterio
 from matplotlib.artist import Artist
+from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
@@ -581,16 +582,20 @@ def _richness_figure(doc: dict[str, Any]) -> str | None:
 
 
 def _draw_geometry(ax: Any, geometry: dict[str, Any], scale: float) -> None:
+    # One collection per kind: a frame's hundreds of ridge segments as separate Line2D
+    # artists took most of the report's drawing time.
     for kind, colour in (("ridges", "tab:orange"), ("channels", "tab:blue")):
-        for line in geometry.get(kind, []):
-            xy = np.asarray(line["xy_m"], dtype=float)
-            if xy.ndim == 2 and len(xy) > 1:
-                ax.plot(xy[:, 0] / scale, xy[:, 1] / scale, "-", c=colour, lw=1.0)
-    for c in geometry.get("craters", []):
-        ax.add_patch(
-            Circle((c["x_m"] / scale, c["y_m"] / scale), 0.5 * c["diameter_m"] / scale,
-                   fill=False, ec="tab:red", lw=1.2)
-        )  # fmt: skip
+        lines = [np.asarray(line["xy_m"], dtype=float) / scale for line in geometry.get(kind, [])]
+        lines = [xy for xy in lines if xy.ndim == 2 and len(xy) > 1]
+        if lines:
+            ax.add_collection(LineCollection(lines, colors=colour, linewidths=1.0))
+    craters = geometry.get("craters", [])
+    if craters:
+        rims = [Circle((c["x_m"] / scale, c["y_m"] / scale), 0.5 * c["diameter_m"] / scale)
+                for c in craters]  # fmt: skip
+        ax.add_collection(
+            PatchCollection(rims, facecolors="none", edgecolors="tab:red", linewidths=1.2)
+        )
 
 
 def _extremes_figure(run: Path, doc: dict[str, Any], n: int = 3) -> str | None:
