@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import math
+import os
+import platform
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +39,56 @@ def mars_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("mars")
     fly(_scenario("mars-default").with_frames(6), out, products="full")
     return out
+
+
+#: The fixture's flight as recorded before issue 23 moved the code (rewritten, deliberately,
+#: with ``ILP_WRITE_GOLDEN=1`` when a change is meant to change what a flight gives).
+GOLDEN = ROOT / "tests" / "data" / "golden" / "mars_default_6_frames.json"
+
+
+def _cpu() -> list[str]:
+    """The SIMD features NumPy dispatches on here: its maths differ in the last bit between
+    them (e.g. AVX-512's exp and log), and the flight's bytes with it."""
+    from numpy._core._multiarray_umath import __cpu_dispatch__, __cpu_features__
+
+    return [platform.machine(), *(f for f in __cpu_dispatch__ if __cpu_features__.get(f))]
+
+
+def _fingerprint(run: Path) -> dict[str, object]:
+    """SHA-256 of every file a flight writes, and the three records that carry measured times
+    or random session numbers without them."""
+    summary = json.loads((run / "summary.json").read_text())
+    for key in ("created_utc", "timings_s"):
+        summary.pop(key)
+    summary["science"].pop("onboard_fraction_of_cycle_max")
+    state = json.loads((run / "ground" / "state.json").read_text())
+    state.pop("recent_sessions")
+    science = json.dumps(_science_without_times(run), sort_keys=True).encode()
+    normalised = {"summary.json": summary, "science.json": hashlib.sha256(science).hexdigest(),
+                  "ground/state.json": state}  # fmt: skip
+    files = {
+        str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(run.rglob("*"))
+        if p.is_file() and str(p.relative_to(run)) not in {*normalised, "report.html"}
+    }
+    return {"cpu": _cpu(), "files": files, "records": normalised}
+
+
+def test_same_seed_same_bytes_as_recorded(mars_run: Path) -> None:
+    got = _fingerprint(mars_run)
+    if os.environ.get("ILP_WRITE_GOLDEN") == "1":
+        GOLDEN.parent.mkdir(parents=True, exist_ok=True)
+        GOLDEN.write_text(json.dumps(got, indent=1, sort_keys=True) + "\n")
+    want = json.loads(GOLDEN.read_text())
+    if want["cpu"] != got["cpu"]:
+        pytest.skip(f"recorded on {want['cpu']}, this CPU dispatches {got['cpu']}")
+    assert sorted(got["files"]) == sorted(want["files"])
+    changed = [name for name, digest in want["files"].items() if got["files"][name] != digest]
+    assert not changed, f"{len(changed)} files changed, e.g. {changed[:5]}"
+    # Round-tripped through JSON as the recording was, so the comparison is exact.
+    records = json.loads(json.dumps(got["records"]))
+    for name, record in want["records"].items():
+        assert records[name] == record, name
 
 
 def test_full_products_add_each_pairs_tiles(mars_run: Path) -> None:
