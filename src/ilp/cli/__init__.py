@@ -923,7 +923,3 @@ def _run(argv: list[str] | None) -> int:
             typer.echo(f"internal error: {bug} (rerun with --debug)", err=True)
         return 1
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())
