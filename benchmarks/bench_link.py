@@ -37,9 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ilp.link import HEADER_BYTES, TRAILER_BYTES
 from ilp.onboard.downlink.link import (
-    HEADER_BYTES,
-    TRAILER_BYTES,
     LinkTiming,
     PassWindow,
     Receiver,

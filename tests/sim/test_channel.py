@@ -10,7 +10,7 @@ import pytest
 from scipy import stats
 
 from ilp.errors import InputError
-from ilp.onboard.downlink.link import FrameType, decode_frame, encode_frame
+from ilp.link import FrameType, decode_frame, encode_frame
 from ilp.sim.channel import Channel, ChannelConfig
 
 

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ilp.errors import InputError
-from ilp.onboard.downlink.link import Direction
+from ilp.link import Direction
 
 __all__ = ["Channel", "ChannelConfig", "ChannelStats"]
 

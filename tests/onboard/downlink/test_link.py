@@ -16,27 +16,28 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ilp.errors import InputError
-from ilp.onboard.downlink.link import (
+from ilp.link import (
     HEADER_BYTES,
     TRAILER_BYTES,
     CommandCode,
-    CommandResult,
     CommandStatus,
     Direction,
     FrameType,
+    decode_frame,
+    encode_frame,
+    parse_listing,
+)
+from ilp.onboard.downlink.link import (
+    CommandResult,
     IdealChannel,
     LinkTiming,
     PassReport,
     PassWindow,
-    RangeSet,
     Receiver,
     ReceiverConfig,
     Sender,
     SenderConfig,
     WorkItem,
-    decode_frame,
-    encode_frame,
-    parse_listing,
     run_pass,
 )
 from ilp.sim.channel import Channel, ChannelConfig
@@ -101,80 +102,6 @@ def _campaign(
         sender.set_work(work)
         reports.append(run_pass(sender, receiver, channel, _window(k, length_s)))
     return reports, ground, receiver
-
-
-# --------------------------------------------------------------------------- range sets
-
-
-@given(st.lists(st.tuples(st.integers(0, 200), st.integers(0, 60)), max_size=30))
-def test_rangeset_matches_a_set_of_integers(spans: list[tuple[int, int]]) -> None:
-    r = RangeSet()
-    ref: set[int] = set()
-    for start, length in spans:
-        new = set(range(start, start + length)) - ref
-        assert r.add(start, start + length) == len(new)
-        ref |= new
-    assert r.total == len(ref)
-    got = {i for s, e in r for i in range(s, e)}
-    assert got == ref
-    ends = [e for _, e in r]
-    starts = [s for s, _ in r]
-    assert all(e < s for e, s in zip(ends, starts[1:], strict=False))  # disjoint, not touching
-    gaps = {i for s, e in r.gaps(10, 150) for i in range(s, e)}
-    assert gaps == set(range(10, 150)) - ref
-    assert r.covered(10, 150) == len(ref & set(range(10, 150)))
-    r.remove(40, 90)
-    assert {i for s, e in r for i in range(s, e)} == ref - set(range(40, 90))
-    left = ref - set(range(40, 90))
-    first = r.first()
-    assert (first is None) == (not left)
-    if first is not None:
-        assert first[0] == min(left) and first[1] - 1 in left and first[1] not in left
-
-
-# --------------------------------------------------------------------------- frames
-
-
-@given(
-    st.sampled_from(list(FrameType)),
-    st.integers(0, 2**32 - 1),
-    st.integers(0, 2**32 - 1),
-    st.integers(0, 2**64 - 1),
-    st.binary(max_size=300),
-)
-def test_frame_round_trip(
-    ftype: FrameType, session: int, seq: int, offset: int, payload: bytes
-) -> None:
-    buf = encode_frame(ftype, session, seq, ack=seq ^ 5, product=7, offset=offset, payload=payload)
-    assert len(buf) == HEADER_BYTES + len(payload) + TRAILER_BYTES
-    assert zlib.crc32(buf[:-4]) == struct.unpack(">I", buf[-4:])[0]
-    frame = decode_frame(buf, 300)
-    assert not isinstance(frame, str)
-    assert (frame.type, frame.session, frame.seq, frame.ack) == (ftype, session, seq, seq ^ 5)
-    assert (frame.product, frame.offset, frame.payload) == (7, offset, payload)
-
-
-def test_decode_names_each_fault() -> None:
-    good = encode_frame(FrameType.DATA, 1, 1, payload=b"x" * 10)
-    assert decode_frame(good[:20], 64) == "truncated"
-    flipped = bytearray(good)
-    flipped[HEADER_BYTES + 3] ^= 0x10
-    assert decode_frame(bytes(flipped), 64) == "bad_crc"
-    assert decode_frame(encode_frame(FrameType.DATA, 1, 1, version=9), 64) == "bad_version"
-    assert decode_frame(good, 5) == "oversize"
-
-    def forged(head: bytes, payload: bytes = b"") -> bytes:
-        body = head + payload
-        return body + struct.pack(">I", zlib.crc32(body))
-
-    hdr = struct.Struct(">BBBBIIIIQI")
-    assert decode_frame(forged(hdr.pack(1, 99, 0, 0, 1, 1, 0, 0, 0, 0)), 64) == "unknown_type"
-    assert decode_frame(forged(hdr.pack(1, 6, 0, 7, 1, 1, 0, 0, 0, 0)), 64) == "bad_header"
-    # a valid CRC around an absurd length field
-    assert decode_frame(forged(hdr.pack(1, 6, 0, 0, 1, 1, 0, 1, 0, 2**32 - 1), b"ab"), 64) == (
-        "oversize"
-    )
-    assert decode_frame(forged(hdr.pack(1, 6, 0, 0, 1, 1, 0, 1, 0, 40), b"ab"), 64) == "bad_length"
 
 
 # --------------------------------------------------------------------------- clean channel

@@ -22,27 +22,17 @@ by a ``POLL``; after a turnaround the receiver answers (commands, ``CONFIRM`` an
 frames). :func:`run_pass` plays a pass over a :class:`LinkChannel` (the simulator's
 ``ilp.sim.channel.Channel`` implements it) and returns a :class:`PassReport`.
 
-Frame layout (big-endian), every frame::
 
-    version u8 | type u8 | flags u8 | reserved u8 | session u32 | seq u32 | ack u32
-    | product u32 | offset u64 | length u32 | payload (length bytes) | crc32 u32
-
-The CRC-32 (``zlib.crc32``) covers everything before it. Every frame that fails a check is
-dropped and counted by reason in the endpoint's ``rejected`` counter; the receive path never
-raises. ``docs/link.md`` gives the frame types, the rules of each step and the measured goodput.
+The frames, their checks, the range sets and what both ends share are :mod:`ilp.link`'s.
 """
 
 from __future__ import annotations
 
-import bisect
-import enum
 import hashlib
 import json
 import math
 import os
 import secrets
-import struct
-import zlib
 from collections import Counter, OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -52,393 +42,56 @@ from typing import Literal, Protocol
 import numpy as np
 
 from ilp.errors import InputError
+from ilp.link import (
+    HEADER_BYTES,
+    TRAILER_BYTES,
+    CommandCode,
+    CommandStatus,
+    Direction,
+    FrameType,
+    LinkFrame,
+    RangeSet,
+    Rejection,
+    decode_frame,
+)
+from ilp.link.endpoint import _Endpoint, _ReplayWindow
+from ilp.link.frames import (
+    _COMMAND,
+    _CONFIRM,
+    _HAIL,
+    _LIST_ENTRY,
+    _OFFER,
+    _RANGE,
+    _STATUS,
+    _STATUS_REFUSED,
+    _TO_RECEIVER,
+    _TO_SENDER,
+    _TURN_ANSWERS,
+)
+from ilp.link.ranges import _parse_ranges
 
 __all__ = [
-    "HEADER_BYTES",
-    "PROTOCOL_VERSION",
-    "TRAILER_BYTES",
-    "CommandCode",
     "CommandResult",
-    "CommandStatus",
-    "Direction",
-    "Frame",
-    "FrameType",
     "IdealChannel",
     "LinkChannel",
     "LinkTiming",
     "PassReport",
     "PassWindow",
     "ProductRecord",
-    "RangeSet",
     "Receiver",
     "ReceiverConfig",
     "Sender",
     "SenderConfig",
     "WorkItem",
-    "decode_frame",
-    "encode_frame",
-    "parse_listing",
     "run_pass",
 ]
 
-PROTOCOL_VERSION = 1
-_HEADER = struct.Struct(">BBBBIIIIQI")
-_CRC = struct.Struct(">I")
-HEADER_BYTES = _HEADER.size
-"""Bytes of the frame header (32)."""
-TRAILER_BYTES = _CRC.size
-"""Bytes of the CRC-32 trailer (4)."""
-
 _U32 = 0xFFFFFFFF
-_SHA_BYTES = 32
-_OFFER = struct.Struct(">QQ32sB")
-_STATUS = struct.Struct(">QQBH")
-_RANGE = struct.Struct(">QQ")
-_CONFIRM = struct.Struct(">Q32s")
-_COMMAND = struct.Struct(">IB")
-_HAIL = struct.Struct(">H")
-_LIST_ENTRY = struct.Struct(">QQB")
-
-_STATUS_REFUSED = 0x01
 _AIR_OVERHEAD = 36 + 4  # header and CRC, and the attached sync marker of the radio
 _LOSS_DECAY = 0.8
 _MAX_PAYLOAD = 65535
 _MAX_ID_BYTES = 255
-
-Direction = Literal["to_receiver", "to_sender"]
-"""Which way a frame travels: sender to receiver (data) or back (replies)."""
-
-
-class FrameType(enum.IntEnum):
-    """The frame types; the comment says which endpoint sends each."""
-
-    HAIL = 1  # sender: open a session
-    HAIL_ACK = 2  # receiver: session acquired
-    COMMAND = 3  # receiver: a directive with an id
-    COMMAND_ACK = 4  # sender: the directive's result
-    OFFER = 5  # sender: a product prefix (id, length, total size, digest) under a key
-    DATA = 6  # sender: bytes [offset, offset + length) of an offered product
-    POLL = 7  # sender: end of a burst, the receiver's turn
-    STATUS = 8  # receiver: held ranges of an offered product (key 0: nothing to report)
-    CONFIRM = 9  # receiver: the prefix is held and its digest matches
-    CONFIRM_ACK = 10  # sender: the confirmation was taken
-    CLOSE = 11  # sender: nothing more to send this pass
-    CLOSE_ACK = 12  # receiver: session closed
-
-
-_TO_RECEIVER = frozenset(
-    {
-        FrameType.HAIL,
-        FrameType.COMMAND_ACK,
-        FrameType.OFFER,
-        FrameType.DATA,
-        FrameType.POLL,
-        FrameType.CONFIRM_ACK,
-        FrameType.CLOSE,
-    }
-)
-_TURN_ANSWERS = frozenset({FrameType.HAIL_ACK, FrameType.STATUS, FrameType.CLOSE_ACK})
-_TO_SENDER = frozenset(
-    {
-        FrameType.HAIL_ACK,
-        FrameType.COMMAND,
-        FrameType.STATUS,
-        FrameType.CONFIRM,
-        FrameType.CLOSE_ACK,
-    }
-)
-
-
-class CommandCode(enum.IntEnum):
-    """Directives the receiver can send to the gondola."""
-
-    LIST = 1
-    """List the pass's work items not yet confirmed (result: id, prefix length, total size)."""
-    CANCEL = 2
-    """Drop a product (argument: its id, UTF-8) from the rest of the pass."""
-    USER = 3
-    """Opaque bytes handed to the sender's ``on_command`` callback, which returns the result."""
-
-
-class CommandStatus(enum.IntEnum):
-    """How the sender took a command."""
-
-    OK = 0
-    NOT_FOUND = 1
-    UNSUPPORTED = 2
-    BAD_ARGUMENT = 3
-
-
-# --------------------------------------------------------------------------- range sets
-
-
-class RangeSet:
-    """Disjoint, sorted, non-touching half-open integer ranges ``[start, end)``.
-
-    Hand-written: the interval libraries (portion, intervaltree) are general and slow for the
-    one job here, a sorted list of byte spans with union and gaps.
-
-    Parameters
-    ----------
-    ranges : iterable of (int, int), optional
-        Ranges to start from; they may overlap or touch and are merged.
-
-    Examples
-    --------
-    >>> r = RangeSet([(0, 10), (20, 30)])
-    >>> r.add(10, 15)
-    5
-    >>> list(r)
-    [(0, 15), (20, 30)]
-    >>> r.gaps(0, 40)
-    [(15, 20), (30, 40)]
-    """
-
-    __slots__ = ("_ends", "_starts")
-
-    def __init__(self, ranges: Iterable[tuple[int, int]] = ()) -> None:
-        self._starts: list[int] = []
-        self._ends: list[int] = []
-        for start, end in ranges:
-            self.add(start, end)
-
-    def __iter__(self) -> Iterator[tuple[int, int]]:
-        return iter(zip(self._starts, self._ends, strict=True))
-
-    def __len__(self) -> int:
-        return len(self._starts)
-
-    def __eq__(self, other: object) -> bool:
-        if not isinstance(other, RangeSet):
-            return NotImplemented
-        return self._starts == other._starts and self._ends == other._ends
-
-    __hash__ = None  # type: ignore[assignment]
-
-    def __repr__(self) -> str:
-        return f"RangeSet({list(self)!r})"
-
-    def copy(self) -> RangeSet:
-        """An independent copy."""
-        out = RangeSet()
-        out._starts = self._starts.copy()
-        out._ends = self._ends.copy()
-        return out
-
-    @property
-    def total(self) -> int:
-        """How many integers are covered."""
-        return sum(e - s for s, e in zip(self._starts, self._ends, strict=True))
-
-    def add(self, start: int, end: int) -> int:
-        """Add ``[start, end)``; return how many of its integers were not covered before."""
-        if end <= start:
-            return 0
-        new = (end - start) - self.covered(start, end)
-        # Every range that overlaps or touches [start, end) merges with it.
-        i = bisect.bisect_left(self._ends, start)
-        j = bisect.bisect_right(self._starts, end)
-        if i < j:
-            start = min(start, self._starts[i])
-            end = max(end, self._ends[j - 1])
-        self._starts[i:j] = [start]
-        self._ends[i:j] = [end]
-        return new
-
-    def remove(self, start: int, end: int) -> None:
-        """Remove ``[start, end)``."""
-        if end <= start:
-            return
-        i = bisect.bisect_right(self._ends, start)
-        j = bisect.bisect_left(self._starts, end)
-        if i >= j:
-            return
-        keep_s: list[int] = []
-        keep_e: list[int] = []
-        if self._starts[i] < start:
-            keep_s.append(self._starts[i])
-            keep_e.append(start)
-        if self._ends[j - 1] > end:
-            keep_s.append(end)
-            keep_e.append(self._ends[j - 1])
-        self._starts[i:j] = keep_s
-        self._ends[i:j] = keep_e
-
-    def first(self) -> tuple[int, int] | None:
-        """The lowest range, or None if empty."""
-        return (self._starts[0], self._ends[0]) if self._starts else None
-
-    def covered(self, start: int, end: int) -> int:
-        """How many integers of ``[start, end)`` are covered."""
-        n = 0
-        i = bisect.bisect_right(self._ends, start)
-        while i < len(self._starts) and self._starts[i] < end:
-            n += min(self._ends[i], end) - max(self._starts[i], start)
-            i += 1
-        return n
-
-    def contains(self, start: int, end: int) -> bool:
-        """Whether all of ``[start, end)`` is covered (an empty span always is)."""
-        return self.covered(start, end) == max(0, end - start)
-
-    def gaps(self, start: int, end: int) -> list[tuple[int, int]]:
-        """The uncovered ranges of ``[start, end)``, in order."""
-        out: list[tuple[int, int]] = []
-        pos = start
-        i = bisect.bisect_right(self._ends, start)
-        while i < len(self._starts) and self._starts[i] < end:
-            if self._starts[i] > pos:
-                out.append((pos, self._starts[i]))
-            pos = max(pos, self._ends[i])
-            i += 1
-        if pos < end:
-            out.append((pos, end))
-        return out
-
-    def clip(self, end: int) -> RangeSet:
-        """The ranges cut to ``[0, end)``."""
-        return RangeSet((s, min(e, end)) for s, e in self if s < end)
-
-
-# --------------------------------------------------------------------------- frames
-
-
-@dataclass(frozen=True)
-class Frame:
-    """A decoded frame (the header fields and the payload)."""
-
-    type: FrameType
-    session: int
-    seq: int
-    ack: int
-    product: int
-    offset: int
-    payload: bytes
-    flags: int = 0
-
-
-def encode_frame(
-    type: FrameType,
-    session: int,
-    seq: int,
-    *,
-    ack: int = 0,
-    product: int = 0,
-    offset: int = 0,
-    payload: bytes = b"",
-    flags: int = 0,
-    version: int = PROTOCOL_VERSION,
-) -> bytes:
-    """Pack a frame and append its CRC-32.
-
-    Parameters
-    ----------
-    type : FrameType
-        The frame type.
-    session, seq, ack, product : int
-        Session id, this frame's sequence number, the highest sequence number received from
-        the peer, and the product key (0: none); each 0 .. 2**32 - 1.
-    offset : int
-        Byte offset of a ``DATA`` payload in its product (0 .. 2**64 - 1).
-    payload : bytes
-        The frame's payload.
-    flags : int
-        Type-specific flag bits (0 .. 255).
-    version : int
-        Protocol version; only tests of the rejection path set it.
-
-    Returns
-    -------
-    bytes
-        ``HEADER_BYTES + len(payload) + TRAILER_BYTES`` bytes.
-    """
-    head = _HEADER.pack(
-        version, int(type), flags, 0, session, seq, ack, product, offset, len(payload)
-    )
-    body = head + payload
-    return body + _CRC.pack(zlib.crc32(body))
-
-
-def decode_frame(buf: bytes, max_payload: int) -> Frame | str:
-    """Parse and check a frame; return it, or the reason it is rejected.
-
-    Parameters
-    ----------
-    buf : bytes
-        The frame as received.
-    max_payload : int
-        Largest payload accepted, in bytes.
-
-    Returns
-    -------
-    Frame or str
-        The frame, or one of ``"truncated"``, ``"bad_crc"``, ``"bad_version"``,
-        ``"bad_header"``, ``"unknown_type"``, ``"bad_length"``, ``"oversize"``.
-    """
-    if len(buf) < HEADER_BYTES + TRAILER_BYTES:
-        return "truncated"
-    (crc,) = _CRC.unpack_from(buf, len(buf) - TRAILER_BYTES)
-    if zlib.crc32(memoryview(buf)[: len(buf) - TRAILER_BYTES]) != crc:
-        return "bad_crc"
-    version, ftype, flags, reserved, session, seq, ack, product, offset, length = (
-        _HEADER.unpack_from(buf, 0)
-    )
-    if version != PROTOCOL_VERSION:
-        return "bad_version"
-    if reserved != 0:
-        return "bad_header"
-    try:
-        kind = FrameType(ftype)
-    except ValueError:
-        return "unknown_type"
-    if length > max_payload:
-        return "oversize"
-    if length != len(buf) - HEADER_BYTES - TRAILER_BYTES:
-        return "bad_length"
-    payload = bytes(buf[HEADER_BYTES : HEADER_BYTES + length])
-    return Frame(kind, session, seq, ack, product, offset, payload, flags)
-
-
-class _ReplayWindow:
-    """Anti-replay window over sequence numbers (the sliding bitmap of RFC 4303, §3.4.3)."""
-
-    def __init__(self, size: int = 256) -> None:
-        self.size = size
-        self.top = 0
-        self._bits = 0
-
-    def fresh(self, seq: int) -> bool:
-        if seq == 0:
-            return False
-        if seq > self.top:
-            return True
-        back = self.top - seq
-        return back < self.size and not (self._bits >> back) & 1
-
-    def mark(self, seq: int) -> None:
-        if seq > self.top:
-            jump = seq - self.top
-            # A jump past the window clears it (and never builds a 2**32-bit integer).
-            kept = (self._bits << jump) & ((1 << self.size) - 1) if jump < self.size else 0
-            self._bits = kept | 1
-            self.top = seq
-        else:
-            self._bits |= 1 << (self.top - seq)
-
-
-def _parse_ranges(payload: bytes, start: int, count: int, lo: int, hi: int) -> RangeSet | None:
-    """Ranges packed from byte ``start``; None unless sorted, disjoint, non-empty, in [lo, hi]."""
-    if len(payload) != start + count * _RANGE.size:
-        return None
-    out = RangeSet()
-    prev_end = lo - 1
-    for k in range(count):
-        s, e = _RANGE.unpack_from(payload, start + k * _RANGE.size)
-        if not prev_end < s < e <= hi:
-            return None
-        out.add(s, e)
-        prev_end = e
-    return out
+_SHA_BYTES = 32
 
 
 # --------------------------------------------------------------------------- the channel
@@ -569,29 +222,6 @@ ConfirmedCallback = Callable[[str, int, str], None]
 CommandCallback = Callable[[bytes], bytes]
 
 
-class _Endpoint:
-    """What both ends share: the session, this end's sequence counter and the window of the
-    other end's sequence numbers (acknowledged in every frame)."""
-
-    _session: int
-    _seq: int
-    _peer: _ReplayWindow
-
-    def _frame(
-        self, ftype: FrameType, *, product: int = 0, offset: int = 0, payload: bytes = b""
-    ) -> bytes:
-        self._seq += 1
-        return encode_frame(
-            ftype,
-            self._session,
-            self._seq,
-            ack=self._peer.top,
-            product=product,
-            offset=offset,
-            payload=payload,
-        )
-
-
 class Sender(_Endpoint):
     """The gondola's end of the link.
 
@@ -613,7 +243,7 @@ class Sender(_Endpoint):
     Attributes
     ----------
     rejected : Counter
-        Frames dropped, by reason.
+        Frames dropped, by reason (a :class:`~ilp.link.Rejection`).
     stats : Counter
         Events: ``frames_sent``, ``data_frames``, ``data_bytes``, ``retransmitted_frames``,
         ``retransmitted_bytes``, ``hails``, ``commands_executed``, ``duplicate_commands``,
@@ -794,7 +424,7 @@ class Sender(_Endpoint):
         self.stats["frames_sent"] += 1
         return frame
 
-    def receive(self, buf: bytes) -> str | None:
+    def receive(self, buf: bytes) -> Rejection | None:
         """Take a frame from the receiver; return None, or why it was rejected."""
         reason = self._receive(buf)
         if reason is not None:
@@ -870,20 +500,20 @@ class Sender(_Endpoint):
             FrameType.DATA, product=out.key, offset=start, payload=out.item.data[start:end]
         )
 
-    def _receive(self, buf: bytes) -> str | None:
+    def _receive(self, buf: bytes) -> Rejection | None:
         frame = decode_frame(buf, _MAX_PAYLOAD)
-        if isinstance(frame, str):
+        if isinstance(frame, Rejection):
             return frame
         if frame.type not in _TO_SENDER:
-            return "unexpected_type"
+            return Rejection.UNEXPECTED_TYPE
         if self._state not in ("hailing", "open") or frame.session != self._session:
-            return "wrong_session"
+            return Rejection.WRONG_SESSION
         if not self._peer.fresh(frame.seq):
-            return "replay"
+            return Rejection.REPLAY
         if frame.type is FrameType.HAIL_ACK:
             reason = self._on_hail_ack(frame)
         elif self._state != "open":
-            return "no_session"
+            return Rejection.NO_SESSION
         elif frame.type is FrameType.STATUS:
             reason = self._on_status(frame)
         elif frame.type is FrameType.CONFIRM:
@@ -891,7 +521,7 @@ class Sender(_Endpoint):
         elif frame.type is FrameType.COMMAND:
             reason = self._on_command(frame)
         else:  # CLOSE_ACK
-            reason = None if frame.payload == b"" else "bad_payload"
+            reason = None if frame.payload == b"" else Rejection.BAD_PAYLOAD
             if reason is None:
                 self._state = "closed"
         if reason is None:
@@ -903,14 +533,14 @@ class Sender(_Endpoint):
                 self._silent = 0
         return reason
 
-    def _on_hail_ack(self, frame: Frame) -> str | None:
+    def _on_hail_ack(self, frame: LinkFrame) -> Rejection | None:
         if len(frame.payload) != _HAIL.size:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         if frame.ack != self._turn_seq:
-            return "stale"
+            return Rejection.STALE
         (limit,) = _HAIL.unpack(frame.payload)
         if limit < 1:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         if self._state == "open":
             return None  # a repeat of the acknowledgement
         self._cap = min(self.config.payload_bytes, limit)
@@ -918,25 +548,25 @@ class Sender(_Endpoint):
         self._state = "open"
         return None
 
-    def _on_status(self, frame: Frame) -> str | None:
+    def _on_status(self, frame: LinkFrame) -> Rejection | None:
         if frame.product == 0:
             if frame.payload != b"":
-                return "bad_payload"
-            return None if frame.ack == self._turn_seq else "stale"
+                return Rejection.BAD_PAYLOAD
+            return None if frame.ack == self._turn_seq else Rejection.STALE
         out = self._open.get(frame.product)
         if out is None:
-            return "unknown_product"
+            return Rejection.UNKNOWN_PRODUCT
         if len(frame.payload) < _STATUS.size:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         n, horizon, flags, count = _STATUS.unpack_from(frame.payload, 0)
         start = frame.offset
         if n != len(out.item.data) or not start <= horizon <= n:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         held = _parse_ranges(frame.payload, _STATUS.size, count, start, horizon)
         if held is None:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         if frame.ack != self._turn_seq:
-            return "stale"  # answers an older poll: the gaps it lists may be filled since
+            return Rejection.STALE  # answers an older poll: the gaps it lists may be filled since
         if flags & _STATUS_REFUSED:
             self._dropped[out.item.product_id] = "refused"
             return None
@@ -990,15 +620,15 @@ class Sender(_Endpoint):
         """The DATA payload of the last burst."""
         return self._payload
 
-    def _on_confirm(self, frame: Frame) -> str | None:
+    def _on_confirm(self, frame: LinkFrame) -> Rejection | None:
         out = self._open.get(frame.product)
         if out is None:
-            return "unknown_product"
+            return Rejection.UNKNOWN_PRODUCT
         if len(frame.payload) != _CONFIRM.size:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         n, sha = _CONFIRM.unpack(frame.payload)
         if n != len(out.item.data) or sha != out.sha:
-            return "confirm_mismatch"
+            return Rejection.CONFIRM_MISMATCH
         key = (out.item.product_id, n, out.item.sha256.lower())
         if key in self._confirmed:
             self.stats["duplicate_confirms"] += 1
@@ -1014,12 +644,12 @@ class Sender(_Endpoint):
         self._pending_acks.append((FrameType.CONFIRM_ACK, out.key, frame.payload))
         return None
 
-    def _on_command(self, frame: Frame) -> str | None:
+    def _on_command(self, frame: LinkFrame) -> Rejection | None:
         if len(frame.payload) < _COMMAND.size:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         cid, code = _COMMAND.unpack_from(frame.payload, 0)
         if cid == 0:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         args = frame.payload[_COMMAND.size :]
         cached = self._commands.get(cid)
         if cached is None:
@@ -1074,29 +704,6 @@ class Sender(_Endpoint):
             body += entry
             count += 1
         return count.to_bytes(2, "big") + body
-
-
-def parse_listing(result: bytes) -> list[tuple[str, int, int]] | None:
-    """Decode a ``LIST`` result into (product_id, prefix bytes, total size); None if bad."""
-    if len(result) < 2:
-        return None
-    count = int.from_bytes(result[:2], "big")
-    pos = 2
-    out: list[tuple[str, int, int]] = []
-    for _ in range(count):
-        if pos + _LIST_ENTRY.size > len(result):
-            return None
-        n, total, k = _LIST_ENTRY.unpack_from(result, pos)
-        pos += _LIST_ENTRY.size
-        if pos + k > len(result):
-            return None
-        try:
-            pid = result[pos : pos + k].decode("utf-8")
-        except UnicodeDecodeError:
-            return None
-        pos += k
-        out.append((pid, n, total))
-    return out if pos == len(result) else None
 
 
 # --------------------------------------------------------------------------- the receiver
@@ -1251,7 +858,7 @@ class Receiver(_Endpoint):
     Attributes
     ----------
     rejected : Counter
-        Frames dropped, by reason.
+        Frames dropped, by reason (a :class:`~ilp.link.Rejection`).
     stats : Counter
         Events: ``frames_sent``, ``goodput_bytes`` (new bytes received; on disk at the end of
         each turn), ``duplicate_bytes``,
@@ -1343,7 +950,7 @@ class Receiver(_Endpoint):
         with open(s.data_path, "rb") as fh:
             return fh.read(s.verified)
 
-    def receive(self, buf: bytes) -> str | None:
+    def receive(self, buf: bytes) -> Rejection | None:
         """Take a frame from the sender; return None, or why it was rejected."""
         reason = self._receive(buf)
         if reason is not None:
@@ -1458,20 +1065,20 @@ class Receiver(_Endpoint):
         self._poll_seen = False
         self._close_seen = False
 
-    def _receive(self, buf: bytes) -> str | None:
+    def _receive(self, buf: bytes) -> Rejection | None:
         frame = decode_frame(buf, self.config.max_payload_bytes)
-        if isinstance(frame, str):
+        if isinstance(frame, Rejection):
             return frame
         if frame.type not in _TO_RECEIVER:
-            return "unexpected_type"
+            return Rejection.UNEXPECTED_TYPE
         if frame.type is FrameType.HAIL:
             return self._on_hail(frame)
         if self._session == 0:
-            return "no_session"
+            return Rejection.NO_SESSION
         if frame.session != self._session:
-            return "wrong_session"
+            return Rejection.WRONG_SESSION
         if not self._peer.fresh(frame.seq):
-            return "replay"
+            return Rejection.REPLAY
         if frame.type is FrameType.DATA:
             reason = self._on_data(frame)
         elif frame.type is FrameType.OFFER:
@@ -1481,7 +1088,7 @@ class Receiver(_Endpoint):
         elif frame.type is FrameType.COMMAND_ACK:
             reason = self._on_command_ack(frame)
         else:  # POLL, CLOSE
-            reason = None if frame.payload == b"" and frame.product == 0 else "bad_payload"
+            reason = None if frame.payload == b"" and frame.product == 0 else Rejection.BAD_PAYLOAD
             if reason is None:
                 if frame.type is FrameType.POLL:
                     self._poll_seen = True
@@ -1491,11 +1098,11 @@ class Receiver(_Endpoint):
             self._peer.mark(frame.seq)
         return reason
 
-    def _on_hail(self, frame: Frame) -> str | None:
+    def _on_hail(self, frame: LinkFrame) -> Rejection | None:
         if len(frame.payload) != _HAIL.size or frame.seq != 1 or frame.session == 0:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         if frame.session == self._session or frame.session in self._recent_sessions:
-            return "replay"
+            return Rejection.REPLAY
         self.flush()
         self._end_session()
         self._session = frame.session
@@ -1506,38 +1113,38 @@ class Receiver(_Endpoint):
         self.stats["sessions"] += 1
         return None
 
-    def _on_offer(self, frame: Frame) -> str | None:
+    def _on_offer(self, frame: LinkFrame) -> Rejection | None:
         key = frame.product
         p = frame.payload
         if key == 0 or len(p) < _OFFER.size:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         n, total, sha, k = _OFFER.unpack_from(p, 0)
         if len(p) != _OFFER.size + k or k == 0 or n > total:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         try:
             pid = p[_OFFER.size :].decode("utf-8")
         except UnicodeDecodeError:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         known = self._open.get(key)
         if known is not None:
             same = known.stored.product_id == pid and known.n == n and known.sha == sha
-            return None if same and known.stored.total_size == total else "offer_conflict"
+            return None if same and known.stored.total_size == total else Rejection.OFFER_CONFLICT
         if key in self._refused:
-            return None if self._refused[key] == n else "offer_conflict"
+            return None if self._refused[key] == n else Rejection.OFFER_CONFLICT
         if any(o.stored.product_id == pid for o in self._open.values()):
-            return "offer_conflict"
+            return Rejection.OFFER_CONFLICT
         stored = self._store.get(pid)
-        reason: str | None = None
+        reason: Rejection | None = None
         if total > self.config.max_product_bytes:
-            reason = "product_too_big"
+            reason = Rejection.PRODUCT_TOO_BIG
         elif sum(not o.acked for o in self._open.values()) >= self.config.max_open_products:
-            reason = "too_many_products"
+            reason = Rejection.TOO_MANY_PRODUCTS
         elif stored is not None and stored.total_size != total:
-            reason = "product_conflict"
+            reason = Rejection.PRODUCT_CONFLICT
         elif (
             stored is not None and 0 < n <= stored.verified and not self._prefix_ok(stored, n, sha)
         ):
-            reason = "product_conflict"
+            reason = Rejection.PRODUCT_CONFLICT
         if reason is not None:
             self._refused[key] = n  # answered with a refusing STATUS in the next reply
             return reason
@@ -1553,15 +1160,19 @@ class Receiver(_Endpoint):
             self._flush(s)
         return self._digest(s, n) == sha
 
-    def _on_data(self, frame: Frame) -> str | None:
+    def _on_data(self, frame: LinkFrame) -> Rejection | None:
         inc = self._open.get(frame.product)
         if inc is None:
-            return "refused_product" if frame.product in self._refused else "unknown_product"
+            return (
+                Rejection.REFUSED_PRODUCT
+                if frame.product in self._refused
+                else Rejection.UNKNOWN_PRODUCT
+            )
         n = len(frame.payload)
         if n == 0:
-            return "bad_length"
+            return Rejection.BAD_LENGTH
         if frame.offset + n > inc.n:
-            return "offset_out_of_range"
+            return Rejection.OFFSET_OUT_OF_RANGE
         s = inc.stored
         gaps = s.held.gaps(frame.offset, frame.offset + n)
         if not gaps:
@@ -1571,7 +1182,7 @@ class Receiver(_Endpoint):
         for a, b in gaps:
             trial.add(a, b)
         if len(trial) > self.config.max_ranges:
-            return "too_fragmented"
+            return Rejection.TOO_FRAGMENTED
         # Bytes already held are kept as they are; only the gaps are written.
         for a, b in gaps:
             s.pending.append((a, frame.payload[a - frame.offset : b - frame.offset]))
@@ -1581,34 +1192,34 @@ class Receiver(_Endpoint):
         self._dirty.add(s.product_id)
         return None
 
-    def _on_confirm_ack(self, frame: Frame) -> str | None:
+    def _on_confirm_ack(self, frame: LinkFrame) -> Rejection | None:
         inc = self._open.get(frame.product)
         if inc is None:
-            return "unknown_product"
+            return Rejection.UNKNOWN_PRODUCT
         if len(frame.payload) != _CONFIRM.size:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         n, sha = _CONFIRM.unpack(frame.payload)
         if not inc.confirmed or n != inc.n or sha != inc.sha:
-            return "confirm_mismatch"
+            return Rejection.CONFIRM_MISMATCH
         if inc.acked:
             self.stats["duplicate_acks"] += 1
         inc.acked = True
         return None
 
-    def _on_command_ack(self, frame: Frame) -> str | None:
+    def _on_command_ack(self, frame: LinkFrame) -> Rejection | None:
         if len(frame.payload) < _COMMAND.size:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         cid, status = _COMMAND.unpack_from(frame.payload, 0)
         try:
             st = CommandStatus(status)
         except ValueError:
-            return "bad_payload"
+            return Rejection.BAD_PAYLOAD
         pending = self._commands.pop(cid, None)
         if pending is None:
             if cid in self._results:
                 self.stats["duplicate_acks"] += 1
                 return None
-            return "unknown_command"
+            return Rejection.UNKNOWN_COMMAND
         res = CommandResult(cid, pending[0], st, frame.payload[_COMMAND.size :])
         self._results[cid] = res
         if self.on_command_ack is not None:
