@@ -2,11 +2,14 @@
 
 Everything is rendered by the simulator's own crater renderer (``ilp.sim.craters``) on an FFT
 fractal background with white noise: the truth catalogues are independent of the detector,
-which never sees them. Tiles are 512 × 512 cells of 5.5 m, north up.
+which never sees them. Tiles are 512 × 512 cells of 5.5 m, north up. The ridge and channel
+tests draw their backgrounds here too, and measure their lines with
+:func:`distance_to_polyline`.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -23,6 +26,7 @@ __all__ = [
     "N",
     "crater_scene",
     "dense_scene",
+    "distance_to_polyline",
     "fractal",
     "match_fits",
     "south_up_dem",
@@ -111,3 +115,13 @@ def dense_scene(seed: int, n: int = 400) -> tuple[Dem, sim_craters.Craters]:
     sim_craters.render_craters(h, np.zeros_like(h), 0, 0, CELL, table)
     h += rng.normal(0.0, 1.0, h.shape)
     return south_up_dem(h), sim_craters.catalog(raw, 0.5, 1.0)
+
+
+def distance_to_polyline(p: NDArray, xy: NDArray) -> NDArray:
+    """Distance of points (n, 2) to a polyline (m, 2)."""
+    best = np.full(len(p), np.inf)
+    for a, b in itertools.pairwise(xy):
+        e = b - a
+        t = np.clip(((p - a) @ e) / (e @ e), 0.0, 1.0)
+        best = np.minimum(best, np.hypot(*(p - (a + t[:, None] * e)).T))
+    return best

@@ -28,7 +28,8 @@ from _crater_scenes import (
     match_fits,
     south_up_dem,
 )
-from ilp.onboard.science.segment import extract_ridges, segment
+from ilp.onboard.science.ridges import extract_ridges
+from ilp.onboard.science.segment import segment
 
 
 def _pct(values: list[float]) -> str:

@@ -48,9 +48,9 @@ from numpy.typing import NDArray  # noqa: E402
 from _grass import run_grass  # noqa: E402
 from ilp.dem import Dem, write_dem  # noqa: E402
 from ilp.onboard.science.features import coarse_features  # noqa: E402
+from ilp.onboard.science.ridges import extract_ridges  # noqa: E402
 from ilp.onboard.science.segment import (  # noqa: E402
     Segmentation,
-    extract_ridges,
     image_texture,
     segment,
 )

@@ -8,7 +8,6 @@ detectors, which never see them.
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -23,6 +22,7 @@ from _crater_scenes import (
     N,
     crater_scene,
     dense_scene,
+    distance_to_polyline,
     fractal,
     match_fits,
     south_up_dem,
@@ -30,13 +30,11 @@ from _crater_scenes import (
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.science import segment as sg
+from ilp.onboard.science.ridges import RIDGE_FEATURES, extract_ridges
 from ilp.onboard.science.segment import (
     FULL_LEVELS,
-    RIDGE_FEATURES,
     SEGMENT_FEATURES,
     TEXTURE_FEATURES,
-    estimate_noise,
-    extract_ridges,
     image_texture,
     segment,
 )
@@ -147,73 +145,6 @@ def test_a_noisy_bowl_is_not_a_crater_without_a_rim_closed_enough() -> None:
 
 
 # ------------------------------------------------------------------------------------------
-# Ridges
-# ------------------------------------------------------------------------------------------
-
-
-def test_crest_lines_follow_the_crater_rims() -> None:
-    dem, truth = crater_scene(4, fresh_fraction=1.0)
-    ridges = extract_ridges(dem)
-    assert set(ridges.features) == set(RIDGE_FEATURES)
-    assert ridges.noise_m == pytest.approx(1.0, rel=0.3)
-    pts = np.concatenate(ridges.lines_xy_m)
-    close = []
-    for x, y, d in zip(truth.x_m, truth.y_m, truth.diameter_m, strict=True):
-        # Sample the true rim circle: each point's distance to the nearest crest vertex.
-        th = np.linspace(0, 2 * np.pi, 72, endpoint=False)
-        rim = np.stack([x + 0.5 * d * np.cos(th), y + 0.5 * d * np.sin(th)], axis=1)
-        near = np.min(np.hypot(*(rim[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)), axis=1)
-        assert np.mean(near < 2.0 * CELL) > 0.6
-        close.append(np.mean(near < 1.5 * CELL))
-    assert np.median(close) > 0.85
-    assert ridges.features["ridge_count"] == len(ridges.lines_xy_m)
-    assert ridges.features["ridge_length_km"] == pytest.approx(ridges.length_m.sum() / 1e3)
-    # Rims run round: no preferred strike.
-    assert ridges.features["ridge_orientation_coherence"] < 0.3
-
-
-def test_a_wrinkle_ridge_is_a_long_prominent_line_with_a_strike() -> None:
-    rng = np.random.default_rng(8)
-    h = fractal(N, rng, 2.0) + rng.normal(0.0, 1.0, (N, N))
-    xy = np.array([[300.0, 600.0], [1400.0, 1500.0], [2500.0, 2300.0]])
-    render_polyline(h, np.zeros_like(h), 0, 0, CELL, xy, 150.0, 20.0, 2, 1, 0.0)
-    ridges = extract_ridges(south_up_dem(h))
-    true_len = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
-    # The lines near the ridge (its crest lies on the steep side of the arch, 30 m off the
-    # centreline) cover most of it; the renderer tapers the ends over 10 % each.
-    on = [
-        k
-        for k, ln in enumerate(ridges.lines_xy_m)
-        if np.median(_distance_to_polyline(ln, xy)) < 60.0
-    ]
-    assert sum(ridges.length_m[k] for k in on) > 0.7 * true_len
-    s = np.linspace(0.0, 1.0, 300)
-    along = np.stack([np.interp(s * 2, [0, 1, 2], xy[:, i]) for i in (0, 1)], axis=1)
-    pts = np.concatenate([ridges.lines_xy_m[k] for k in on])
-    cover = np.min(np.hypot(*(along[:, None, :] - pts[None, :, :]).transpose(2, 0, 1)), axis=1)
-    assert np.mean(cover < 60.0) > 0.75
-    # Their prominence is the ridge's, well above the fractal's crests.
-    assert np.average(ridges.prominence_m[on], weights=ridges.length_m[on]) > 5.0
-    assert ridges.features["ridge_prominence_p90_m"] >= ridges.features["ridge_prominence_m"]
-
-
-def _distance_to_polyline(p: NDArray, xy: NDArray) -> NDArray:
-    """Distance of points (n, 2) to a polyline (m, 2)."""
-    best = np.full(len(p), np.inf)
-    for a, b in itertools.pairwise(xy):
-        e = b - a
-        t = np.clip(((p - a) @ e) / (e @ e), 0.0, 1.0)
-        best = np.minimum(best, np.hypot(*(p - (a + t[:, None] * e)).T))
-    return best
-
-
-def test_noise_estimate_recovers_white_noise() -> None:
-    rng = np.random.default_rng(3)
-    h = fractal(N, rng, 3.0) + rng.normal(0.0, 1.5, (N, N))
-    assert estimate_noise(south_up_dem(h)) == pytest.approx(1.5, rel=0.15)
-
-
-# ------------------------------------------------------------------------------------------
 # Channels
 # ------------------------------------------------------------------------------------------
 
@@ -236,7 +167,7 @@ def test_a_channel_is_traced_along_its_axis(seed: int) -> None:
     assert len(ch) >= 1
     k = int(np.argmax(ch.length_m))
     assert ch.length_m[k] == pytest.approx(true_len, rel=0.15)
-    d = _distance_to_polyline(ch.lines_xy_m[k], xy)
+    d = distance_to_polyline(ch.lines_xy_m[k], xy)
     assert np.median(d) < CELL
     assert np.percentile(d, 95) < 3 * CELL
     # A U (parabolic) section is 1/√2 of its full width at half depth.

@@ -38,11 +38,10 @@ from ilp.onboard.nav.pose import Pose
 from ilp.onboard.science.budget import TimeModel
 from ilp.onboard.science.features import Coarse, coarse_level
 from ilp.onboard.science.fuzzy import TSSystem, load_system
+from ilp.onboard.science.ridges import Ridges, extract_ridges
 from ilp.onboard.science.segment import (
     FULL_LEVELS,
-    Ridges,
     Segmentation,
-    extract_ridges,
     image_texture,
     segment,
 )
