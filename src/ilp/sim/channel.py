@@ -1,6 +1,6 @@
 """The simulated relay channel: bit errors, drop-outs and passes cut short.
 
-:class:`Channel` implements ``ilp.onboard.downlink.link.LinkChannel``:
+:class:`Channel` implements ``ilp.sim.link_pass.LinkChannel``:
 
 * independent bit errors at a bit error rate: the number of flipped bits in a frame of ``L``
   bits is drawn from Binomial(L, BER) and that many distinct bit positions are flipped in the

@@ -31,20 +31,17 @@ from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import MARS_EQUATORIAL_RADIUS_M, MARS_POLAR_RADIUS_M, MARS_RADIUS_M
 from ilp.onboard.downlink.link import (
-    LinkChannel,
-    PassReport,
-    PassWindow,
     Receiver,
     ReceiverConfig,
     Sender,
     SenderConfig,
     WorkItem,
-    run_pass,
 )
 from ilp.onboard.downlink.manager import Downlink
 from ilp.onboard.science.assess import Assessment, RichnessModel, assess
 from ilp.scenario import Scenario
 from ilp.sim.channel import Channel, ChannelConfig
+from ilp.sim.link_pass import LinkChannel, PassReport, PassWindow, run_pass
 from ilp.streams import stream
 
 __all__ = ["FlightDownlink", "PassRecord", "Relay", "audit_run", "drift_track", "footprint_cells"]

@@ -29,18 +29,14 @@ from ilp.link import (
 )
 from ilp.onboard.downlink.link import (
     CommandResult,
-    IdealChannel,
-    LinkTiming,
-    PassReport,
-    PassWindow,
     Receiver,
     ReceiverConfig,
     Sender,
     SenderConfig,
     WorkItem,
-    run_pass,
 )
 from ilp.sim.channel import Channel, ChannelConfig
+from ilp.sim.link_pass import IdealChannel, LinkTiming, PassReport, PassWindow, run_pass
 
 RATE_BPS = 256_000.0
 
