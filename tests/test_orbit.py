@@ -505,6 +505,41 @@ def test_bad_arguments() -> None:
         find_passes("MRO", SITE, datetime(2026, 12, 1), end)
 
 
+def test_parse_site_reads_lat_lon_alt() -> None:
+    assert orbit.parse_site("40,10,3000") == SITE
+    assert orbit.parse_site(" -90, 359.5 ,-1e3") == (-90.0, 359.5, -1000.0)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    lat=st.floats(-90.0, 90.0),
+    lon=st.floats(-720.0, 720.0),
+    alt=st.floats(-1e4, 1e5),
+)
+def test_parse_site_round_trips_the_numbers_it_is_given(lat: float, lon: float, alt: float) -> None:
+    assert orbit.parse_site(f"{lat!r},{lon!r},{alt!r}") == (lat, lon, alt)
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("40,10", "site must be LAT,LON,ALT_M (three numbers), got '40,10'"),
+        ("40,10,3000,1", "(three numbers)"),
+        ("40,x,3000", "(three numbers)"),
+        ("", "(three numbers), got ''"),
+        ("95,10,0", "site latitude must be in [-90, 90] and all finite, got '95,10,0'"),
+        ("nan,10,0", "and all finite"),
+        ("40,inf,0", "and all finite"),
+    ],
+)
+def test_parse_site_refuses_what_is_not_a_site(text: str, message: str) -> None:
+    with pytest.raises(InputError) as info:
+        orbit.parse_site(text)
+    assert message in str(info.value)
+    with pytest.raises(InputError, match=r"^--site "):
+        orbit.parse_site(text, "--site")
+
+
 # --------------------------------------------------------------------------------------------
 # Scenario comms section
 # --------------------------------------------------------------------------------------------

@@ -106,6 +106,7 @@ __all__ = [
     "load_link_budget",
     "load_orbiter",
     "mars_fixed_from_inertial",
+    "parse_site",
     "propagate",
     "rotation_angle_rad",
     "site_ecef",
@@ -822,6 +823,41 @@ SiteTrack = Callable[
 
 Site = tuple[float, float, float] | SiteTrack
 """A fixed site ``(lat_deg, lon_deg, alt_m)`` or a :data:`SiteTrack`."""
+
+
+def parse_site(text: str, what: str = "site") -> tuple[float, float, float]:
+    """A fixed site written ``LAT,LON,ALT_M``: the form a command line or a config gives.
+
+    Parameters
+    ----------
+    text : str
+        Planetocentric latitude and east longitude (deg) and altitude (m), comma-separated,
+        e.g. ``"40,10,3000"``.
+    what : str, optional
+        Its name in the messages (``"--site"`` for the command's option).
+
+    Returns
+    -------
+    (lat_deg, lon_deg, alt_m) : tuple of float
+        A fixed :data:`Site`.
+
+    Raises
+    ------
+    InputError
+        Not three numbers, a latitude outside [-90, 90] or a value that is not finite.
+
+    Examples
+    --------
+    >>> parse_site("40,10,3000")
+    (40.0, 10.0, 3000.0)
+    """
+    try:
+        lat, lon, alt = (float(v) for v in text.split(","))
+    except ValueError:
+        raise InputError(f"{what} must be LAT,LON,ALT_M (three numbers), got {text!r}") from None
+    if not all(math.isfinite(v) for v in (lat, lon, alt)) or abs(lat) > 90:
+        raise InputError(f"{what} latitude must be in [-90, 90] and all finite, got {text!r}")
+    return lat, lon, alt
 
 
 def site_ecef(

@@ -433,7 +433,7 @@ def terrain_locate(
         result = locate(local_dem, ref_dem, LocateConfig(search_radius_m=search_radius))
     except InputError as exc:
         raise InputError(f"{local} on {reference}: {exc}") from exc
-    doc = _locate_document(local_dem, ref_dem, result)
+    doc = result.to_document(local_dem, ref_dem)
     if as_json:
         typer.echo(json.dumps(doc))
         return
@@ -455,55 +455,6 @@ def terrain_locate(
     t.add_row("peak / secondary", f"{fmt(doc['peak'], '.3f')} / {fmt(doc['secondary'], '.3f')}")
     t.add_row("reference cell", fmt(doc["cell_m"], ".1f"))
     _print(t)
-
-
-def _locate_document(local: Any, reference: Any, result: Any) -> dict[str, Any]:
-    """The JSON object of ``ilp terrain locate`` (NaN as null)."""
-    import math
-
-    from pyproj import CRS as ProjCRS
-    from pyproj import Transformer
-
-    def num(v: float) -> float | None:
-        return float(v) if math.isfinite(v) else None
-
-    doc: dict[str, Any] = {
-        "found": bool(result.found),
-        "shift_m": None,
-        "center": None,
-        "sigma_m": num(result.sigma_m),
-        "confidence": float(result.confidence),
-        "lat_deg": None,
-        "lon_deg": None,
-    }
-    if result.found:
-        x0, y0, x1, y1 = local.bounds
-        cx = 0.5 * (x0 + x1) + result.shift_m[0]
-        cy = 0.5 * (y0 + y1) + result.shift_m[1]
-        doc["shift_m"] = [float(result.shift_m[0]), float(result.shift_m[1])]
-        doc["covariance_m2"] = [[float(v) for v in row] for row in result.covariance_m2]
-        center = (cx, cy)
-        if local.crs is not None and reference.crs is not None:
-            lcrs = ProjCRS.from_wkt(local.crs.to_wkt())
-            rcrs = ProjCRS.from_wkt(reference.crs.to_wkt())
-            center = Transformer.from_crs(lcrs, rcrs, always_xy=True).transform(cx, cy)
-            geo = lcrs.geodetic_crs
-            if geo is not None:
-                lon, lat = Transformer.from_crs(lcrs, geo, always_xy=True).transform(cx, cy)
-                doc["lat_deg"], doc["lon_deg"] = num(lat), num(lon)
-        doc["center"] = [float(center[0]), float(center[1])]
-    else:
-        doc["reason"] = result.reason
-    doc.update(
-        peak=num(result.peak),
-        secondary=num(result.secondary),
-        overlap=num(result.overlap),
-        height_offset_m=num(result.height_offset_m),
-        height_sigma_m=num(result.height_sigma_m),
-        cell_m=num(result.cell_m),
-        search_cell_m=num(result.search_cell_m),
-    )
-    return doc
 
 
 store_app = typer.Typer(
@@ -588,35 +539,6 @@ def store_check(
     raise SystemExit(1)  # main() returns it as the exit code (typer.Exit would be lost there)
 
 
-def _load_grey(path: Path, what: str) -> Any:
-    """A grey image (PNG/TIFF, 8 or 16 bit) or a .npy array; an ``image`` as uint16."""
-    import numpy as np
-
-    from ilp.errors import InputError
-
-    if not path.is_file():
-        raise InputError(f"{what} {path}: no such file")
-    if path.suffix.lower() == ".npy":
-        try:
-            return np.load(path, allow_pickle=False)
-        except ValueError as exc:
-            raise InputError(f"{what} {path}: not a numpy array file: {exc}") from exc
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(path) as im:
-            if im.mode not in ("L", "I;16", "I;16B", "I", "F"):
-                raise InputError(f"{what} {path}: grey images only, got mode {im.mode}")
-            arr = np.asarray(im)
-    except (UnidentifiedImageError, OSError) as exc:
-        raise InputError(f"{what} {path}: cannot read the image: {exc}") from exc
-    if arr.dtype.kind == "i" and what == "image":
-        if arr.min() < 0 or arr.max() > 65535:
-            raise InputError(f"{what} {path}: samples outside 0..65535")
-        arr = arr.astype(np.uint16)
-    return arr
-
-
 @app.command()
 def compress(
     src: Annotated[Path, typer.Argument(help="Grey image (PNG/TIFF, 8 or 16 bit) or .npy.")],
@@ -639,11 +561,12 @@ def compress(
 
     from ilp import codec
     from ilp.errors import InputError
+    from ilp.imageio import read_grey
 
     if (nbytes is None) == (bpp is None):
         raise InputError("give exactly one of --bytes N and --bpp B")
-    image = _load_grey(src, "image")
-    weights = None if roi is None else np.asarray(_load_grey(roi, "ROI"), dtype=np.float64)
+    image = read_grey(src, "image", uint16=True)
+    weights = None if roi is None else np.asarray(read_grey(roi, "ROI"), dtype=np.float64)
     suffix = dst.suffix.lower()
     if suffix not in (".jp2", ".j2k", ".j2c", ".jpc"):
         raise InputError(f"output {dst}: use a .jp2, .j2k, .j2c or .jpc name")
@@ -685,15 +608,9 @@ def passes(
     from datetime import UTC, datetime, timedelta
 
     from ilp.errors import InputError
-    from ilp.orbit import find_passes, load_link_budget
+    from ilp.orbit import find_passes, load_link_budget, parse_site
 
-    parts = site.split(",")
-    try:
-        lat, lon, alt = (float(v) for v in parts)
-    except ValueError:
-        raise InputError(f"--site must be LAT,LON,ALT_M (three numbers), got {site!r}") from None
-    if not all(math.isfinite(v) for v in (lat, lon, alt)) or abs(lat) > 90:
-        raise InputError(f"--site latitude must be in [-90, 90] and all finite, got {site!r}")
+    lat, lon, alt = parse_site(site, "--site")
     try:
         t0 = datetime.fromisoformat(start.replace("Z", "+00:00"))
     except ValueError:
@@ -748,12 +665,13 @@ def science_richness(
     """Rate a frame's scientific richness: the levels run, the richness, the feature vector."""
     from ilp.dem import read_dem
     from ilp.errors import InputError
+    from ilp.imageio import read_grey
     from ilp.onboard.science.assess import LEVELS, RichnessModel, assess
 
     if level not in ("coarse", "full"):
         raise InputError(f"--level must be coarse or full, got {level!r}")
     dem = read_dem(dem_path)
-    img = None if image is None else _load_grey(image, "image")
+    img = None if image is None else read_grey(image, "image", uint16=True)
     if img is not None and img.ndim != 2:
         raise InputError(f"image {image}: a grey image is needed, got shape {img.shape}")
     levels = ("coarse",) if level == "coarse" else LEVELS

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import math
 
 import numpy as np
@@ -12,9 +14,10 @@ from scipy import ndimage
 
 from ilp.dem import Dem
 from ilp.errors import InputError
-from ilp.mars import FlightFrame
+from ilp.mars import GEOGRAPHIC_CRS, FlightFrame
 from ilp.onboard.nav.absolute import (
     LocateConfig,
+    LocateResult,
     gradient_features,
     locate,
     masked_ncc,
@@ -343,3 +346,76 @@ def test_reference_ground_reads_the_product_on_the_flight_plane(
     # 18 m RMS against 260 m of relief.
     assert float(np.sqrt(np.mean((got - truth) ** 2))) < 30.0
     assert math.isnan(height(10.0 * HALF, 0.0))
+
+
+# --------------------------------------------------------------------------------------------
+# The fix as a document
+# --------------------------------------------------------------------------------------------
+
+
+def _found(shift: tuple[float, float]) -> LocateResult:
+    """A fix as :func:`locate` would return it, written by hand."""
+    return dataclasses.replace(
+        LocateResult.refused("unused"),
+        found=True,
+        reason=None,
+        shift_m=shift,
+        covariance_m2=np.array([[4.0, 0.5], [0.5, 9.0]]),
+        sigma_m=3.0,
+        confidence=0.8,
+        peak=0.9,
+        secondary=0.3,
+        overlap=1.0,
+        height_offset_m=73.0,
+        explained=0.95,
+        height_sigma_m=0.5,
+        tilt=(0.001, -0.002),
+        cell_m=390.0,
+        search_cell_m=780.0,
+        cells=1200,
+    )
+
+
+def _plane_dem(crs: CRS | None) -> Dem:
+    """20 x 40 cells of 50 m centred on the flight plane's origin."""
+    return Dem(np.zeros((20, 40), np.float32), Affine(50.0, 0, -1000.0, 0, -50.0, 500.0), crs, None)
+
+
+def test_a_fix_as_a_document_places_the_corrected_centre(crs: CRS, frame: FlightFrame) -> None:
+    geographic = CRS.from_user_input(GEOGRAPHIC_CRS)
+    grid = Affine(0.1, 0, 19.8, 0, -0.1, 32.2)
+    reference = Dem(np.zeros((4, 4), np.float32), grid, geographic, None)
+    doc = _found((1200.0, -800.0)).to_document(_plane_dem(crs), reference)
+    assert json.loads(json.dumps(doc, allow_nan=False)) == doc
+    assert doc["found"] is True and "reason" not in doc
+    assert doc["shift_m"] == [1200.0, -800.0]
+    assert doc["covariance_m2"] == [[4.0, 0.5], [0.5, 9.0]]
+    lat, lon = frame.geographic_from_plane(1200.0, -800.0)
+    assert doc["lat_deg"] == pytest.approx(float(lat), abs=1e-9)
+    assert doc["lon_deg"] == pytest.approx(float(lon), abs=1e-9)
+    # The reference is geographic on the same sphere: its centre is that (lon, lat).
+    assert doc["center"] == pytest.approx([float(lon), float(lat)], abs=1e-9)
+    assert (doc["sigma_m"], doc["confidence"]) == (3.0, 0.8)
+    assert (doc["peak"], doc["secondary"]) == (0.9, 0.3)
+    assert (doc["overlap"], doc["height_offset_m"], doc["height_sigma_m"]) == (1.0, 73.0, 0.5)
+    assert (doc["cell_m"], doc["search_cell_m"]) == (390.0, 780.0)
+
+
+def test_a_fix_without_crs_is_in_the_local_units() -> None:
+    doc = _found((10.0, 20.0)).to_document(_plane_dem(None), _plane_dem(None))
+    assert doc["center"] == [10.0, 20.0]
+    assert doc["lat_deg"] is None and doc["lon_deg"] is None
+
+
+def test_a_refusal_as_a_document_has_its_reason_and_no_nan() -> None:
+    doc = LocateResult.refused("too little relief").to_document(_plane_dem(None), _plane_dem(None))
+    assert json.loads(json.dumps(doc, allow_nan=False)) == doc
+    assert doc["found"] is False and doc["reason"] == "too little relief"
+    assert doc["shift_m"] is None and doc["center"] is None and "covariance_m2" not in doc
+    assert doc["sigma_m"] is None and doc["peak"] is None and doc["cell_m"] is None
+    assert doc["confidence"] == 0.0 and doc["overlap"] == 0.0
+    assert list(doc) == [
+        "found", "shift_m", "center", "sigma_m", "confidence", "lat_deg", "lon_deg", "reason",
+        "peak", "secondary", "overlap", "height_offset_m", "height_sigma_m", "cell_m",
+        "search_cell_m",
+    ]  # fmt: skip

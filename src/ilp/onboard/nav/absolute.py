@@ -285,6 +285,68 @@ class LocateResult:
         """A refused result that carries only its reason (an input the match cannot take)."""
         return _refused(reason)
 
+    def to_document(self, local: Dem, reference: Dem) -> dict[str, Any]:
+        """The fix as a JSON-ready mapping, the object ``ilp terrain locate --json`` prints.
+
+        Parameters
+        ----------
+        local, reference : Dem
+            The two DEMs :func:`locate` matched (their bounds and CRSs place the fix).
+
+        Returns
+        -------
+        dict
+            ``found``, ``sigma_m``, ``confidence``, ``peak``, ``secondary``, ``overlap``,
+            ``height_offset_m``, ``height_sigma_m``, ``cell_m`` and ``search_cell_m`` as in
+            this result; when found, ``shift_m`` ``[dx, dy]`` and ``covariance_m2`` (2 x 2
+            lists, local CRS units), ``center``, the local DEM's centre moved by the shift in
+            the reference's CRS units (in the local ones when the DEMs have no CRS), and
+            ``lat_deg``, ``lon_deg`` of that centre on the local CRS's geodetic datum;
+            ``shift_m``, ``center``, ``lat_deg`` and ``lon_deg`` None otherwise, with the
+            refusal's ``reason``. Every NaN is None, so the mapping is strict JSON.
+        """
+
+        def num(v: float) -> float | None:
+            return float(v) if math.isfinite(v) else None
+
+        doc: dict[str, Any] = {
+            "found": bool(self.found),
+            "shift_m": None,
+            "center": None,
+            "sigma_m": num(self.sigma_m),
+            "confidence": float(self.confidence),
+            "lat_deg": None,
+            "lon_deg": None,
+        }
+        if self.found:
+            x0, y0, x1, y1 = local.bounds
+            cx = 0.5 * (x0 + x1) + self.shift_m[0]
+            cy = 0.5 * (y0 + y1) + self.shift_m[1]
+            doc["shift_m"] = [float(self.shift_m[0]), float(self.shift_m[1])]
+            doc["covariance_m2"] = [[float(v) for v in row] for row in self.covariance_m2]
+            center = (cx, cy)
+            if local.crs is not None and reference.crs is not None:
+                lcrs = ProjCRS.from_wkt(local.crs.to_wkt())
+                rcrs = ProjCRS.from_wkt(reference.crs.to_wkt())
+                center = Transformer.from_crs(lcrs, rcrs, always_xy=True).transform(cx, cy)
+                geo = lcrs.geodetic_crs
+                if geo is not None:
+                    lon, lat = Transformer.from_crs(lcrs, geo, always_xy=True).transform(cx, cy)
+                    doc["lat_deg"], doc["lon_deg"] = num(lat), num(lon)
+            doc["center"] = [float(center[0]), float(center[1])]
+        else:
+            doc["reason"] = self.reason
+        doc.update(
+            peak=num(self.peak),
+            secondary=num(self.secondary),
+            overlap=num(self.overlap),
+            height_offset_m=num(self.height_offset_m),
+            height_sigma_m=num(self.height_sigma_m),
+            cell_m=num(self.cell_m),
+            search_cell_m=num(self.search_cell_m),
+        )
+        return doc
+
 
 # --------------------------------------------------------------------------------------------
 # Grids
