@@ -17,7 +17,7 @@ from affine import Affine
 from numpy.typing import NDArray
 
 from ilp.dem import Dem
-from ilp.onboard.science.segment import CraterFits
+from ilp.onboard.science.craters import CraterFits
 from ilp.sim import craters as sim_craters
 
 __all__ = [

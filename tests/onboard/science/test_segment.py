@@ -29,7 +29,7 @@ from _crater_scenes import (
 )
 from ilp.dem import Dem
 from ilp.errors import InputError
-from ilp.onboard.science import segment as sg
+from ilp.onboard.science import craters as cr
 from ilp.onboard.science.ridges import RIDGE_FEATURES, extract_ridges
 from ilp.onboard.science.segment import (
     FULL_LEVELS,
@@ -226,7 +226,7 @@ def test_the_circle_fit_matches_scipy_least_squares() -> None:
     ys = cy + r * np.sin(th) + rng.normal(0, 0.4, th.size)
     xs = cx + r * np.cos(th) + rng.normal(0, 0.4, th.size)
     keep = np.zeros(th.size, bool)
-    fy, fx, fr, rms, kept = sg._fit_circle(ys, xs, th.size, keep, cy + 3.0, cx - 2.0)
+    fy, fx, fr, rms, kept = cr._fit_circle(ys, xs, th.size, keep, cy + 3.0, cx - 2.0)
 
     def resid(p: NDArray) -> NDArray:
         return np.hypot(xs - p[0], ys - p[1]) - p[2]
