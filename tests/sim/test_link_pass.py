@@ -27,7 +27,7 @@ from ilp.link import (
     encode_frame,
     parse_listing,
 )
-from ilp.onboard.downlink.link import (
+from ilp.onboard.downlink.sender import (
     CommandResult,
     Receiver,
     ReceiverConfig,

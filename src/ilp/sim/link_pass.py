@@ -1,7 +1,7 @@
 """The pass player: one relay pass of the link protocol played in simulated time.
 
-:func:`run_pass` carries the frames of the gondola's :class:`~ilp.onboard.downlink.link.Sender`
-and the ground's :class:`~ilp.onboard.downlink.link.Receiver` over a :class:`LinkChannel` (the
+:func:`run_pass` carries the frames of the gondola's :class:`~ilp.onboard.downlink.sender.Sender`
+and the ground's :class:`~ilp.onboard.downlink.sender.Receiver` over a :class:`LinkChannel` (the
 simulator's :class:`ilp.sim.channel.Channel`, or :class:`IdealChannel`), with air time at the
 pass's data rates, turnarounds and the pass's end (:class:`PassWindow`, :class:`LinkTiming`),
 and returns a :class:`PassReport`. The protocol itself is :mod:`ilp.link`'s.
@@ -16,7 +16,7 @@ from typing import Protocol
 
 from ilp.errors import InputError
 from ilp.link import Direction
-from ilp.onboard.downlink.link import Receiver, Sender
+from ilp.onboard.downlink.sender import Receiver, Sender
 
 __all__ = ["IdealChannel", "LinkChannel", "LinkTiming", "PassReport", "PassWindow", "run_pass"]
 

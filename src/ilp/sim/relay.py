@@ -5,7 +5,7 @@ the track it expects to fly and plans each from that prediction (``ilp.onboard.d
 What the pass really gives is the simulator's: :class:`Relay` computes the pass over the
 balloon's true position, plays it over the simulated :class:`~ilp.sim.channel.Channel` (bit
 errors, drop-outs, a pass cut short) with the link protocol, and keeps the ground's received
-products in ``RUN_DIR/ground/`` (the protocol's :class:`~ilp.onboard.downlink.link.Receiver`
+products in ``RUN_DIR/ground/`` (the protocol's :class:`~ilp.onboard.downlink.sender.Receiver`
 persists them, so a rerun resumes them).
 
 Each finished pass is appended to ``RUN_DIR/downlink/passes.jsonl`` (flushed and synced before
@@ -30,14 +30,14 @@ from ilp import orbit
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import MARS_EQUATORIAL_RADIUS_M, MARS_POLAR_RADIUS_M, MARS_RADIUS_M
-from ilp.onboard.downlink.link import (
+from ilp.onboard.downlink.manager import Downlink
+from ilp.onboard.downlink.sender import (
     Receiver,
     ReceiverConfig,
     Sender,
     SenderConfig,
     WorkItem,
 )
-from ilp.onboard.downlink.manager import Downlink
 from ilp.onboard.science.assess import Assessment, RichnessModel, assess
 from ilp.scenario import Scenario
 from ilp.sim.channel import Channel, ChannelConfig

@@ -11,8 +11,8 @@ from scipy.ndimage import gaussian_filter
 
 from ilp import codec
 from ilp.errors import InputError
-from ilp.onboard.downlink.link import Receiver, Sender, WorkItem
 from ilp.onboard.downlink.manager import Downlink, DownlinkConfig, PassWork, image_id
+from ilp.onboard.downlink.sender import Receiver, Sender, WorkItem
 from ilp.onboard.store import DigestMismatch, ProductState, ProductStore
 from ilp.sim.link_pass import IdealChannel, PassWindow, run_pass
 
