@@ -37,8 +37,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ilp.ground.receiver import Receiver
 from ilp.link import HEADER_BYTES, TRAILER_BYTES
-from ilp.onboard.downlink.sender import Receiver, Sender, SenderConfig, WorkItem
+from ilp.onboard.downlink.sender import Sender, SenderConfig, WorkItem
 from ilp.sim.channel import Channel, ChannelConfig
 from ilp.sim.link_pass import LinkTiming, PassWindow, run_pass
 from ilp.streams import stream

@@ -16,6 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ilp.errors import InputError
+from ilp.ground.receiver import CommandResult, Receiver, ReceiverConfig
 from ilp.link import (
     HEADER_BYTES,
     TRAILER_BYTES,
@@ -27,14 +28,7 @@ from ilp.link import (
     encode_frame,
     parse_listing,
 )
-from ilp.onboard.downlink.sender import (
-    CommandResult,
-    Receiver,
-    ReceiverConfig,
-    Sender,
-    SenderConfig,
-    WorkItem,
-)
+from ilp.onboard.downlink.sender import Sender, SenderConfig, WorkItem
 from ilp.sim.channel import Channel, ChannelConfig
 from ilp.sim.link_pass import IdealChannel, LinkTiming, PassReport, PassWindow, run_pass
 

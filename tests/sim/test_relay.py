@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from ilp import codec
-from ilp.onboard.downlink.sender import Receiver
+from ilp.ground.receiver import Receiver
 from ilp.onboard.store import ProductState, ProductStore
 from ilp.scenario import load_scenario
 from ilp.sim.flight import fly

@@ -492,7 +492,7 @@ def _passes_figure(run: Path, start: datetime) -> str | None:
 def _returned_figure(run: Path, n: int = 4) -> str | None:
     """Frames as the ground received them, with the quality each reached."""
     from ilp import codec
-    from ilp.onboard.downlink.sender import Receiver, ReceiverConfig
+    from ilp.ground.receiver import Receiver, ReceiverConfig
 
     ground = run / "ground"
     if not ground.is_dir():

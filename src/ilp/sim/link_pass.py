@@ -1,10 +1,12 @@
 """The pass player: one relay pass of the link protocol played in simulated time.
 
-:func:`run_pass` carries the frames of the gondola's :class:`~ilp.onboard.downlink.sender.Sender`
-and the ground's :class:`~ilp.onboard.downlink.sender.Receiver` over a :class:`LinkChannel` (the
-simulator's :class:`ilp.sim.channel.Channel`, or :class:`IdealChannel`), with air time at the
-pass's data rates, turnarounds and the pass's end (:class:`PassWindow`, :class:`LinkTiming`),
-and returns a :class:`PassReport`. The protocol itself is :mod:`ilp.link`'s.
+:func:`run_pass` carries the frames of the gondola's
+:class:`~ilp.onboard.downlink.sender.Sender` and the ground's
+:class:`~ilp.ground.receiver.Receiver` over a :class:`LinkChannel` (the simulator's
+:class:`ilp.sim.channel.Channel`, or :class:`IdealChannel`), with air time at the pass's data
+rates, turnarounds and the pass's end (:class:`PassWindow`, :class:`LinkTiming`), and returns a
+:class:`PassReport`. The simulator flies both ends, so this is where they meet; the protocol
+itself is :mod:`ilp.link`'s.
 """
 
 from __future__ import annotations
@@ -15,8 +17,9 @@ from dataclasses import dataclass
 from typing import Protocol
 
 from ilp.errors import InputError
+from ilp.ground.receiver import Receiver
 from ilp.link import Direction
-from ilp.onboard.downlink.sender import Receiver, Sender
+from ilp.onboard.downlink.sender import Sender
 
 __all__ = ["IdealChannel", "LinkChannel", "LinkTiming", "PassReport", "PassWindow", "run_pass"]
 

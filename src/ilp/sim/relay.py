@@ -5,8 +5,8 @@ the track it expects to fly and plans each from that prediction (``ilp.onboard.d
 What the pass really gives is the simulator's: :class:`Relay` computes the pass over the
 balloon's true position, plays it over the simulated :class:`~ilp.sim.channel.Channel` (bit
 errors, drop-outs, a pass cut short) with the link protocol, and keeps the ground's received
-products in ``RUN_DIR/ground/`` (the protocol's :class:`~ilp.onboard.downlink.sender.Receiver`
-persists them, so a rerun resumes them).
+products in ``RUN_DIR/ground/`` (the ground's :class:`~ilp.ground.receiver.Receiver` persists
+them, so a rerun resumes them).
 
 Each finished pass is appended to ``RUN_DIR/downlink/passes.jsonl`` (flushed and synced before
 the next step), which is also how a rerun on the same folder knows which passes are done.
@@ -29,15 +29,10 @@ from affine import Affine
 from ilp import orbit
 from ilp.dem import Dem
 from ilp.errors import InputError
+from ilp.ground.receiver import Receiver, ReceiverConfig
 from ilp.mars import MARS_EQUATORIAL_RADIUS_M, MARS_POLAR_RADIUS_M, MARS_RADIUS_M
 from ilp.onboard.downlink.manager import Downlink
-from ilp.onboard.downlink.sender import (
-    Receiver,
-    ReceiverConfig,
-    Sender,
-    SenderConfig,
-    WorkItem,
-)
+from ilp.onboard.downlink.sender import Sender, SenderConfig, WorkItem
 from ilp.onboard.science.assess import Assessment, RichnessModel, assess
 from ilp.scenario import Scenario
 from ilp.sim.channel import Channel, ChannelConfig

@@ -11,8 +11,9 @@ from scipy.ndimage import gaussian_filter
 
 from ilp import codec
 from ilp.errors import InputError
+from ilp.ground.receiver import Receiver
 from ilp.onboard.downlink.manager import Downlink, DownlinkConfig, PassWork, image_id
-from ilp.onboard.downlink.sender import Receiver, Sender, WorkItem
+from ilp.onboard.downlink.sender import Sender, WorkItem
 from ilp.onboard.store import DigestMismatch, ProductState, ProductStore
 from ilp.sim.link_pass import IdealChannel, PassWindow, run_pass
 
