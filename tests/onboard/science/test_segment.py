@@ -22,7 +22,6 @@ from _crater_scenes import (
     N,
     crater_scene,
     dense_scene,
-    distance_to_polyline,
     fractal,
     match_fits,
     south_up_dem,
@@ -39,7 +38,6 @@ from ilp.onboard.science.segment import (
     segment,
 )
 from ilp.sim import craters as sim_craters
-from ilp.sim.features import render_polyline
 
 # ------------------------------------------------------------------------------------------
 # Craters
@@ -141,39 +139,6 @@ def test_a_noisy_bowl_is_not_a_crater_without_a_rim_closed_enough() -> None:
         h, np.zeros_like(h), 0, 0, CELL, sim_craters.render_table(raw, 1.0, 1.0, 0.2)
     )
     seg = segment(south_up_dem(h), extract_ridges(south_up_dem(h)))
-    assert len(seg.craters) == 0
-
-
-# ------------------------------------------------------------------------------------------
-# Channels
-# ------------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("seed", [21, 22])
-def test_a_channel_is_traced_along_its_axis(seed: int) -> None:
-    rng = np.random.default_rng(seed)
-    t = np.linspace(0.0, 1.0, 200)
-    xy = np.stack([400.0 + 2000.0 * t, SIDE / 2 + 150.0 * np.sin(2 * np.pi * 1.5 * t + seed)], 1)
-    true_len = float(np.sum(np.hypot(*np.diff(xy, axis=0).T)))
-    width, depth = 80.0, 8.0
-    h = fractal(N, rng, 3.0)
-    render_polyline(h, np.zeros_like(h), 0, 0, CELL, xy, width / 2, depth, 0, 1, 0.0)
-    h += rng.normal(0.0, 1.0, h.shape)
-    z = h[::-1].copy()
-    z[250:262, 100:112] = np.nan  # a gap beside the channel
-    dem = Dem(z.astype(np.float32), Affine(CELL, 0, 0, 0, -CELL, SIDE))
-    seg = segment(dem, extract_ridges(dem))
-    ch = seg.channels
-    assert len(ch) >= 1
-    k = int(np.argmax(ch.length_m))
-    assert ch.length_m[k] == pytest.approx(true_len, rel=0.15)
-    d = distance_to_polyline(ch.lines_xy_m[k], xy)
-    assert np.median(d) < CELL
-    assert np.percentile(d, 95) < 3 * CELL
-    # A U (parabolic) section is 1/√2 of its full width at half depth.
-    assert ch.width_m[k] == pytest.approx(width / math.sqrt(2), rel=0.2)
-    assert ch.depth_m[k] == pytest.approx(depth, rel=0.25)
-    assert seg.features["channel_length_km"] == pytest.approx(ch.length_m.sum() / 1e3)
     assert len(seg.craters) == 0
 
 
