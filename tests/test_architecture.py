@@ -29,21 +29,34 @@ def test_onboard_never_imports_sim_or_ground() -> None:
             )
 
 
+def test_ground_never_imports_onboard() -> None:
+    # Ground and onboard share only domain modules.
+    files = list((SRC / "ground").rglob("*.py"))
+    assert files
+    for path in files:
+        for name in _imports(path):
+            assert not name.startswith("ilp.onboard"), f"{path.relative_to(SRC)} imports {name}"
+
+
 def test_domain_modules_stay_pure() -> None:
     for mod in (
         "mars",
         "camera",
         "dem",
         "errors",
+        "link",
         "morphometry",
         "_morphometry_numba",
         "scenario",
         "streams",
     ):
-        for name in _imports(SRC / f"{mod}.py"):
-            assert not name.startswith(
-                ("ilp.sim", "ilp.onboard", "ilp.ground", "ilp.hardware", "ilp.cli")
-            ), f"{mod}.py imports {name}"
+        package = SRC / mod
+        files = sorted(package.rglob("*.py")) if package.is_dir() else [SRC / f"{mod}.py"]
+        for path in files:
+            for name in _imports(path):
+                assert not name.startswith(
+                    ("ilp.sim", "ilp.onboard", "ilp.ground", "ilp.hardware", "ilp.cli")
+                ), f"{path.relative_to(SRC)} imports {name}"
 
 
 def test_every_module_declares_its_public_api() -> None:

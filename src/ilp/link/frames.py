@@ -129,7 +129,7 @@ class Rejection(enum.StrEnum):
     OVERSIZE = "oversize"
     BAD_LENGTH = "bad_length"  # also a DATA frame without bytes
     # either end: the frame in its session, its payload
-    UNEXPECTED_TYPE = "unexpected_type"  # a type this end sends
+    UNEXPECTED_TYPE = "unexpected_type"  # a type only this end sends
     NO_SESSION = "no_session"
     WRONG_SESSION = "wrong_session"
     REPLAY = "replay"
