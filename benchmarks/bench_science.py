@@ -49,11 +49,8 @@ from _grass import run_grass  # noqa: E402
 from ilp.dem import Dem, write_dem  # noqa: E402
 from ilp.onboard.science.features import coarse_features  # noqa: E402
 from ilp.onboard.science.ridges import extract_ridges  # noqa: E402
-from ilp.onboard.science.segment import (  # noqa: E402
-    Segmentation,
-    image_texture,
-    segment,
-)
+from ilp.onboard.science.segment import Segmentation, segment  # noqa: E402
+from ilp.onboard.science.texture import image_texture  # noqa: E402
 from ilp.scenario import TerrainSpec  # noqa: E402
 from ilp.sim.craters import Craters  # noqa: E402
 from ilp.sim.terrain import SyntheticTerrain  # noqa: E402

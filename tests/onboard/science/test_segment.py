@@ -1,9 +1,12 @@
-"""The deeper science levels against the simulator's truth: crest lines, craters, channels, texture.
+"""The segments level's craters against the simulator's truth; the deeper levels' shapes and input.
 
-The DEMs are rendered by the simulator's own crater and channel renderers
-(``ilp.sim.craters.render_craters``, ``ilp.sim.features.render_polyline``) on an FFT fractal
-background with white noise and NaN gaps: the truth catalogues are independent of the
-detectors, which never see them.
+The craters of ``ilp.onboard.science.craters`` are tested here, through
+:func:`ilp.onboard.science.segment.segment` (``test_craters.py`` is the simulator's, and test
+files need distinct names). The DEMs are rendered by the simulator's own crater renderer
+(``ilp.sim.craters.render_craters``) on an FFT fractal background with white noise and NaN
+gaps: the truth catalogues are independent of the detector, which never sees them. The crest
+lines, channels and texture have their own files (``test_ridges.py``, ``test_channels.py``,
+``test_texture.py``); the names, empty tiles and bad input of all three levels stay here.
 """
 
 from __future__ import annotations
@@ -30,13 +33,8 @@ from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.science import craters as cr
 from ilp.onboard.science.ridges import RIDGE_FEATURES, extract_ridges
-from ilp.onboard.science.segment import (
-    FULL_LEVELS,
-    SEGMENT_FEATURES,
-    TEXTURE_FEATURES,
-    image_texture,
-    segment,
-)
+from ilp.onboard.science.segment import FULL_LEVELS, SEGMENT_FEATURES, segment
+from ilp.onboard.science.texture import TEXTURE_FEATURES, image_texture
 from ilp.sim import craters as sim_craters
 
 # ------------------------------------------------------------------------------------------
@@ -140,43 +138,6 @@ def test_a_noisy_bowl_is_not_a_crater_without_a_rim_closed_enough() -> None:
     )
     seg = segment(south_up_dem(h), extract_ridges(south_up_dem(h)))
     assert len(seg.craters) == 0
-
-
-# ------------------------------------------------------------------------------------------
-# Texture
-# ------------------------------------------------------------------------------------------
-
-
-def _textured(rng: np.random.Generator, bits: int) -> NDArray[np.uint16]:
-    full = 2**bits - 1
-    base = 0.4 + 0.15 * fractal(1024, rng, 1.0)
-    img = np.clip(base, 0, 1) * full
-    return np.asarray(np.clip(rng.normal(img, 0.002 * full), 0, full), dtype=np.uint16)
-
-
-def test_a_flat_image_scores_below_a_textured_one() -> None:
-    rng = np.random.default_rng(0)
-    textured = image_texture(_textured(rng, 12), 12)
-    flat_img = np.asarray(np.clip(rng.normal(1600, 3, (1024, 1024)), 0, 4095), np.uint16)
-    flat = image_texture(flat_img, 12)
-    assert set(textured.features) == set(TEXTURE_FEATURES)
-    for name in ("tex_contrast", "tex_entropy_bits", "tex_gradient_rms", "tex_local_contrast"):
-        assert flat.features[name] < textured.features[name], name
-    assert textured.block_map.shape == (16, 16)
-    assert 0.0 <= textured.features["tex_busy_share"] <= 1.0
-    assert flat.features["tex_saturated_share"] == 0.0
-
-
-def test_texture_does_not_depend_on_the_bit_depth() -> None:
-    img12 = _textured(np.random.default_rng(1), 12)
-    a = image_texture(img12, 12).features
-    b = image_texture((img12.astype(np.uint32) * 16).astype(np.uint16), 16).features
-    for name in TEXTURE_FEATURES:
-        tol = 0.02 if name == "tex_entropy_bits" else 2e-3
-        assert b[name] == pytest.approx(a[name], rel=tol, abs=1e-9), name
-    # The same numbers read as 16 bits are a much darker image: the features change.
-    c = image_texture(img12, 16).features
-    assert c["tex_entropy_bits"] < a["tex_entropy_bits"] - 2.0
 
 
 # ------------------------------------------------------------------------------------------

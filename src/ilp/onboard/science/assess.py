@@ -39,12 +39,8 @@ from ilp.onboard.science.budget import TimeModel
 from ilp.onboard.science.features import Coarse, coarse_level
 from ilp.onboard.science.fuzzy import TSSystem, load_system
 from ilp.onboard.science.ridges import Ridges, extract_ridges
-from ilp.onboard.science.segment import (
-    FULL_LEVELS,
-    Segmentation,
-    image_texture,
-    segment,
-)
+from ilp.onboard.science.segment import FULL_LEVELS, Segmentation, segment
+from ilp.onboard.science.texture import image_texture
 
 __all__ = [
     "LEVELS",

@@ -35,11 +35,9 @@ transform (x east, y north, metres for the on-board mosaic).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
-import cv2
 import numpy as np
-from numpy.typing import NDArray
 
 from ilp.dem import Dem
 from ilp.errors import InputError
@@ -47,15 +45,11 @@ from ilp.onboard.science.channels import Channels, _channels
 from ilp.onboard.science.craters import CraterFits, _disc_share, _find_craters
 from ilp.onboard.science.lines import _to_xy
 from ilp.onboard.science.ridges import Ridges, _check_dem, _check_positive, _grid
-from ilp.onboard.science.texture import texture_map
 
 __all__ = [
     "FULL_LEVELS",
     "SEGMENT_FEATURES",
-    "TEXTURE_FEATURES",
     "Segmentation",
-    "Texture",
-    "image_texture",
     "segment",
 ]
 
@@ -80,17 +74,6 @@ SEGMENT_FEATURES = (
     "channel_sinuosity",
 )
 
-#: Texture-level features (see :func:`image_texture`).
-TEXTURE_FEATURES = (
-    "tex_contrast",
-    "tex_entropy_bits",
-    "tex_gradient_rms",
-    "tex_local_contrast",
-    "tex_heterogeneity",
-    "tex_busy_share",
-    "tex_saturated_share",
-)
-
 
 # ------------------------------------------------------------------------------------------
 # Results
@@ -112,25 +95,6 @@ class Segmentation:
     features: dict[str, float]
     craters: CraterFits
     channels: Channels
-
-
-@dataclass(frozen=True)
-class Texture:
-    """Texture statistics of a frame's image.
-
-    Parameters
-    ----------
-    features : dict of str to float
-        :data:`TEXTURE_FEATURES`.
-    block_map : ndarray of shape (rows // block_px, cols // block_px)
-        Local contrast score of each block in [0, 1) (empty for an image smaller than a block).
-    block_px : int
-        The blocks' side, pixels.
-    """
-
-    features: dict[str, float]
-    block_map: NDArray[np.float64] = field(repr=False)
-    block_px: int
 
 
 def segment(
@@ -280,101 +244,3 @@ def segment(
         sinuosity = channels.length_m / np.maximum(chords, res)
         feats["channel_sinuosity"] = float(np.sum(w * sinuosity))
     return Segmentation(feats, craters, channels)
-
-
-# ------------------------------------------------------------------------------------------
-# Level 3: image texture
-# ------------------------------------------------------------------------------------------
-
-
-def image_texture(
-    image: NDArray[np.integer] | NDArray[np.floating],
-    bits: int,
-    *,
-    block_px: int = 64,
-    busy_level: float = 0.5,
-) -> Texture:
-    """Texture statistics of a frame's image, normalised by its significant bits.
-
-    Parameters
-    ----------
-    image : ndarray of shape (rows, cols)
-        Grey image, integer (or float) data numbers in [0, 2**bits − 1].
-    bits : int
-        Significant bits of the data numbers (1…16): values are divided by 2**bits − 1, so
-        the same scene at any bit depth gives the same features.
-    block_px : int
-        Block side of the local-contrast map, pixels.
-    busy_level : float
-        A block with a local-contrast score above this counts as busy.
-
-    Returns
-    -------
-    Texture
-        The block map and the features :data:`TEXTURE_FEATURES`:
-
-        ``tex_contrast``
-            Robust contrast: 98th minus 2nd percentile of the normalised values over their
-            median (exposure-free), 0 for a flat image.
-        ``tex_entropy_bits``
-            Shannon entropy of the 256-bin histogram over [0, 1], bits (0…8).
-        ``tex_gradient_rms``
-            RMS of the Sobel gradient (per pixel) over the mean level.
-        ``tex_local_contrast``
-            Mean block score of :func:`ilp.onboard.science.texture.texture_map`, [0, 1).
-        ``tex_heterogeneity``
-            Coefficient of variation (std / mean) of the block scores.
-        ``tex_busy_share``
-            Share of blocks scoring above ``busy_level``.
-        ``tex_saturated_share``
-            Share of pixels at 0 or at full scale.
-    """
-    img = np.asarray(image)
-    if img.ndim != 2:
-        raise InputError(f"image must be 2-D (rows, cols), got shape {img.shape}")
-    if img.dtype == np.bool_ or not (
-        np.issubdtype(img.dtype, np.integer) or np.issubdtype(img.dtype, np.floating)
-    ):
-        raise InputError(f"image must hold integer or float data numbers, got dtype {img.dtype}")
-    if isinstance(bits, bool) or not isinstance(bits, int | np.integer) or not 1 <= bits <= 16:
-        raise InputError(f"bits must be an integer in [1, 16], got {bits!r}")
-    if isinstance(block_px, bool) or not isinstance(block_px, int) or block_px < 8:
-        raise InputError(f"block_px must be an integer >= 8, got {block_px!r}")
-    feats = dict.fromkeys(TEXTURE_FEATURES, math.nan)
-    full = float(2**bits - 1)
-    if img.size == 0:
-        return Texture(feats, np.zeros((0, 0)), block_px)
-    if np.issubdtype(img.dtype, np.floating) and not np.all(np.isfinite(img)):
-        raise InputError("image holds non-finite values (NaN or inf)")
-    # Histogram on the full data-number scale: exact percentiles without a sort.
-    if np.issubdtype(img.dtype, np.integer):
-        dn = np.clip(img, 0, int(full)).astype(np.int64, copy=False).ravel()
-    else:
-        dn = np.clip(np.rint(img), 0, full).astype(np.int64).ravel()
-    hist = np.bincount(dn, minlength=int(full) + 1).astype(np.float64)
-    n = float(dn.size)
-    cdf = np.cumsum(hist) / n
-    p2, p50, p98 = (float(np.searchsorted(cdf, q)) / full for q in (0.02, 0.5, 0.98))
-    feats["tex_contrast"] = (p98 - p2) / p50 if p50 > 0 else (0.0 if p98 == p2 else math.nan)
-    bins = np.minimum((np.arange(hist.size) / full * 256).astype(np.int64), 255)
-    h256 = np.bincount(bins, weights=hist, minlength=256) / n
-    nz = h256[h256 > 0]
-    feats["tex_entropy_bits"] = float(-np.sum(nz * np.log2(nz)))
-    feats["tex_saturated_share"] = float((hist[0] + hist[-1]) / n)
-    f = img.astype(np.float32) * np.float32(1.0 / full)
-    mean = float(np.sum(hist * np.arange(hist.size)) / n / full)
-    if min(img.shape) >= 3:
-        gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125)
-        gy = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125)
-        g2 = float(np.mean(gx.astype(np.float64) ** 2 + gy.astype(np.float64) ** 2))
-        feats["tex_gradient_rms"] = math.sqrt(g2) / mean if mean > 0 else math.nan
-    if min(img.shape) >= block_px:
-        # texture_map divides by max(level, 1) (data numbers): feed it a fixed 16-bit scale.
-        blocks = texture_map(f * np.float32(65535.0), block_px=block_px)
-        feats["tex_local_contrast"] = float(blocks.mean())
-        bm = float(blocks.mean())
-        feats["tex_heterogeneity"] = float(blocks.std() / bm) if bm > 0 else 0.0
-        feats["tex_busy_share"] = float(np.mean(blocks > busy_level))
-    else:
-        blocks = np.zeros((0, 0))
-    return Texture(feats, blocks, block_px)
