@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ast
+import sys
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "ilp"
@@ -45,6 +46,7 @@ def test_domain_modules_stay_pure() -> None:
         "dem",
         "errors",
         "link",
+        "messages",
         "morphometry",
         "_morphometry_numba",
         "scenario",
@@ -57,6 +59,22 @@ def test_domain_modules_stay_pure() -> None:
                 assert not name.startswith(
                     ("ilp.sim", "ilp.onboard", "ilp.ground", "ilp.hardware", "ilp.cli")
                 ), f"{path.relative_to(SRC)} imports {name}"
+
+
+def test_messages_import_only_pydantic_numpy_and_domain_modules() -> None:
+    # The protocol is read by every deployment: it must stay light and pure.
+    allowed = {"pydantic", "pydantic_core", "numpy", "ilp"}
+    domain = ("ilp.errors", "ilp.messages", "ilp.orbit")
+    files = sorted((SRC / "messages").rglob("*.py"))
+    assert files
+    for path in files:
+        for name in _imports(path):
+            top = name.split(".")[0]
+            assert top in sys.stdlib_module_names or top in allowed, (
+                f"{path.relative_to(SRC)} imports {name}"
+            )
+            if top == "ilp":
+                assert name.startswith(domain), f"{path.relative_to(SRC)} imports {name}"
 
 
 def test_every_module_declares_its_public_api() -> None:
