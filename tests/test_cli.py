@@ -241,12 +241,13 @@ def test_plain_terrain_features_lines_parse_as_typer_would(line: list[str]) -> N
 
     import typer.main
 
-    from ilp.cli import _simple_call, app
+    from ilp.cli import app
+    from ilp.cli.terrain import simple_call
 
     args = [str(ROUGH), "out.tif", *line]
     command = typer.main.get_command(app).commands["terrain"].commands["features"]
     typer_values = command.make_context("features", list(args)).params
-    call = _simple_call(["terrain", "features", *args])
+    call = simple_call(["terrain", "features", *args])
     assert call is not None
     defaults = {k: p.default for k, p in inspect.signature(call.func).parameters.items()}
     assert {**defaults, **call.keywords} == typer_values
@@ -267,11 +268,11 @@ def test_plain_terrain_features_lines_parse_as_typer_would(line: list[str]) -> N
     ],
 )
 def test_other_terrain_features_lines_are_left_to_typer(line: list[str]) -> None:
-    from ilp.cli import _simple_call
+    from ilp.cli.terrain import simple_call
 
-    assert _simple_call(["terrain", "features", str(ROUGH), "out.tif", *line]) is None
-    assert _simple_call(["terrain", "features", str(ROUGH)]) is None
-    assert _simple_call(["--debug", "terrain", "features", str(ROUGH), "out.tif"]) is None
+    assert simple_call(["terrain", "features", str(ROUGH), "out.tif", *line]) is None
+    assert simple_call(["terrain", "features", str(ROUGH)]) is None
+    assert simple_call(["--debug", "terrain", "features", str(ROUGH), "out.tif"]) is None
 
 
 def test_terrain_features_auto_fraction_and_noise(tmp_path: Path) -> None:
