@@ -25,7 +25,6 @@ cycle. Every step reports that on-board time and whether it overran its cycle.
 from __future__ import annotations
 
 import math
-import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -53,6 +52,7 @@ from ilp.onboard.science.assess import (
 )
 from ilp.onboard.science.budget import TimeModel
 from ilp.onboard.sensors import Frame, check_frame
+from ilp.timing import Stopwatch
 
 __all__ = ["AbsoluteFix", "FrameResult", "Pipeline", "PipelineConfig"]
 
@@ -425,16 +425,15 @@ class Pipeline:
             If the frame is malformed (see :func:`ilp.onboard.sensors.check_frame`).
         """
         check_frame(frame)
-        t_step = time.perf_counter()
-        t0 = t_step
-        pyramid = tuple(image_pyramid(frame.image, self.config.pyramid_levels))
-        timings = {"pyramid_s": time.perf_counter() - t0}
+        clock = Stopwatch().start()
+        timings: dict[str, float] = {}
+        with Stopwatch(timings, "pyramid_s"):
+            pyramid = tuple(image_pyramid(frame.image, self.config.pyramid_levels))
         nav: NavStep | None = None
         pair: PairDem | None = None
         if self.navigator is not None:
-            t0 = time.perf_counter()
-            nav = self.navigator.step(frame)
-            timings["navigation_s"] = time.perf_counter() - t0
+            with Stopwatch(timings, "navigation_s"):
+                nav = self.navigator.step(frame)
         if self.dem is not None and nav is not None:
             pair = self.dem.step(
                 frame,
@@ -449,18 +448,17 @@ class Pipeline:
         fused: FusedPose | None = None
         fix: AbsoluteFix | None = None
         if self.fusion is not None and nav is not None:
-            t0 = time.perf_counter()
-            fused = self.fusion.add_frame(
-                frame.index,
-                nav.pose,
-                nav.method == "predicted",
-                range_m=frame.altimeter_range_m,
-            )
-            fix = self._try_fix(nav)
-            measured = None if fix is None else fix.position_fix()
-            if fix is not None and measured is not None:
-                fused = self.fusion.add_fix(fix.frame, measured)
-            timings["fix_s"] = time.perf_counter() - t0
+            with Stopwatch(timings, "fix_s"):
+                fused = self.fusion.add_frame(
+                    frame.index,
+                    nav.pose,
+                    nav.method == "predicted",
+                    range_m=frame.altimeter_range_m,
+                )
+                fix = self._try_fix(nav)
+                measured = None if fix is None else fix.position_fix()
+                if fix is not None and measured is not None:
+                    fused = self.fusion.add_fix(fix.frame, measured)
         cycle = self.cycle_s(frame)
         if frame.altimeter_range_m is not None:
             self._height_m = frame.altimeter_range_m
@@ -468,19 +466,18 @@ class Pipeline:
         science: list[Assessment] = []
         pose = None if nav is None else nav.pose
         if self.science is not None and pose is not None and self.dem is not None:
-            t0 = time.perf_counter()
-            ground_z = float(pose.p_cam_in_world[2]) - self._height_m
-            pushed = self.science.add(frame.index, frame.image, pose, ground_z)
-            if pushed is not None:
-                science.append(pushed)
-            if pair is not None:
-                self.science.pair_in(pair.reference_index, pair.index)
-            science += self.science.run(
-                self.dem.mosaic.window,
-                lambda: cycle - slowdown * (time.perf_counter() - t_step),
-            )
-            timings["science_s"] = time.perf_counter() - t0
-        onboard = slowdown * (time.perf_counter() - t_step)
+            with Stopwatch(timings, "science_s"):
+                ground_z = float(pose.p_cam_in_world[2]) - self._height_m
+                pushed = self.science.add(frame.index, frame.image, pose, ground_z)
+                if pushed is not None:
+                    science.append(pushed)
+                if pair is not None:
+                    self.science.pair_in(pair.reference_index, pair.index)
+                science += self.science.run(
+                    self.dem.mosaic.window,
+                    lambda: cycle - slowdown * clock.elapsed_s,
+                )
+        onboard = slowdown * clock.elapsed_s
         return FrameResult(
             index=frame.index,
             t_s=frame.t_s,

@@ -24,7 +24,6 @@ import hashlib
 import json
 import math
 import shutil
-import time
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -59,6 +58,7 @@ from ilp.sim.sensors import Acquisition, SimSensors, altimeter_axis_cam
 from ilp.sim.terrain import Terrain, make_terrain
 from ilp.sim.world import Drift, World
 from ilp.streams import stream
+from ilp.timing import Stopwatch, timed
 
 __all__ = [
     "MINIMAL_PRODUCTS",
@@ -260,11 +260,8 @@ def _pair_guess(pair: PairDem, rows: list[dict[str, Any]]) -> tuple[float, float
     return (ref["true_x_m"] - ref["est_x_m"], ref["true_y_m"] - ref["est_y_m"])
 
 
-def _pair_row(
-    pair: PairDem, guess: tuple[float, float], world: World
-) -> tuple[dict[str, Any], float]:
-    """One stereo pair's record, with its error against the truth, and the time that took."""
-    t0 = time.perf_counter()
+def _pair_record(pair: PairDem, guess: tuple[float, float], world: World) -> dict[str, Any]:
+    """One stereo pair's record (a row of dem_pairs.csv), with its error against the truth."""
     row: dict[str, Any] = {
         "reference_frame": pair.reference_index,
         "frame": pair.index,
@@ -274,7 +271,7 @@ def _pair_row(
         "skipped": pair.reason,
     }
     if pair.tile is None:
-        return row, time.perf_counter() - t0
+        return row
     err = tile_error(pair.tile.dem, pair.tile.valid & ~pair.tile.filled, world.terrain, guess)
     if err is not None:
         row |= {
@@ -286,7 +283,7 @@ def _pair_row(
             "shift_y_m": err.shift_m[1],
             "shift_z_m": err.shift_m[2],
         }
-    return row, time.perf_counter() - t0
+    return row
 
 
 def _row(acq: Acquisition, result: FrameResult, plane: FlightFrame) -> dict[str, Any]:
@@ -468,14 +465,15 @@ def _truth_products(
     """The truth's products after the frames on the simulator's thread: the DEM mosaic's
     error and the DEM part of the summary, and the truth overview. Returns the products
     written, the DEM record and the time each took (``dem_error_s``, ``overview_s``)."""
-    t0 = time.perf_counter()
-    # The frames are done: free the tile cache before the products synthesise large areas.
-    world.terrain.clear_cache()
-    dem = _dem_record(pipeline, mosaic, world, out, rows, polygons, pairs)
-    world.terrain.clear_cache()
-    t1 = time.perf_counter()
-    products = _write_overview(world, out, rows, polygons) | dem.pop("products")
-    return products, dem, {"dem_error_s": t1 - t0, "overview_s": time.perf_counter() - t1}
+    seconds: dict[str, float] = {}
+    with Stopwatch(seconds, "dem_error_s"):
+        # The frames are done: free the tile cache before the products synthesise large areas.
+        world.terrain.clear_cache()
+        dem = _dem_record(pipeline, mosaic, world, out, rows, polygons, pairs)
+        world.terrain.clear_cache()
+    with Stopwatch(seconds, "overview_s"):
+        products = _write_overview(world, out, rows, polygons) | dem.pop("products")
+    return products, dem, seconds
 
 
 def _dem_record(
@@ -599,13 +597,12 @@ class _Shot:
 
 def _shoot(world: World, sensors: SimSensors, t_s: float) -> _Shot:
     """Move the world to ``t_s`` and take a frame (on the simulator's thread)."""
-    t0 = time.perf_counter()
-    sensors.wait_until(t_s)
-    dynamics = time.perf_counter() - t0
+    with Stopwatch() as dynamics:
+        sensors.wait_until(t_s)
     frame = sensors.read()
     acq = sensors.last if frame is not None else None
     polygon = _footprint(acq, world) if acq is not None else None
-    return _Shot(acq, polygon, world.drift(), dynamics)
+    return _Shot(acq, polygon, world.drift(), dynamics.elapsed_s)
 
 
 #: What a run folder keeps: ``ilp fly --products`` (docs/run-folder.md).
@@ -664,13 +661,6 @@ def _write_pair_tiles(folder: Path, pair: PairDem) -> None:
     heights = np.where(pair.tile.valid, tile.array, np.nan).astype(np.float32)
     write_dem(f"{stem}_dem.tif", Dem(heights, tile.transform, tile.crs, float("nan")))
     write_dem(f"{stem}_ortho.tif", pair.ortho.image, dtype="float32")
-
-
-def _timed(fn: Callable[..., Any], *args: Any) -> float:
-    """Run ``fn(*args)``; its wall time in seconds."""
-    t0 = time.perf_counter()
-    fn(*args)
-    return time.perf_counter() - t0
 
 
 def fly(
@@ -751,7 +741,7 @@ def _fly(
     sim: SimulatorThread,
     products_level: ProductLevel,
 ) -> FlightResult:
-    t_start = time.perf_counter()
+    clock = Stopwatch().start()
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: the run folder is a file, not a folder")
     frames_dir = out / "frames"
@@ -825,7 +815,7 @@ def _fly(
     )
     pipeline = Pipeline(world.camera, config)
     footprint_half_m = 0.5 * max(world.camera.footprint_m(scenario.balloon.float_height_m))
-    timings["setup_s"] = time.perf_counter() - t_start
+    timings["setup_s"] = clock.elapsed_s
     timings["downlink_s"] = 0.0
 
     planned = scenario.frames
@@ -834,16 +824,16 @@ def _fly(
     assessments: list[tuple[Assessment, int]] = []
     #: Each step's time on the flight computer (measured, so not part of trajectory.csv).
     steps: list[dict[str, Any]] = []
-    #: Each stereo pair's record, compared with the truth on the simulator's thread.
+    #: Each stereo pair's record, compared with the truth on the simulator's thread (and the
+    #: time that took, for dem_truth_s).
     pair_jobs: list[Future[tuple[dict[str, Any], float]]] = []
     #: The frames' pyramids written by the simulator's thread (their times, for io_s).
-    write_jobs: list[Future[float]] = []
+    write_jobs: list[Future[tuple[None, float]]] = []
     polygons: list[NDArray[np.float64]] = []
     while pending is not None:
-        t0 = time.perf_counter()
-        shot = pending.result()
+        with Stopwatch(timings, "wait_s"):
+            shot = pending.result()
         pending = None
-        timings["wait_s"] += time.perf_counter() - t0
         timings["dynamics_s"] += shot.dynamics_s
         drift = shot.drift
         acq = shot.acq
@@ -855,35 +845,32 @@ def _fly(
             t_next = frame.t_s + pipeline.cycle_s(frame)
             pending = sim.submit(_shoot, world, sensors, t_next)
         if downlink is not None:
-            t0 = time.perf_counter()
-            downlink.passes_until(world.utc(frame.t_s))
-            timings["downlink_s"] += time.perf_counter() - t0
+            with Stopwatch(timings, "downlink_s"):
+                downlink.passes_until(world.utc(frame.t_s))
         timings["terrain_s"] += acq.timings_s["terrain_s"]
         timings["prepare_s"] += acq.timings_s["prepare_s"]
         timings["render_s"] += acq.timings_s["render_s"]
-        t0 = time.perf_counter()
-        result = pipeline.step(frame)
-        timings["onboard_s"] += time.perf_counter() - t0
+        with Stopwatch(timings, "onboard_s"):
+            result = pipeline.step(frame)
         for key, value in result.timings_s.items():
             timings[key] += value
-        pyramid = (frames_dir, frame.index, result.pyramid)
-        write_jobs.append(sim.submit(_timed, _write_pyramid, *pyramid))
+        write_jobs.append(
+            sim.submit(timed, _write_pyramid, frames_dir, frame.index, result.pyramid)
+        )
         polygons.append(shot.polygon)
         row = _row(acq, result, plane)
         rows.append(row)
         by_frame[row["frame"]] = row
         if result.dem is not None and products_level == "full":
-            write_jobs.append(sim.submit(_timed, _write_pair_tiles, out / "pairs", result.dem))
+            write_jobs.append(sim.submit(timed, _write_pair_tiles, out / "pairs", result.dem))
         if result.dem is not None:
-            pair_jobs.append(
-                sim.submit(_pair_row, result.dem, _pair_guess(result.dem, rows), world)
-            )
+            guess = _pair_guess(result.dem, rows)
+            pair_jobs.append(sim.submit(timed, _pair_record, result.dem, guess, world))
         if downlink is not None:
-            t0 = time.perf_counter()
-            downlink.add_frame(row, frame.image, scenario.camera.bits, footprint_half_m)
-            for a in result.science:
-                downlink.set_richness(a, frame.t_s)
-            timings["downlink_s"] += time.perf_counter() - t0
+            with Stopwatch(timings, "downlink_s"):
+                downlink.add_frame(row, frame.image, scenario.camera.bits, footprint_half_m)
+                for a in result.science:
+                    downlink.set_richness(a, frame.t_s)
         for a in result.science:
             _science_row(by_frame, a, frame.index)
             assessments.append((a, frame.index))
@@ -901,32 +888,29 @@ def _fly(
 
     if not rows:
         raise InputError("the flight produced no frame: check frames/duration_s")
-    t0 = time.perf_counter()
-    for pair in pipeline.finish():
-        for key, value in pair.timings_s.items():
-            timings[key] += value
-        if products_level == "full":
-            write_jobs.append(sim.submit(_timed, _write_pair_tiles, out / "pairs", pair))
-        pair_jobs.append(sim.submit(_pair_row, pair, _pair_guess(pair, rows), world))
-    timings["onboard_s"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
-    last = rows[-1]
-    for a in pipeline.finish_science():
-        if downlink is not None:
-            downlink.set_richness(a, last["t_s"])
-        _science_row(by_frame, a, None)
-        assessments.append((a, -1))
-    timings["science_s"] += time.perf_counter() - t0
+    with Stopwatch(timings, "onboard_s"):
+        for pair in pipeline.finish():
+            for key, value in pair.timings_s.items():
+                timings[key] += value
+            if products_level == "full":
+                write_jobs.append(sim.submit(timed, _write_pair_tiles, out / "pairs", pair))
+            pair_jobs.append(sim.submit(timed, _pair_record, pair, _pair_guess(pair, rows), world))
+    with Stopwatch(timings, "science_s"):
+        last = rows[-1]
+        for a in pipeline.finish_science():
+            if downlink is not None:
+                downlink.set_richness(a, last["t_s"])
+            _science_row(by_frame, a, None)
+            assessments.append((a, -1))
     _write_science(out / "science.json", assessments, steps, scenario.processor.slowdown)
-    t0 = time.perf_counter()
-    pairs = []
-    for job in pair_jobs:
-        pair_row, seconds = job.result()
-        pairs.append(pair_row)
-        timings["dem_truth_s"] += seconds
-    timings["io_s"] += sum(job.result() for job in write_jobs)
-    timings["wait_s"] += time.perf_counter() - t0
-    t0 = time.perf_counter()
+    with Stopwatch(timings, "wait_s"):
+        pairs = []
+        for job in pair_jobs:
+            pair_row, seconds = job.result()
+            pairs.append(pair_row)
+            timings["dem_truth_s"] += seconds
+        timings["io_s"] += sum(job.result()[1] for job in write_jobs)
+    io = Stopwatch(timings, "io_s").start()
     _write_csv(out / "trajectory.csv", TRAJECTORY_COLUMNS, rows)
     footprint_cell = max(world.camera.footprint_m(scenario.balloon.float_height_m)) / 200.0
     area_m2, overlaps = _coverage(polygons, footprint_cell)
@@ -940,10 +924,10 @@ def _fly(
     ]
     (out / "footprints.json").write_text(json.dumps({"footprints": footprints}), encoding="utf-8")
     _write_csv(out / "dem_pairs.csv", DEM_PAIR_COLUMNS, pairs)
-    timings["io_s"] += time.perf_counter() - t0
+    io.stop()
 
     news.at("mosaic")
-    t0 = time.perf_counter()
+    post_flight = Stopwatch().start()
     mosaic = None
     if pipeline.dem is not None and pipeline.dem.pairs > 0:
         mosaic = pipeline.dem.mosaic.write(out)
@@ -952,27 +936,24 @@ def _fly(
     downlink_summary = None
     if downlink is not None:
         news.at("passes")
-        t1 = time.perf_counter()
-        end_utc = world.utc(rows[-1]["t_s"])
-        downlink.finish(
-            end_utc, out / "dem.tif", rows[-1]["frame"], lambda k, n: news.at("passes", k, n)
-        )
-        downlink_summary = downlink.summary()
-        downlink.close()
-        timings["tail_s"] = time.perf_counter() - t1
-        timings["downlink_s"] += timings["tail_s"]
+        with Stopwatch(timings, "tail_s", "downlink_s"):
+            end_utc = world.utc(rows[-1]["t_s"])
+            downlink.finish(
+                end_utc, out / "dem.tif", rows[-1]["frame"], lambda k, n: news.at("passes", k, n)
+            )
+            downlink_summary = downlink.summary()
+            downlink.close()
     news.at("products")
-    t1 = time.perf_counter()
-    terrain = make_terrain(scenario.terrain, world.resolution_m, scenario.seed, plane)
-    products = _write_references(scenario, terrain, plane, out, rows, polygons, onboard_mola)
-    timings["references_s"] = time.perf_counter() - t1
+    with Stopwatch(timings, "references_s"):
+        terrain = make_terrain(scenario.terrain, world.resolution_m, scenario.seed, plane)
+        products = _write_references(scenario, terrain, plane, out, rows, polygons, onboard_mola)
     truth, dem, truth_s = truth_job.result()
     products |= truth | {"science": "science.json"}
     shutil.rmtree(out / "work", ignore_errors=True)
     timings |= truth_s
     timings["products_s"] = truth_s["dem_error_s"] + truth_s["overview_s"] + timings["references_s"]
-    timings["post_flight_s"] = time.perf_counter() - t0
-    timings["total_s"] = time.perf_counter() - t_start
+    timings["post_flight_s"] = post_flight.elapsed_s
+    timings["total_s"] = clock.elapsed_s
     summary = _summary(scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings)
     summary["dem"] = dem
     summary["products_level"] = products_level
