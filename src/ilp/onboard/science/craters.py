@@ -62,7 +62,7 @@ CRATER_FIT_DTYPE = np.dtype(
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class CraterFits:
     """Craters found as circles fitted to rim crests; arrays of shape (n,).
 

@@ -55,7 +55,7 @@ RIDGE_FEATURES = (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Ridges:
     """Crest lines of a DEM tile.
 
@@ -219,9 +219,17 @@ def extract_ridges(
     feats = dict.fromkeys(RIDGE_FEATURES, math.nan)
     sigma = estimate_noise(grid) if noise_m is None else _check_positive("noise_m", noise_m)
     feats["dem_noise_m"] = sigma
-    empty = Ridges(feats, (), np.zeros(0), np.zeros(0), np.zeros(0, bool),
-                   np.zeros(z.shape, bool), np.zeros(z.shape, bool), grid.transform,
-                   sigma)  # fmt: skip
+    empty = Ridges(
+        features=feats,
+        lines_xy_m=(),
+        length_m=np.zeros(0),
+        prominence_m=np.zeros(0),
+        scarp=np.zeros(0, bool),
+        crest=np.zeros(z.shape, bool),
+        crest_any_scale=np.zeros(z.shape, bool),
+        transform=grid.transform,
+        noise_m=sigma,
+    )
     valid = np.isfinite(z)
     if valid.sum() < 16 or min(z.shape) < 5:
         return empty
@@ -310,5 +318,14 @@ def extract_ridges(
         feats["ridge_orientation_coherence"] = float(
             math.hypot(np.sum(w * np.cos(a2)), np.sum(w * np.sin(a2))) / w.sum()
         )
-    return Ridges(feats, tuple(lines), length, prom_a, scarp_a, skel.astype(bool), every,
-                  grid.transform, sigma)  # fmt: skip
+    return Ridges(
+        features=feats,
+        lines_xy_m=tuple(lines),
+        length_m=length,
+        prominence_m=prom_a,
+        scarp=scarp_a,
+        crest=skel.astype(bool),
+        crest_any_scale=every,
+        transform=grid.transform,
+        noise_m=sigma,
+    )

@@ -190,7 +190,15 @@ def segment(
     res = grid.resolution[0]
     feats = dict.fromkeys(SEGMENT_FEATURES, math.nan)
     valid = np.isfinite(z)
-    no_craters = CraterFits(*(np.zeros(0) for _ in range(7)))
+    no_craters = CraterFits(
+        x_m=np.zeros(0),
+        y_m=np.zeros(0),
+        diameter_m=np.zeros(0),
+        depth_m=np.zeros(0),
+        rim_height_m=np.zeros(0),
+        rms_m=np.zeros(0),
+        completeness=np.zeros(0),
+    )
     no_channels = Channels((), np.zeros(0), np.zeros(0), np.zeros(0))
     if valid.sum() < 16 or min(z.shape) < 5:
         return Segmentation(feats, no_craters, no_channels)
