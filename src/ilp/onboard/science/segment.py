@@ -1,35 +1,27 @@
-"""The deeper levels of the science assessment: ridges, craters and channels, image texture.
+"""The deeper levels of the science assessment, and the segments level that joins the cells.
 
-Three levels, each scheduled on its own by the time model (:data:`FULL_LEVELS`), each
-returning a frozen result with a ``features`` dict (names in :data:`RIDGE_FEATURES`,
-:data:`SEGMENT_FEATURES`, :data:`TEXTURE_FEATURES`; NaN where a figure cannot be computed)
-and its geometry:
+Three levels, each scheduled on its own by the time model (:data:`FULL_LEVELS`), each in its
+module and returning a frozen result with a ``features`` dict (NaN where a figure cannot be
+computed) and its geometry:
 
-``ridges`` (:func:`extract_ridges`)
-    Crest lines (crater rims, scarps, wrinkle ridges) from the Hessian of the Gaussian-smoothed
-    heights: a cell is a crest where the most negative principal curvature exceeds a threshold
-    set from the DEM's own noise, and the height has its maximum across the crest inside the
-    cell (Steger's line criterion). The crest cells are thinned to one-cell lines and traced
-    into polylines in map coordinates, each with its length and prominence (crest height above
-    the mean of its two flanks).
-``segments`` (:func:`segment`)
-    Joins the cells by their spatial relations. Craters: candidates (centre and radius) are the
-    peaks of the DEM's correlation with a crater's template over a pyramid of radii, the local
-    plane taken out (so a crater on a slope scores as one on the flat); from each, rays are
-    cast to the first crest cell beyond 0.6 of its radius (so the small craters on a large one's
-    floor do not stop them); a circle is fitted to the hits (algebraic Kåsa fit, trimmed,
-    refined by Gauss–Newton on the geometric distance), re-cast from the fitted circle and
-    refitted; a fit is a crater when its rim is closed enough, round enough, holds the seed and
-    stands high enough above its floor.
-    Channels: valley cells (the mirror of the crest detector, at a channel's scale) of
-    elongated connected shape, thinned and traced along their axis, joined across short gaps.
-``texture`` (:func:`image_texture`)
-    Statistics of the frame's image normalised by its significant bits: robust contrast,
-    histogram entropy, gradient energy and the heterogeneity of the per-block local contrast
-    (:func:`ilp.onboard.science.texture.texture_map`).
+``ridges`` (:func:`ilp.onboard.science.ridges.extract_ridges`)
+    Crest lines (crater rims, scarps, wrinkle ridges) by Steger's line criterion on the Hessian
+    of the smoothed heights, thinned and traced into polylines, each with its length and
+    prominence (:data:`~ilp.onboard.science.ridges.RIDGE_FEATURES`).
+``segments`` (:func:`segment`, here)
+    Joins the cells by their spatial relations: crater rims fitted as circles to the ridges'
+    crest cells (:mod:`ilp.onboard.science.craters`) and channels, valley cells of elongated
+    connected shape traced along their axis (:mod:`ilp.onboard.science.channels`), with the
+    features :data:`SEGMENT_FEATURES`.
+``texture`` (:func:`ilp.onboard.science.texture.image_texture`)
+    Statistics of the frame's image normalised by its significant bits
+    (:data:`~ilp.onboard.science.texture.TEXTURE_FEATURES`).
 
-Everything works on the grid's cells (rows, cols) and reports in map units through the DEM's
-transform (x east, y north, metres for the on-board mosaic).
+The ridges and the channels share their line operations (:mod:`ilp.onboard.science.lines`:
+line cells, thinning, tracing, chain smoothing). :func:`segment` checks its inputs, finds the
+craters, then the channels outside their rims, and measures both. Everything works on the
+grid's cells (rows, cols) and reports in map units through the DEM's transform (x east,
+y north, metres for the on-board mosaic).
 """
 
 from __future__ import annotations
@@ -46,16 +38,10 @@ from ilp.onboard.science.craters import CraterFits, _disc_share, _find_craters
 from ilp.onboard.science.lines import _to_xy
 from ilp.onboard.science.ridges import Ridges, _check_dem, _check_positive, _grid
 
-__all__ = [
-    "FULL_LEVELS",
-    "SEGMENT_FEATURES",
-    "Segmentation",
-    "segment",
-]
+__all__ = ["FULL_LEVELS", "SEGMENT_FEATURES", "Segmentation", "segment"]
 
 #: The deeper levels, in the order the time model schedules them after the coarse one.
 FULL_LEVELS = ("ridges", "segments", "texture")
-
 
 #: Segment-level features (see :func:`segment`).
 SEGMENT_FEATURES = (
@@ -73,11 +59,6 @@ SEGMENT_FEATURES = (
     "channel_depth_m",
     "channel_sinuosity",
 )
-
-
-# ------------------------------------------------------------------------------------------
-# Results
-# ------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
