@@ -49,6 +49,7 @@ def test_domain_modules_stay_pure() -> None:
         "messages",
         "morphometry",
         "_morphometry_numba",
+        "record",
         "scenario",
         "streams",
     ):
