@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import math
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
@@ -214,6 +215,30 @@ def test_the_science_and_the_time_budget(run: _Run) -> None:
         budget = tm.time_budget(r, seq=0)
         assert budget.onboard_s == r.onboard_s and budget.overran == r.overran
         assert set(budget.timings_s) == set(r.timings_s)
+
+
+def test_the_flight_records_and_replays(run: _Run, tmp_path: Path) -> None:
+    from ilp.record import FlightRecord, FlightRecorder
+
+    msgs = _flight_telemetry(run)
+    epoch = datetime(2026, 12, 13, 10, tzinfo=UTC)
+    path = tmp_path / "flight.mcap"
+    with FlightRecorder(path, epoch) as rec:
+        for msg in msgs:
+            rec.publish(msg)
+    with FlightRecord(path) as record:
+        assert list(record.messages()) == msgs
+        images = list(record.foxglove_messages("/camera/thumbnail"))
+        fused = list(record.foxglove_messages("/pose/fused"))
+    assert len(images) == len(fused) == FRAMES
+    for (_, image), r in zip(images, run.results, strict=True):
+        assert image["format"] == "jpeg"
+        img = cv2.imdecode(np.frombuffer(base64.b64decode(image["data"]), np.uint8), 0)
+        assert img.shape == r.pyramid[-1].shape
+    for (_, fox), r in zip(fused, run.results, strict=True):
+        assert r.fused is not None
+        p = fox["pose"]["position"]
+        np.testing.assert_allclose([p["x"], p["y"], p["z"]], r.fused.pose.p_cam_in_world)
 
 
 # ---------------------------------------------------------------------- made-up steps
