@@ -15,21 +15,21 @@ schema in docs/run-folder.md):
 - ``truth/overview_dem.tif``: the true terrain under the track (for the report and evaluation);
   ``truth/dem_error.tif``: the on-board DEM minus the truth;
 - ``reference/mola.tif``, ``reference/hrsc.tif``: the orbital reference DEMs.
+
+The rows of ``trajectory.csv`` are made by :mod:`ilp.sim.trajectory`, the files written by
+:mod:`ilp.sim.run_folder` and ``summary.json`` by :mod:`ilp.sim.summary`; the names those
+export that callers of the flight use (the products levels, :func:`prune_run_folder`, the
+schemas) are importable from here too.
 """
 
 from __future__ import annotations
 
-import csv
-import hashlib
-import json
-import math
 import shutil
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
@@ -37,16 +37,15 @@ import rasterio
 from numpy.typing import NDArray
 from rasterio.windows import Window
 
-from ilp import __version__
 from ilp.camera import write_ros_camera_info
-from ilp.dem import Dem, write_dem
+from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import FlightFrame
 from ilp.onboard.mapping.builder import PairDem
 from ilp.onboard.nav.bundle import AltimeterModel
 from ilp.onboard.nav.fusion import FusionConfig
 from ilp.onboard.nav.pose import Pose
-from ilp.onboard.pipeline import FrameResult, Pipeline, PipelineConfig
+from ilp.onboard.pipeline import Pipeline, PipelineConfig
 from ilp.onboard.science.assess import Assessment, RichnessModel
 from ilp.scenario import Scenario
 from ilp.sim.concurrent import SimulatorThread
@@ -54,8 +53,32 @@ from ilp.sim.evaluate import Placement, footprint_completeness, mosaic_error, ti
 from ilp.sim.raycast import cast_rays
 from ilp.sim.reference import make_reference
 from ilp.sim.relay import FlightDownlink
+from ilp.sim.run_folder import (
+    MINIMAL_PRODUCTS,
+    PRODUCT_LEVELS,
+    ProductLevel,
+    check_products_level,
+    prune_run_folder,
+    write_dem_pairs,
+    write_footprints,
+    write_overview,
+    write_pair_tiles,
+    write_pyramid,
+    write_references,
+    write_science,
+    write_trajectory,
+)
 from ilp.sim.sensors import Acquisition, SimSensors, altimeter_axis_cam
-from ilp.sim.terrain import Terrain, make_terrain
+from ilp.sim.summary import (
+    SUMMARY_SCHEMA,
+    SUMMARY_SCHEMA_VERSION,
+    run_summary,
+    science_summary,
+    stats,
+    write_summary,
+)
+from ilp.sim.terrain import make_terrain
+from ilp.sim.trajectory import TRAJECTORY_COLUMNS, add_assessment, trajectory_row
 from ilp.sim.world import Drift, World
 from ilp.streams import stream
 from ilp.timing import Stopwatch, timed
@@ -77,77 +100,6 @@ _ONBOARD_STAGES = (
     "pyramid_s", "navigation_s", "stereo_s", "grid_s", "mosaic_s", "fix_s", "science_s",
 )  # fmt: skip
 
-SUMMARY_SCHEMA = "ilp.run-summary"
-SUMMARY_SCHEMA_VERSION = 1
-
-#: Columns of trajectory.csv, in order. ``est_*`` columns stay empty until localisation exists.
-TRAJECTORY_COLUMNS = [
-    "frame",
-    "t_s",
-    "utc",
-    "true_x_m",
-    "true_y_m",
-    "true_alt_m",
-    "true_lat_deg",
-    "true_lon_deg",
-    "true_ground_m",
-    "true_height_agl_m",
-    "true_vx_mps",
-    "true_vy_mps",
-    "true_vz_mps",
-    "true_qw",
-    "true_qx",
-    "true_qy",
-    "true_qz",
-    "true_range_m",
-    "altimeter_range_m",
-    "sun_elevation_deg",
-    "sun_azimuth_deg",
-    "exposure",
-    "cycle_s",
-    "nav_method",
-    "fault",
-    "est_x_m",
-    "est_y_m",
-    "est_alt_m",
-    "est_lat_deg",
-    "est_lon_deg",
-    "est_qw",
-    "est_qx",
-    "est_qy",
-    "est_qz",
-    "nav_height_agl_m",
-    "fused_x_m",
-    "fused_y_m",
-    "fused_alt_m",
-    "fused_sigma_xy_m",
-    "fix_frame",
-    "fix_found",
-    "fix_x_m",
-    "fix_y_m",
-    "fix_sigma_m",
-    "fix_reason",
-    "fix_first_frame",
-    "fix_last_frame",
-    "fix_window_m",
-    "fix_cov_xx_m2",
-    "fix_cov_xy_m2",
-    "fix_cov_yy_m2",
-    "fix_dz_m",
-    "fix_alt_m",
-    "fix_sigma_z_m",
-    "fix_search_dx_m",
-    "fix_search_dy_m",
-    "fix_search_radius_m",
-    "richness",
-    "science_levels",
-    "science_system",
-    "science_step",
-]
-
-#: Spacing of the truth overview DEM written for the report, in camera footprints.
-_OVERVIEW_CELLS_PER_FOOTPRINT = 200
-
 
 @dataclass
 class FlightResult:
@@ -156,26 +108,6 @@ class FlightResult:
     out_dir: Path
     summary: dict[str, Any]
     rows: list[dict[str, Any]] = field(default_factory=list)
-
-
-def _quaternion_from_matrix(R: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Scalar-first unit quaternion (w, x, y, z) of a rotation matrix, with w >= 0."""
-    m = R
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    out = np.asarray(q) / np.linalg.norm(q)
-    return out if out[0] >= 0 else -out
 
 
 def _footprint(acq: Acquisition, world: World, n_side: int = 8) -> NDArray[np.float64]:
@@ -222,37 +154,6 @@ def _coverage(polygons: list[NDArray[np.float64]], cell_m: float) -> tuple[float
     return float(np.count_nonzero(union)) * cell_m * cell_m, overlaps
 
 
-def _write_frame(path: Path, image: NDArray[np.uint16]) -> None:
-    if not cv2.imwrite(str(path), image, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-        raise InputError(f"{path}: could not write the frame")
-
-
-def _write_pyramid(frames_dir: Path, index: int, pyramid: tuple[NDArray[np.uint16], ...]) -> None:
-    _write_frame(frames_dir / f"frame_{index:05d}.png", pyramid[0])
-    for level, image in enumerate(pyramid[1:], start=1):
-        folder = frames_dir / f"l{level}"
-        folder.mkdir(exist_ok=True)
-        _write_frame(folder / f"frame_{index:05d}.png", image)
-
-
-#: Columns of dem_pairs.csv.
-DEM_PAIR_COLUMNS = [
-    "reference_frame",
-    "frame",
-    "points",
-    "matched_fraction",
-    "geometry",
-    "cells",
-    "rmse_m",
-    "bias_m",
-    "rmse_coregistered_m",
-    "shift_x_m",
-    "shift_y_m",
-    "shift_z_m",
-    "skipped",
-]
-
-
 def _pair_guess(pair: PairDem, rows: list[dict[str, Any]]) -> tuple[float, float]:
     """Where the truth is expected relative to a pair's tile: true minus estimated position
     of its reference frame."""
@@ -286,173 +187,6 @@ def _pair_record(pair: PairDem, guess: tuple[float, float], world: World) -> dic
     return row
 
 
-def _row(acq: Acquisition, result: FrameResult, plane: FlightFrame) -> dict[str, Any]:
-    tr = acq.truth
-    q = _quaternion_from_matrix(tr.R_world_from_cam)
-    sun = acq.sun_dir_world
-    elev = math.degrees(math.asin(max(-1.0, min(1.0, float(sun[2])))))
-    az = math.degrees(math.atan2(float(sun[0]), float(sun[1]))) % 360.0
-    row: dict[str, Any] = {
-        "frame": acq.frame.index,
-        "t_s": round(tr.t_s, 6),
-        "utc": tr.utc.astimezone(UTC).isoformat().replace("+00:00", "Z"),
-        "true_x_m": tr.p_cam_in_world[0],
-        "true_y_m": tr.p_cam_in_world[1],
-        "true_alt_m": tr.p_cam_in_world[2],
-        "true_lat_deg": tr.lat_deg,
-        "true_lon_deg": tr.lon_deg,
-        "true_ground_m": tr.ground_height_m,
-        "true_height_agl_m": tr.height_above_ground_m,
-        "true_vx_mps": tr.v_in_world_mps[0],
-        "true_vy_mps": tr.v_in_world_mps[1],
-        "true_vz_mps": tr.v_in_world_mps[2],
-        "true_qw": q[0],
-        "true_qx": q[1],
-        "true_qy": q[2],
-        "true_qz": q[3],
-        "true_range_m": acq.true_range_m,
-        "altimeter_range_m": acq.frame.altimeter_range_m,
-        "sun_elevation_deg": elev,
-        "sun_azimuth_deg": az,
-        "exposure": acq.exposure,
-        "cycle_s": result.cycle_s,
-        # Kept for the summary, not written to trajectory.csv (the quaternion carries it).
-        "true_heading_deg": Pose(tr.R_world_from_cam, tr.p_cam_in_world).heading_deg,
-        "nav_method": result.nav.method if result.nav is not None else "",
-        "fault": acq.fault,
-    }
-    est = result.estimate
-    if est is not None:
-        p = est.p_cam_in_world
-        lat, lon = plane.geographic_from_plane(p[0], p[1])
-        qe = _quaternion_from_matrix(est.R_world_from_cam)
-        row |= {
-            "est_x_m": p[0],
-            "est_y_m": p[1],
-            "est_alt_m": p[2],
-            "est_lat_deg": float(lat),
-            "est_lon_deg": float(lon),
-            "est_qw": qe[0],
-            "est_qx": qe[1],
-            "est_qy": qe[2],
-            "est_qz": qe[3],
-            "est_heading_deg": est.heading_deg,
-        }
-        agl = result.nav.height_agl_m if result.nav is not None else None
-        if agl is not None:
-            row["nav_height_agl_m"] = agl
-    if result.fused is not None:
-        pf = result.fused.pose.p_cam_in_world
-        row |= {
-            "fused_x_m": pf[0],
-            "fused_y_m": pf[1],
-            "fused_alt_m": pf[2],
-            "fused_sigma_xy_m": float(np.hypot(*result.fused.sigma_position_m[:2])),
-        }
-    if result.fix is not None:
-        fix = result.fix
-        row |= {
-            "fix_frame": fix.frame,
-            "fix_found": int(fix.result.found),
-            "fix_x_m": fix.xy_m[0] if fix.xy_m is not None else None,
-            "fix_y_m": fix.xy_m[1] if fix.xy_m is not None else None,
-            "fix_sigma_m": fix.result.sigma_m if fix.result.found else None,
-            "fix_reason": fix.result.reason or "",
-            "fix_first_frame": fix.frames[0],
-            "fix_last_frame": fix.frames[1],
-            "fix_window_m": fix.window_m,
-            "fix_search_dx_m": fix.predicted_m[0],
-            "fix_search_dy_m": fix.predicted_m[1],
-            "fix_search_radius_m": fix.search_radius_m,
-        }
-        if fix.covariance_xy_m2 is not None:
-            c = fix.covariance_xy_m2
-            row |= {"fix_cov_xx_m2": c[0, 0], "fix_cov_xy_m2": c[0, 1], "fix_cov_yy_m2": c[1, 1]}
-        if fix.alt_m is not None:
-            row |= {
-                "fix_dz_m": fix.result.height_offset_m,
-                "fix_alt_m": fix.alt_m,
-                "fix_sigma_z_m": fix.sigma_z_m,
-            }
-    return row
-
-
-def _science_row(by_frame: dict[int, dict[str, Any]], a: Assessment, step: int | None) -> None:
-    """A frame's assessment into its trajectory row (``science_step`` empty: after the flight)."""
-    row = by_frame.get(a.frame)
-    if row is None:
-        return
-    row |= {
-        "richness": a.richness if math.isfinite(a.richness) else None,
-        "science_levels": "+".join(a.levels),
-        "science_system": a.system or "",
-        "science_step": step,
-    }
-
-
-def _science_summary(
-    assessments: list[tuple[Assessment, int]], steps: list[dict[str, Any]], slowdown: float
-) -> dict[str, Any]:
-    """The ``science`` section of summary.json (docs/run-folder.md)."""
-    rated = [a for a, _ in assessments if math.isfinite(a.richness)]
-    unrated: dict[str, int] = {}
-    for a, _ in assessments:
-        if not math.isfinite(a.richness):
-            why = a.reason or "no rule base had its inputs"
-            unrated[why] = unrated.get(why, 0) + 1
-    levels: dict[str, int] = {}
-    for a, step in assessments:
-        if a.levels and step >= 0:
-            key = "+".join(a.levels)
-            levels[key] = levels.get(key, 0) + 1
-    fractions = [st["onboard_s"] / st["cycle_s"] for st in steps if st["cycle_s"] > 0]
-    return {
-        "processor_slowdown": slowdown,
-        "frames_rated": len(rated),
-        "frames_unrated": unrated,
-        "rated_after_flight": sum(1 for a, step in assessments if step < 0 and a.levels),
-        "levels_in_flight": levels,
-        "richness": _stats([a.richness for a in rated]),
-        "steps_overran": sum(1 for st in steps if st["overran"]),
-        "onboard_fraction_of_cycle_max": max(fractions) if fractions else None,
-    }
-
-
-def _write_science(
-    path: Path,
-    assessments: list[tuple[Assessment, int]],
-    steps: list[dict[str, Any]],
-    slowdown: float,
-) -> None:
-    """science.json: every frame's assessment and the step that made it (-1: after the flight),
-    each step's time on the flight computer (docs/run-folder.md)."""
-    frames = [{**a.record(), "step": step} for a, step in assessments]
-    frames.sort(key=lambda r: r["frame"])
-    doc = {
-        "schema": "ilp.science",
-        "processor_slowdown": slowdown,
-        "frames": frames,
-        "steps": steps,
-    }
-    path.write_text(json.dumps(doc, allow_nan=False) + "\n", encoding="utf-8")
-
-
-def _fmt(value: Any) -> str:
-    if value is None:
-        return ""
-    if isinstance(value, float):
-        return "" if not math.isfinite(value) else f"{value:.9g}"
-    return str(value)
-
-
-def _write_csv(path: Path, columns: list[str], rows: list[dict[str, Any]]) -> None:
-    with path.open("w", newline="", encoding="utf-8") as fh:
-        writer = csv.writer(fh, lineterminator="\n")
-        writer.writerow(columns)
-        for row in rows:
-            writer.writerow([_fmt(row.get(c)) for c in columns])
-
-
 def _truth_products(
     pipeline: Pipeline,
     mosaic: dict[str, Path] | None,
@@ -472,7 +206,7 @@ def _truth_products(
         dem = _dem_record(pipeline, mosaic, world, out, rows, polygons, pairs)
         world.terrain.clear_cache()
     with Stopwatch(seconds, "overview_s"):
-        products = _write_overview(world, out, rows, polygons) | dem.pop("products")
+        products = write_overview(world, out, rows, polygons) | dem.pop("products")
     return products, dem, seconds
 
 
@@ -545,9 +279,9 @@ def _dem_record(
         "pairs_skipped": len(builder.skipped),
         "area_km2": float(np.count_nonzero(valid)) * builder.cell_m**2 / 1e6,
         "mosaic": mosaic,
-        "pair_rmse_coregistered_m": _stats(pair_rmse),
+        "pair_rmse_coregistered_m": stats(pair_rmse),
         "pair_rmse_coregistered_gsd_max": (max(pair_rmse) / gsd) if pair_rmse else None,
-        "pair_rmse_absolute_m": _stats(pair_abs),
+        "pair_rmse_absolute_m": stats(pair_abs),
         "footprint_measured_fraction": {
             "min_inner": min(inner) if inner else None,
             "median": float(np.median(measured)) if measured else None,
@@ -561,26 +295,6 @@ def _dem_record(
         ),
     }
     return record
-
-
-def _overview_level(world: World, span_m: float) -> int:
-    footprint = max(world.camera.footprint_m(world.scenario.balloon.float_height_m))
-    target = max(footprint / _OVERVIEW_CELLS_PER_FOOTPRINT, span_m / 4000.0)
-    return max(0, round(math.log2(max(target / world.resolution_m, 1.0))))
-
-
-def _bounds(
-    rows: list[dict[str, Any]], polygons: list[NDArray[np.float64]], margin: float
-) -> tuple[float, float, float, float]:
-    pts = np.concatenate([np.array([[r["true_x_m"], r["true_y_m"]] for r in rows]), *polygons])
-    lo = pts.min(axis=0) - margin
-    hi = pts.max(axis=0) + margin
-    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
-
-
-def _scenario_digest(scenario: Scenario) -> str:
-    text = scenario.model_dump_json()
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
 @dataclass(frozen=True)
@@ -603,64 +317,6 @@ def _shoot(world: World, sensors: SimSensors, t_s: float) -> _Shot:
     acq = sensors.last if frame is not None else None
     polygon = _footprint(acq, world) if acq is not None else None
     return _Shot(acq, polygon, world.drift(), dynamics.elapsed_s)
-
-
-#: What a run folder keeps: ``ilp fly --products`` (docs/run-folder.md).
-ProductLevel = Literal["minimal", "standard", "full"]
-PRODUCT_LEVELS: tuple[ProductLevel, ...] = ("minimal", "standard", "full")
-#: The files a ``minimal`` run folder keeps (for campaigns): the summary, the trajectory,
-#: the on-board DEM and the report.
-MINIMAL_PRODUCTS = (
-    "summary.json",
-    "trajectory.csv",
-    "dem.tif",
-    "dem_sigma.tif",
-    "dem_valid.tif",
-    "report.html",
-)
-
-
-def _check_level(level: str) -> None:
-    if level not in PRODUCT_LEVELS:
-        raise InputError(f"products must be one of {', '.join(PRODUCT_LEVELS)}, got {level!r}")
-
-
-def prune_run_folder(out_dir: str | Path, level: ProductLevel) -> None:
-    """Keep only what ``level`` keeps of a flown run folder (after its report is written).
-
-    ``minimal`` removes everything but :data:`MINIMAL_PRODUCTS` (the frames, the store and
-    what the ground received go, so a rerun cannot resume it) and lists what is left in
-    ``summary.json``; the other levels keep the folder as :func:`fly` wrote it.
-    """
-    _check_level(level)
-    if level != "minimal":
-        return
-    out = Path(out_dir)
-    for entry in out.iterdir():
-        if entry.name in MINIMAL_PRODUCTS:
-            continue
-        if entry.is_dir():
-            shutil.rmtree(entry)
-        else:
-            entry.unlink()
-    path = out / "summary.json"
-    summary = json.loads(path.read_text(encoding="utf-8"))
-    summary["products"] = {k: v for k, v in summary["products"].items() if (out / v).exists()}
-    summary["products_level"] = level
-    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-
-
-def _write_pair_tiles(folder: Path, pair: PairDem) -> None:
-    """A stereo pair's DEM and ortho tiles (``products: full``): ``pair_RRRRR_NNNNN_dem.tif``
-    (heights, NaN where the pair measured nothing) and ``..._ortho.tif``."""
-    if pair.tile is None or pair.ortho is None:
-        return
-    folder.mkdir(parents=True, exist_ok=True)
-    stem = folder / f"pair_{pair.reference_index:05d}_{pair.index:05d}"
-    tile = pair.tile.dem
-    heights = np.where(pair.tile.valid, tile.array, np.nan).astype(np.float32)
-    write_dem(f"{stem}_dem.tif", Dem(heights, tile.transform, tile.crs, float("nan")))
-    write_dem(f"{stem}_ortho.tif", pair.ortho.image, dtype="float32")
 
 
 def fly(
@@ -712,10 +368,7 @@ def fly(
         The run folder and its summary (also written as ``summary.json``).
     """
     with SimulatorThread(concurrent) as sim:
-        if products not in PRODUCT_LEVELS:
-            raise InputError(
-                f"products must be one of {', '.join(PRODUCT_LEVELS)}, got {products!r}"
-            )
+        check_products_level(products)
         news = _News(progress, status, stage)
         return _fly(scenario, Path(out_dir), scenario_file, news, sim, products)
 
@@ -854,15 +507,13 @@ def _fly(
             result = pipeline.step(frame)
         for key, value in result.timings_s.items():
             timings[key] += value
-        write_jobs.append(
-            sim.submit(timed, _write_pyramid, frames_dir, frame.index, result.pyramid)
-        )
+        write_jobs.append(sim.submit(timed, write_pyramid, frames_dir, frame.index, result.pyramid))
         polygons.append(shot.polygon)
-        row = _row(acq, result, plane)
+        row = trajectory_row(acq, result, plane)
         rows.append(row)
         by_frame[row["frame"]] = row
         if result.dem is not None and products_level == "full":
-            write_jobs.append(sim.submit(timed, _write_pair_tiles, out / "pairs", result.dem))
+            write_jobs.append(sim.submit(timed, write_pair_tiles, out / "pairs", result.dem))
         if result.dem is not None:
             guess = _pair_guess(result.dem, rows)
             pair_jobs.append(sim.submit(timed, _pair_record, result.dem, guess, world))
@@ -872,7 +523,7 @@ def _fly(
                 for a in result.science:
                     downlink.set_richness(a, frame.t_s)
         for a in result.science:
-            _science_row(by_frame, a, frame.index)
+            add_assessment(by_frame, a, frame.index)
             assessments.append((a, frame.index))
         steps.append(
             {
@@ -893,16 +544,16 @@ def _fly(
             for key, value in pair.timings_s.items():
                 timings[key] += value
             if products_level == "full":
-                write_jobs.append(sim.submit(timed, _write_pair_tiles, out / "pairs", pair))
+                write_jobs.append(sim.submit(timed, write_pair_tiles, out / "pairs", pair))
             pair_jobs.append(sim.submit(timed, _pair_record, pair, _pair_guess(pair, rows), world))
     with Stopwatch(timings, "science_s"):
         last = rows[-1]
         for a in pipeline.finish_science():
             if downlink is not None:
                 downlink.set_richness(a, last["t_s"])
-            _science_row(by_frame, a, None)
+            add_assessment(by_frame, a, None)
             assessments.append((a, -1))
-    _write_science(out / "science.json", assessments, steps, scenario.processor.slowdown)
+    write_science(out / "science.json", assessments, steps, scenario.processor.slowdown)
     with Stopwatch(timings, "wait_s"):
         pairs = []
         for job in pair_jobs:
@@ -911,19 +562,11 @@ def _fly(
             timings["dem_truth_s"] += seconds
         timings["io_s"] += sum(job.result()[1] for job in write_jobs)
     io = Stopwatch(timings, "io_s").start()
-    _write_csv(out / "trajectory.csv", TRAJECTORY_COLUMNS, rows)
+    write_trajectory(out / "trajectory.csv", rows)
     footprint_cell = max(world.camera.footprint_m(scenario.balloon.float_height_m)) / 200.0
     area_m2, overlaps = _coverage(polygons, footprint_cell)
-    footprints = [
-        {
-            "frame": r["frame"],
-            "polygon_xy_m": np.round(p, 3).tolist(),
-            "forward_overlap": overlaps[i - 1] if i > 0 else None,
-        }
-        for i, (r, p) in enumerate(zip(rows, polygons, strict=True))
-    ]
-    (out / "footprints.json").write_text(json.dumps({"footprints": footprints}), encoding="utf-8")
-    _write_csv(out / "dem_pairs.csv", DEM_PAIR_COLUMNS, pairs)
+    write_footprints(out / "footprints.json", [r["frame"] for r in rows], polygons, overlaps)
+    write_dem_pairs(out / "dem_pairs.csv", pairs)
     io.stop()
 
     news.at("mosaic")
@@ -946,7 +589,7 @@ def _fly(
     news.at("products")
     with Stopwatch(timings, "references_s"):
         terrain = make_terrain(scenario.terrain, world.resolution_m, scenario.seed, plane)
-        products = _write_references(scenario, terrain, plane, out, rows, polygons, onboard_mola)
+        products = write_references(scenario, terrain, plane, out, rows, polygons, onboard_mola)
     truth, dem, truth_s = truth_job.result()
     products |= truth | {"science": "science.json"}
     shutil.rmtree(out / "work", ignore_errors=True)
@@ -954,15 +597,17 @@ def _fly(
     timings["products_s"] = truth_s["dem_error_s"] + truth_s["overview_s"] + timings["references_s"]
     timings["post_flight_s"] = post_flight.elapsed_s
     timings["total_s"] = clock.elapsed_s
-    summary = _summary(scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings)
+    summary = run_summary(
+        scenario, scenario_file, world, rows, (area_m2, overlaps), products, timings
+    )
     summary["dem"] = dem
     summary["products_level"] = products_level
     if products_level == "full":
         summary["products"]["pairs"] = "pairs/"
-    summary["science"] = _science_summary(assessments, steps, scenario.processor.slowdown)
+    summary["science"] = science_summary(assessments, steps, scenario.processor.slowdown)
     if downlink_summary is not None:
         summary["downlink"] = downlink_summary
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    write_summary(out / "summary.json", summary)
     return FlightResult(out, summary, rows)
 
 
@@ -992,254 +637,3 @@ def _uploaded_reference(
     x, y = float(start_xy[0]), float(start_xy[1])
     bounds = (x - reach, y - reach, x + reach, y + reach)
     return make_reference(world.terrain, world.frame, spec, bounds, stream(world.seed, "mola"))
-
-
-def _write_overview(
-    world: World, out: Path, rows: list[dict[str, Any]], polygons: list[NDArray[np.float64]]
-) -> dict[str, str]:
-    """The truth under the track (``truth/overview_dem.tif``), on the simulator's thread."""
-    footprint = max(world.camera.footprint_m(world.scenario.balloon.float_height_m))
-    bounds = _bounds(rows, polygons, 0.5 * footprint)
-    span = max(bounds[2] - bounds[0], bounds[3] - bounds[1])
-    level = _overview_level(world, span)
-    window = world.terrain.window(*bounds, level=level)
-    crs = world.frame.crs
-    overview = Dem(window.heights.array.astype(np.float32), window.heights.transform, crs, None)
-    write_dem(out / "truth" / "overview_dem.tif", overview)
-    return {"truth_overview_dem": "truth/overview_dem.tif"}
-
-
-def _write_references(
-    scenario: Scenario,
-    terrain: Terrain,
-    frame: FlightFrame,
-    out: Path,
-    rows: list[dict[str, Any]],
-    polygons: list[NDArray[np.float64]],
-    onboard_mola: Dem | None = None,
-) -> dict[str, str]:
-    """The orbital reference DEMs over the track (``reference/``) from ``terrain`` and
-    ``frame`` (the calling thread's own: the truth is a function of the seed, so a second
-    instance of it gives the same heights)."""
-    products: dict[str, str] = {}
-    for name, spec in (("mola", scenario.reference.mola), ("hrsc", scenario.reference.hrsc)):
-        if not spec.enabled:
-            continue
-        if name == "mola" and onboard_mola is not None:
-            dem = onboard_mola  # the product the flight used on board, as uploaded
-        else:
-            ref_bounds = _bounds(rows, polygons, spec.margin_m)
-            dem = make_reference(terrain, frame, spec, ref_bounds, stream(scenario.seed, name))
-        write_dem(out / "reference" / f"{name}.tif", dem)
-        products[f"reference_{name}"] = f"reference/{name}.tif"
-    return products
-
-
-def _stats(values: list[float]) -> dict[str, float] | None:
-    arr = np.asarray([v for v in values if v is not None and math.isfinite(v)], dtype=float)
-    if arr.size == 0:
-        return None
-    return {
-        "mean": float(arr.mean()),
-        "min": float(arr.min()),
-        "max": float(arr.max()),
-        "std": float(arr.std()),
-    }
-
-
-def _estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Errors of the on-board estimate against the truth, per frame and overall."""
-    located = [r for r in rows if r.get("est_x_m") is not None]
-    methods = [r.get("nav_method", "") for r in rows]
-    out: dict[str, Any] = {
-        "available": bool(located),
-        "method": "relative localisation (tracking, resection, essential-matrix start)",
-        "frames_localised": len(located),
-        "frames_lost": methods.count("lost"),
-        "methods": {m: methods.count(m) for m in sorted(set(methods)) if m},
-    }
-    if not located:
-        out["reason"] = "no frame could be localised"
-        return out
-    travelled = travelled_at_last = 0.0
-    horizontal_m: list[float] = []
-    drift_pct: list[float] = []
-    alt_pct: list[float] = []
-    alt_drift_pct: list[float] = []
-    agl_pct: list[float] = []
-    heading_err: list[float] = []
-    prev = None
-    for r in rows:
-        xy = np.array([r["true_x_m"], r["true_y_m"]])
-        if prev is not None:
-            travelled += float(np.hypot(*(xy - prev)))
-        prev = xy
-        if r.get("est_x_m") is None:
-            continue
-        err = math.hypot(r["est_x_m"] - r["true_x_m"], r["est_y_m"] - r["true_y_m"])
-        horizontal_m.append(err)
-        travelled_at_last = travelled
-        if r["frame"] < 10 or travelled <= 0:
-            continue
-        drift_pct.append(100.0 * err / travelled)
-        alt_err = abs(r["est_alt_m"] - r["true_alt_m"])
-        alt_pct.append(100.0 * alt_err / r["true_height_agl_m"])
-        alt_drift_pct.append(100.0 * alt_err / travelled)
-        if r.get("nav_height_agl_m") is not None:
-            agl_pct.append(
-                100.0 * abs(r["nav_height_agl_m"] - r["true_height_agl_m"]) / r["true_height_agl_m"]
-            )
-        d = (r["est_heading_deg"] - r["true_heading_deg"] + 180.0) % 360.0 - 180.0
-        heading_err.append(abs(d))
-    last = located[-1]
-    altitude_m = [abs(r["est_alt_m"] - r["true_alt_m"]) for r in located]
-    out |= {
-        "horizontal_error_m": _errors(horizontal_m),
-        "altitude_error_m": _errors(altitude_m),
-        "drift_pct_of_distance_final": (
-            100.0 * horizontal_m[-1] / travelled_at_last if travelled_at_last > 0 else None
-        ),
-        "final_frame": last["frame"],
-        "drift_pct_of_distance_after_frame_10": {
-            "max": max(drift_pct) if drift_pct else None,
-            "final": drift_pct[-1] if drift_pct else None,
-        },
-        "altitude_error_pct_of_height_max": max(alt_pct) if alt_pct else None,
-        "altitude_drift_pct_of_distance_max": max(alt_drift_pct) if alt_drift_pct else None,
-        "height_agl_error_pct_max": max(agl_pct) if agl_pct else None,
-        "height_agl_frames": len(agl_pct),
-        "heading_error_deg": {
-            "max": max(heading_err) if heading_err else None,
-            "final": heading_err[-1] if heading_err else None,
-        },
-    }
-    out["fused"] = _fused_summary(rows)
-    return out
-
-
-def _errors(values: list[float]) -> dict[str, float]:
-    return {"max": max(values), "final": values[-1]}
-
-
-def _fused_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """The fused estimate and the absolute fixes against the truth (``available`` False when
-    the flight had no reference DEM on board), beside the relative chain's errors on the same
-    frames."""
-    fused = [r for r in rows if r.get("fused_x_m") is not None]
-    if not fused:
-        return {"available": False}
-
-    def err(r: dict[str, Any], x: str, y: str) -> float:
-        return math.hypot(r[x] - r["true_x_m"], r[y] - r["true_y_m"])
-
-    by_frame = {r["frame"]: r for r in rows}
-    attempts = [r for r in rows if r.get("fix_frame") is not None]
-    accepted = [r for r in attempts if r.get("fix_found")]
-    fix_err: list[float] = []
-    nees_xy: list[float] = []
-    for r in accepted:
-        truth = by_frame[r["fix_frame"]]
-        e = np.array([r["fix_x_m"] - truth["true_x_m"], r["fix_y_m"] - truth["true_y_m"]])
-        fix_err.append(float(np.hypot(*e)))
-        cov = np.array(
-            [[r["fix_cov_xx_m2"], r["fix_cov_xy_m2"]], [r["fix_cov_xy_m2"], r["fix_cov_yy_m2"]]]
-        )
-        nees_xy.append(float(e @ np.linalg.solve(cov, e)) / 2.0)
-    heights = [r for r in accepted if r.get("fix_alt_m") is not None]
-    fix_dz = [r["fix_alt_m"] - by_frame[r["fix_frame"]]["true_alt_m"] for r in heights]
-    nees_z = [(d / r["fix_sigma_z_m"]) ** 2 for d, r in zip(fix_dz, heights, strict=True)]
-    return {
-        "available": True,
-        "horizontal_error_m": _errors([err(r, "fused_x_m", "fused_y_m") for r in fused]),
-        "altitude_error_m": _errors([abs(r["fused_alt_m"] - r["true_alt_m"]) for r in fused]),
-        "relative_only": {
-            "horizontal_error_m": _errors([err(r, "est_x_m", "est_y_m") for r in fused]),
-            "altitude_error_m": _errors([abs(r["est_alt_m"] - r["true_alt_m"]) for r in fused]),
-        },
-        "fixes_attempted": len(attempts),
-        "fixes_accepted": len(accepted),
-        "fixes_with_height": len(heights),
-        "fix_error_m": _stats(fix_err),
-        "fix_height_error_m": _stats([abs(d) for d in fix_dz]),
-        "fix_normalised_error": {
-            "horizontal": float(np.mean(nees_xy)) if nees_xy else None,
-            "vertical": float(np.mean(nees_z)) if nees_z else None,
-        },
-        "refusals": sorted({str(r.get("fix_reason")) for r in attempts if not r.get("fix_found")}),
-    }
-
-
-def _summary(
-    scenario: Scenario,
-    scenario_file: str | None,
-    world: World,
-    rows: list[dict[str, Any]],
-    coverage: tuple[float, list[float]],
-    products: dict[str, str],
-    timings: dict[str, float],
-) -> dict[str, Any]:
-    xy = np.array([[r["true_x_m"], r["true_y_m"]] for r in rows])
-    steps = np.hypot(*np.diff(xy, axis=0).T) if len(rows) > 1 else np.zeros(0)
-    distance = float(steps.sum())
-    dt = rows[-1]["t_s"] - rows[0]["t_s"]
-    area, overlaps = coverage
-    ranges = [r["altimeter_range_m"] for r in rows]
-    errors = [
-        r["altimeter_range_m"] - r["true_range_m"]
-        for r in rows
-        if r["altimeter_range_m"] is not None
-    ]
-    gsd = [world.camera.gsd_m(r["true_height_agl_m"]) for r in rows]
-    n = len(rows)
-    return {
-        "schema": SUMMARY_SCHEMA,
-        "schema_version": SUMMARY_SCHEMA_VERSION,
-        "ilp_version": __version__,
-        "created_utc": datetime.now(UTC).isoformat(timespec="seconds").replace("+00:00", "Z"),
-        "scenario": {
-            "name": scenario.name,
-            "file": scenario_file,
-            "sha256": _scenario_digest(scenario),
-            "environment": scenario.environment,
-        },
-        "seed": scenario.seed,
-        "origin": {"lat_deg": scenario.location.lat_deg, "lon_deg": scenario.location.lon_deg},
-        "crs": {"flight_plane_wkt": world.frame.crs.to_wkt(), "geographic": "IAU_2015:49900"},
-        "frames": n,
-        "start_utc": rows[0]["utc"],
-        "end_utc": rows[-1]["utc"],
-        "duration_s": dt,
-        "camera": {
-            "width": world.camera.width,
-            "height": world.camera.height,
-            "fov_deg": list(world.camera.fov_deg),
-            "gsd_m": _stats(gsd),
-        },
-        "terrain": {
-            "source": scenario.terrain.source,
-            "resolution_m": world.resolution_m,
-            "float_altitude_m": world.float_altitude_m,
-        },
-        "truth": {
-            "distance_m": distance,
-            "mean_ground_speed_mps": distance / dt if dt > 0 else 0.0,
-            "height_agl_m": _stats([r["true_height_agl_m"] for r in rows]),
-            "altitude_m": _stats([r["true_alt_m"] for r in rows]),
-            "final": {"lat_deg": rows[-1]["true_lat_deg"], "lon_deg": rows[-1]["true_lon_deg"]},
-            "sun_elevation_deg": _stats([r["sun_elevation_deg"] for r in rows]),
-        },
-        "cycle_s": _stats([r["cycle_s"] for r in rows]),
-        "coverage": {
-            "area_km2": area / 1e6,
-            "forward_overlap": _stats(overlaps),
-            "wanted_overlap": scenario.camera.overlap,
-        },
-        "altimeter": {
-            "readings": sum(r is not None for r in ranges),
-            "dropouts": sum(r is None for r in ranges),
-            "error_m": _stats(errors),
-        },
-        "estimate": _estimate_summary(rows),
-        "products": {"frames": "frames/", "trajectory": "trajectory.csv", **products},
-        "timings_s": {**timings, "per_frame_s": timings["total_s"] / n},
-    }
