@@ -45,6 +45,7 @@ def test_domain_modules_stay_pure() -> None:
         "camera",
         "dem",
         "errors",
+        "imageio",
         "link",
         "messages",
         "morphometry",
