@@ -78,7 +78,7 @@ from ilp.sim.summary import (
     write_summary,
 )
 from ilp.sim.terrain import make_terrain
-from ilp.sim.trajectory import TRAJECTORY_COLUMNS, add_assessment, trajectory_row
+from ilp.sim.trajectory import TRAJECTORY_COLUMNS, TrajectoryRow
 from ilp.sim.world import Drift, World
 from ilp.streams import stream
 from ilp.timing import Stopwatch, timed
@@ -103,11 +103,11 @@ _ONBOARD_STAGES = (
 
 @dataclass
 class FlightResult:
-    """What :func:`fly` returns: the run folder and its summary."""
+    """What :func:`fly` returns: the run folder, its summary and its trajectory rows."""
 
     out_dir: Path
     summary: dict[str, Any]
-    rows: list[dict[str, Any]] = field(default_factory=list)
+    rows: list[TrajectoryRow] = field(default_factory=list)
 
 
 def _footprint(acq: Acquisition, world: World, n_side: int = 8) -> NDArray[np.float64]:
@@ -154,11 +154,13 @@ def _coverage(polygons: list[NDArray[np.float64]], cell_m: float) -> tuple[float
     return float(np.count_nonzero(union)) * cell_m * cell_m, overlaps
 
 
-def _pair_guess(pair: PairDem, rows: list[dict[str, Any]]) -> tuple[float, float]:
+def _pair_guess(pair: PairDem, rows: list[TrajectoryRow]) -> tuple[float, float]:
     """Where the truth is expected relative to a pair's tile: true minus estimated position
     of its reference frame."""
-    ref = next(r for r in reversed(rows) if r["frame"] == pair.reference_index)
-    return (ref["true_x_m"] - ref["est_x_m"], ref["true_y_m"] - ref["est_y_m"])
+    ref = next(r for r in reversed(rows) if r.frame == pair.reference_index)
+    guess = ref.nav_error_xy_m()
+    assert guess is not None  # a pair is made of localised frames
+    return guess
 
 
 def _pair_record(pair: PairDem, guess: tuple[float, float], world: World) -> dict[str, Any]:
@@ -192,7 +194,7 @@ def _truth_products(
     mosaic: dict[str, Path] | None,
     world: World,
     out: Path,
-    rows: list[dict[str, Any]],
+    rows: list[TrajectoryRow],
     polygons: list[NDArray[np.float64]],
     pairs: list[dict[str, Any]],
 ) -> tuple[dict[str, str], dict[str, Any], dict[str, float]]:
@@ -215,7 +217,7 @@ def _dem_record(
     paths: dict[str, Path] | None,
     world: World,
     out: Path,
-    rows: list[dict[str, Any]],
+    rows: list[TrajectoryRow],
     polygons: list[NDArray[np.float64]],
     pairs: list[dict[str, Any]],
 ) -> dict[str, Any]:
@@ -246,11 +248,9 @@ def _dem_record(
             row = round((profile["transform"].f - chunk.transform.f) / builder.cell_m)
             dst.write(err, 1, window=Window(col, row, err.shape[1], err.shape[0]))
 
-        located = [r for r in rows if r.get("est_x_m") is not None]
-        est_xy = np.array([[r["est_x_m"], r["est_y_m"]] for r in located])
-        nav_err = np.array(
-            [[r["true_x_m"] - r["est_x_m"], r["true_y_m"] - r["est_y_m"]] for r in located]
-        )
+        located = [r for r in rows if r.est_x_m is not None]
+        est_xy = np.array([[r.est_x_m, r.est_y_m] for r in located])
+        nav_err = np.array([r.nav_error_xy_m() for r in located])
 
         def guess(x: float, y: float) -> tuple[float, float]:
             i = int(np.argmin(np.hypot(est_xy[:, 0] - x, est_xy[:, 1] - y)))
@@ -264,8 +264,9 @@ def _dem_record(
         r["reference_frame"] for r in pairs if r.get("cells")
     }
     for r, poly in zip(rows, polygons, strict=True):
-        if r["frame"] in localised and r.get("est_x_m") is not None:
-            m, a = footprint_completeness(Placement.of(r)(poly), valid, profile["transform"])
+        if r.frame in localised and r.est_x_m is not None:
+            place = Placement.of(r.as_dict())
+            m, a = footprint_completeness(place(poly), valid, profile["transform"])
             measured.append(m)
             anyvalid.append(a)
     # The first and last frames of a run are covered by one pair only.
@@ -347,7 +348,8 @@ def fly(
     scenario_file : str, optional
         Where the scenario came from, for the record.
     progress : callable, optional
-        Called after each frame with (frames done, frames planned or None, the frame's row).
+        Called after each frame with (frames done, frames planned or None, the frame's row
+        as a mapping, :meth:`~ilp.sim.trajectory.TrajectoryRow.as_dict`).
     status : callable, optional
         Called with a line of news now and then (a relay pass flown, memory pressure).
     concurrent : bool
@@ -472,8 +474,8 @@ def _fly(
     timings["downlink_s"] = 0.0
 
     planned = scenario.frames
-    rows: list[dict[str, Any]] = []
-    by_frame: dict[int, dict[str, Any]] = {}
+    rows: list[TrajectoryRow] = []
+    by_frame: dict[int, TrajectoryRow] = {}
     assessments: list[tuple[Assessment, int]] = []
     #: Each step's time on the flight computer (measured, so not part of trajectory.csv).
     steps: list[dict[str, Any]] = []
@@ -509,9 +511,9 @@ def _fly(
             timings[key] += value
         write_jobs.append(sim.submit(timed, write_pyramid, frames_dir, frame.index, result.pyramid))
         polygons.append(shot.polygon)
-        row = trajectory_row(acq, result, plane)
+        row = TrajectoryRow.of(acq, result, plane)
         rows.append(row)
-        by_frame[row["frame"]] = row
+        by_frame[row.frame] = row
         if result.dem is not None and products_level == "full":
             write_jobs.append(sim.submit(timed, write_pair_tiles, out / "pairs", result.dem))
         if result.dem is not None:
@@ -519,11 +521,13 @@ def _fly(
             pair_jobs.append(sim.submit(timed, _pair_record, result.dem, guess, world))
         if downlink is not None:
             with Stopwatch(timings, "downlink_s"):
-                downlink.add_frame(row, frame.image, scenario.camera.bits, footprint_half_m)
+                bits = scenario.camera.bits
+                downlink.add_frame(row.as_dict(), frame.image, bits, footprint_half_m)
                 for a in result.science:
                     downlink.set_richness(a, frame.t_s)
         for a in result.science:
-            add_assessment(by_frame, a, frame.index)
+            if (assessed := by_frame.get(a.frame)) is not None:
+                assessed.record_assessment(a, frame.index)
             assessments.append((a, frame.index))
         steps.append(
             {
@@ -535,7 +539,7 @@ def _fly(
             }
         )
         if news.progress is not None:
-            news.progress(len(rows), planned, row)
+            news.progress(len(rows), planned, row.as_dict())
 
     if not rows:
         raise InputError("the flight produced no frame: check frames/duration_s")
@@ -550,8 +554,9 @@ def _fly(
         last = rows[-1]
         for a in pipeline.finish_science():
             if downlink is not None:
-                downlink.set_richness(a, last["t_s"])
-            add_assessment(by_frame, a, None)
+                downlink.set_richness(a, last.t_s)
+            if (assessed := by_frame.get(a.frame)) is not None:
+                assessed.record_assessment(a, None)
             assessments.append((a, -1))
     write_science(out / "science.json", assessments, steps, scenario.processor.slowdown)
     with Stopwatch(timings, "wait_s"):
@@ -565,7 +570,7 @@ def _fly(
     write_trajectory(out / "trajectory.csv", rows)
     footprint_cell = max(world.camera.footprint_m(scenario.balloon.float_height_m)) / 200.0
     area_m2, overlaps = _coverage(polygons, footprint_cell)
-    write_footprints(out / "footprints.json", [r["frame"] for r in rows], polygons, overlaps)
+    write_footprints(out / "footprints.json", [r.frame for r in rows], polygons, overlaps)
     write_dem_pairs(out / "dem_pairs.csv", pairs)
     io.stop()
 
@@ -580,9 +585,9 @@ def _fly(
     if downlink is not None:
         news.at("passes")
         with Stopwatch(timings, "tail_s", "downlink_s"):
-            end_utc = world.utc(rows[-1]["t_s"])
+            end_utc = world.utc(rows[-1].t_s)
             downlink.finish(
-                end_utc, out / "dem.tif", rows[-1]["frame"], lambda k, n: news.at("passes", k, n)
+                end_utc, out / "dem.tif", rows[-1].frame, lambda k, n: news.at("passes", k, n)
             )
             downlink_summary = downlink.summary()
             downlink.close()

@@ -30,7 +30,7 @@ from ilp.scenario import Scenario
 from ilp.sim.reference import make_reference
 from ilp.sim.summary import write_summary
 from ilp.sim.terrain import Terrain
-from ilp.sim.trajectory import TRAJECTORY_COLUMNS
+from ilp.sim.trajectory import TRAJECTORY_COLUMNS, TrajectoryRow
 from ilp.sim.world import World
 from ilp.streams import stream
 
@@ -127,23 +127,26 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _write_csv(path: Path, columns: list[str], rows: Iterable[Mapping[str, Any]]) -> None:
+def _write_csv(path: Path, columns: list[str], rows: Iterable[Sequence[Any]]) -> None:
+    """A CSV table: the header, then each row's cells in the columns' order."""
     with path.open("w", newline="", encoding="utf-8") as fh:
         writer = csv.writer(fh, lineterminator="\n")
         writer.writerow(columns)
         for row in rows:
-            writer.writerow([_fmt(row.get(c)) for c in columns])
+            writer.writerow([_fmt(v) for v in row])
 
 
-def write_trajectory(path: Path, rows: Iterable[Mapping[str, Any]]) -> None:
-    """trajectory.csv: one row per frame, :data:`~ilp.sim.trajectory.TRAJECTORY_COLUMNS`
-    (floats with 9 significant digits, an empty cell for no value)."""
-    _write_csv(path, TRAJECTORY_COLUMNS, rows)
+def write_trajectory(path: Path, rows: Iterable[TrajectoryRow]) -> None:
+    """trajectory.csv: one line per frame, the columns of
+    :data:`~ilp.sim.trajectory.TRAJECTORY_COLUMNS` (floats with 9 significant digits, an
+    empty cell for ``None``)."""
+    _write_csv(path, TRAJECTORY_COLUMNS, (row.cells() for row in rows))
 
 
 def write_dem_pairs(path: Path, pairs: Iterable[Mapping[str, Any]]) -> None:
-    """dem_pairs.csv: one row per stereo pair, :data:`DEM_PAIR_COLUMNS`."""
-    _write_csv(path, DEM_PAIR_COLUMNS, pairs)
+    """dem_pairs.csv: one line per stereo pair, :data:`DEM_PAIR_COLUMNS` (a pair's record
+    without a column's key leaves its cell empty)."""
+    _write_csv(path, DEM_PAIR_COLUMNS, ([p.get(c) for c in DEM_PAIR_COLUMNS] for p in pairs))
 
 
 def write_footprints(
@@ -224,18 +227,18 @@ def _overview_level(world: World, span_m: float) -> int:
 
 
 def track_bounds(
-    rows: list[dict[str, Any]], polygons: list[NDArray[np.float64]], margin: float
+    rows: list[TrajectoryRow], polygons: list[NDArray[np.float64]], margin: float
 ) -> tuple[float, float, float, float]:
     """(x_min, y_min, x_max, y_max), flight-plane metres, of the true track and the
     footprints, ``margin`` metres wider on each side."""
-    pts = np.concatenate([np.array([[r["true_x_m"], r["true_y_m"]] for r in rows]), *polygons])
+    pts = np.concatenate([np.array([[r.true_x_m, r.true_y_m] for r in rows]), *polygons])
     lo = pts.min(axis=0) - margin
     hi = pts.max(axis=0) + margin
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
 def write_overview(
-    world: World, out: Path, rows: list[dict[str, Any]], polygons: list[NDArray[np.float64]]
+    world: World, out: Path, rows: list[TrajectoryRow], polygons: list[NDArray[np.float64]]
 ) -> dict[str, str]:
     """The truth under the track (``truth/overview_dem.tif``), on the simulator's thread."""
     footprint = max(world.camera.footprint_m(world.scenario.balloon.float_height_m))
@@ -254,7 +257,7 @@ def write_references(
     terrain: Terrain,
     frame: FlightFrame,
     out: Path,
-    rows: list[dict[str, Any]],
+    rows: list[TrajectoryRow],
     polygons: list[NDArray[np.float64]],
     onboard_mola: Dem | None = None,
 ) -> dict[str, str]:

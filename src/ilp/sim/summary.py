@@ -12,13 +12,14 @@ import json
 import math
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 from ilp import __version__
 from ilp.onboard.science.assess import Assessment
 from ilp.scenario import Scenario
+from ilp.sim.trajectory import TrajectoryRow
 from ilp.sim.world import World
 
 __all__ = [
@@ -32,6 +33,8 @@ __all__ = [
     "write_summary",
 ]
 
+_T = TypeVar("_T")
+
 
 #: The schema summary.json declares, and its version (a field renamed, removed or changed in
 #: meaning increments it; a new field does not).
@@ -43,7 +46,7 @@ def run_summary(
     scenario: Scenario,
     scenario_file: str | None,
     world: World,
-    rows: list[dict[str, Any]],
+    rows: list[TrajectoryRow],
     coverage: tuple[float, list[float]],
     products: dict[str, str],
     timings: dict[str, float],
@@ -52,18 +55,14 @@ def run_summary(
     footprints' ``coverage`` (area in m², forward overlaps), the ``products`` written and the
     ``timings`` (the sections ``dem``, ``downlink``, ``science`` and ``products_level`` are
     the caller's to add)."""
-    xy = np.array([[r["true_x_m"], r["true_y_m"]] for r in rows])
+    xy = np.array([[r.true_x_m, r.true_y_m] for r in rows])
     steps = np.hypot(*np.diff(xy, axis=0).T) if len(rows) > 1 else np.zeros(0)
     distance = float(steps.sum())
-    dt = rows[-1]["t_s"] - rows[0]["t_s"]
+    dt = rows[-1].t_s - rows[0].t_s
     area, overlaps = coverage
-    ranges = [r["altimeter_range_m"] for r in rows]
-    errors = [
-        r["altimeter_range_m"] - r["true_range_m"]
-        for r in rows
-        if r["altimeter_range_m"] is not None
-    ]
-    gsd = [world.camera.gsd_m(r["true_height_agl_m"]) for r in rows]
+    ranges = [r.altimeter_range_m for r in rows]
+    errors = [r.altimeter_range_m - r.true_range_m for r in rows if r.altimeter_range_m is not None]
+    gsd = [world.camera.gsd_m(r.true_height_agl_m) for r in rows]
     n = len(rows)
     return {
         "schema": SUMMARY_SCHEMA,
@@ -80,8 +79,8 @@ def run_summary(
         "origin": {"lat_deg": scenario.location.lat_deg, "lon_deg": scenario.location.lon_deg},
         "crs": {"flight_plane_wkt": world.frame.crs.to_wkt(), "geographic": "IAU_2015:49900"},
         "frames": n,
-        "start_utc": rows[0]["utc"],
-        "end_utc": rows[-1]["utc"],
+        "start_utc": rows[0].utc,
+        "end_utc": rows[-1].utc,
         "duration_s": dt,
         "camera": {
             "width": world.camera.width,
@@ -97,12 +96,12 @@ def run_summary(
         "truth": {
             "distance_m": distance,
             "mean_ground_speed_mps": distance / dt if dt > 0 else 0.0,
-            "height_agl_m": stats([r["true_height_agl_m"] for r in rows]),
-            "altitude_m": stats([r["true_alt_m"] for r in rows]),
-            "final": {"lat_deg": rows[-1]["true_lat_deg"], "lon_deg": rows[-1]["true_lon_deg"]},
-            "sun_elevation_deg": stats([r["sun_elevation_deg"] for r in rows]),
+            "height_agl_m": stats([r.true_height_agl_m for r in rows]),
+            "altitude_m": stats([r.true_alt_m for r in rows]),
+            "final": {"lat_deg": rows[-1].true_lat_deg, "lon_deg": rows[-1].true_lon_deg},
+            "sun_elevation_deg": stats([r.sun_elevation_deg for r in rows]),
         },
-        "cycle_s": stats([r["cycle_s"] for r in rows]),
+        "cycle_s": stats([r.cycle_s for r in rows]),
         "coverage": {
             "area_km2": area / 1e6,
             "forward_overlap": stats(overlaps),
@@ -119,10 +118,10 @@ def run_summary(
     }
 
 
-def estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def estimate_summary(rows: list[TrajectoryRow]) -> dict[str, Any]:
     """Errors of the on-board estimate against the truth, per frame and overall."""
-    located = [r for r in rows if r.get("est_x_m") is not None]
-    methods = [r.get("nav_method", "") for r in rows]
+    located = [r for r in rows if r.est_x_m is not None]
+    methods = [r.nav_method for r in rows]
     out: dict[str, Any] = {
         "available": bool(located),
         "method": "relative localisation (tracking, resection, essential-matrix start)",
@@ -142,36 +141,36 @@ def estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     heading_err: list[float] = []
     prev = None
     for r in rows:
-        xy = np.array([r["true_x_m"], r["true_y_m"]])
+        xy = np.array([r.true_x_m, r.true_y_m])
         if prev is not None:
             travelled += float(np.hypot(*(xy - prev)))
         prev = xy
-        if r.get("est_x_m") is None:
+        if r.est_x_m is None:
             continue
-        err = math.hypot(r["est_x_m"] - r["true_x_m"], r["est_y_m"] - r["true_y_m"])
+        err = math.hypot(r.est_x_m - r.true_x_m, _known(r.est_y_m) - r.true_y_m)
         horizontal_m.append(err)
         travelled_at_last = travelled
-        if r["frame"] < 10 or travelled <= 0:
+        if r.frame < 10 or travelled <= 0:
             continue
         drift_pct.append(100.0 * err / travelled)
-        alt_err = abs(r["est_alt_m"] - r["true_alt_m"])
-        alt_pct.append(100.0 * alt_err / r["true_height_agl_m"])
+        alt_err = abs(_known(r.est_alt_m) - r.true_alt_m)
+        alt_pct.append(100.0 * alt_err / r.true_height_agl_m)
         alt_drift_pct.append(100.0 * alt_err / travelled)
-        if r.get("nav_height_agl_m") is not None:
+        if r.nav_height_agl_m is not None:
             agl_pct.append(
-                100.0 * abs(r["nav_height_agl_m"] - r["true_height_agl_m"]) / r["true_height_agl_m"]
+                100.0 * abs(r.nav_height_agl_m - r.true_height_agl_m) / r.true_height_agl_m
             )
-        d = (r["est_heading_deg"] - r["true_heading_deg"] + 180.0) % 360.0 - 180.0
+        d = (_known(r.est_heading_deg) - r.true_heading_deg + 180.0) % 360.0 - 180.0
         heading_err.append(abs(d))
     last = located[-1]
-    altitude_m = [abs(r["est_alt_m"] - r["true_alt_m"]) for r in located]
+    altitude_m = [abs(_known(r.est_alt_m) - r.true_alt_m) for r in located]
     out |= {
         "horizontal_error_m": _errors(horizontal_m),
         "altitude_error_m": _errors(altitude_m),
         "drift_pct_of_distance_final": (
             100.0 * horizontal_m[-1] / travelled_at_last if travelled_at_last > 0 else None
         ),
-        "final_frame": last["frame"],
+        "final_frame": last.frame,
         "drift_pct_of_distance_after_frame_10": {
             "max": max(drift_pct) if drift_pct else None,
             "final": drift_pct[-1] if drift_pct else None,
@@ -189,44 +188,49 @@ def estimate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _known(value: _T | None) -> _T:
+    """A cell the row's kind guarantees (the estimate of a localised frame, the position of
+    an accepted fix), typed as present."""
+    assert value is not None
+    return value
+
+
 def _errors(values: list[float]) -> dict[str, float]:
     return {"max": max(values), "final": values[-1]}
 
 
-def _fused_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+def _fused_summary(rows: list[TrajectoryRow]) -> dict[str, Any]:
     """The fused estimate and the absolute fixes against the truth (``available`` False when
     the flight had no reference DEM on board), beside the relative chain's errors on the same
     frames."""
-    fused = [r for r in rows if r.get("fused_x_m") is not None]
+    fused = [r for r in rows if r.fused_x_m is not None]
     if not fused:
         return {"available": False}
 
-    def err(r: dict[str, Any], x: str, y: str) -> float:
-        return math.hypot(r[x] - r["true_x_m"], r[y] - r["true_y_m"])
+    def err(r: TrajectoryRow, x: float | None, y: float | None) -> float:
+        return math.hypot(_known(x) - r.true_x_m, _known(y) - r.true_y_m)
 
-    by_frame = {r["frame"]: r for r in rows}
-    attempts = [r for r in rows if r.get("fix_frame") is not None]
-    accepted = [r for r in attempts if r.get("fix_found")]
+    by_frame = {r.frame: r for r in rows}
+    attempts = [r for r in rows if r.fix_frame is not None]
+    accepted = [r for r in attempts if r.fix_found]
     fix_err: list[float] = []
     nees_xy: list[float] = []
     for r in accepted:
-        truth = by_frame[r["fix_frame"]]
-        e = np.array([r["fix_x_m"] - truth["true_x_m"], r["fix_y_m"] - truth["true_y_m"]])
+        truth = by_frame[_known(r.fix_frame)]
+        e = np.array([_known(r.fix_x_m) - truth.true_x_m, _known(r.fix_y_m) - truth.true_y_m])
         fix_err.append(float(np.hypot(*e)))
-        cov = np.array(
-            [[r["fix_cov_xx_m2"], r["fix_cov_xy_m2"]], [r["fix_cov_xy_m2"], r["fix_cov_yy_m2"]]]
-        )
+        cov = np.array([[r.fix_cov_xx_m2, r.fix_cov_xy_m2], [r.fix_cov_xy_m2, r.fix_cov_yy_m2]])
         nees_xy.append(float(e @ np.linalg.solve(cov, e)) / 2.0)
-    heights = [r for r in accepted if r.get("fix_alt_m") is not None]
-    fix_dz = [r["fix_alt_m"] - by_frame[r["fix_frame"]]["true_alt_m"] for r in heights]
-    nees_z = [(d / r["fix_sigma_z_m"]) ** 2 for d, r in zip(fix_dz, heights, strict=True)]
+    heights = [r for r in accepted if r.fix_alt_m is not None]
+    fix_dz = [_known(r.fix_alt_m) - by_frame[_known(r.fix_frame)].true_alt_m for r in heights]
+    nees_z = [(d / _known(r.fix_sigma_z_m)) ** 2 for d, r in zip(fix_dz, heights, strict=True)]
     return {
         "available": True,
-        "horizontal_error_m": _errors([err(r, "fused_x_m", "fused_y_m") for r in fused]),
-        "altitude_error_m": _errors([abs(r["fused_alt_m"] - r["true_alt_m"]) for r in fused]),
+        "horizontal_error_m": _errors([err(r, r.fused_x_m, r.fused_y_m) for r in fused]),
+        "altitude_error_m": _errors([abs(_known(r.fused_alt_m) - r.true_alt_m) for r in fused]),
         "relative_only": {
-            "horizontal_error_m": _errors([err(r, "est_x_m", "est_y_m") for r in fused]),
-            "altitude_error_m": _errors([abs(r["est_alt_m"] - r["true_alt_m"]) for r in fused]),
+            "horizontal_error_m": _errors([err(r, r.est_x_m, r.est_y_m) for r in fused]),
+            "altitude_error_m": _errors([abs(_known(r.est_alt_m) - r.true_alt_m) for r in fused]),
         },
         "fixes_attempted": len(attempts),
         "fixes_accepted": len(accepted),
@@ -237,7 +241,7 @@ def _fused_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "horizontal": float(np.mean(nees_xy)) if nees_xy else None,
             "vertical": float(np.mean(nees_z)) if nees_z else None,
         },
-        "refusals": sorted({str(r.get("fix_reason")) for r in attempts if not r.get("fix_found")}),
+        "refusals": sorted({str(r.fix_reason) for r in attempts if not r.fix_found}),
     }
 
 
