@@ -53,6 +53,7 @@ def test_domain_modules_stay_pure() -> None:
         "record",
         "scenario",
         "streams",
+        "timing",
     ):
         package = SRC / mod
         files = sorted(package.rglob("*.py")) if package.is_dir() else [SRC / f"{mod}.py"]
