@@ -8,10 +8,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ilp.onboard.science.assess import Assessment
+from ilp.sim.gondola import R_world_from_nadir_cam
 from ilp.sim.run_folder import write_trajectory
-from ilp.sim.trajectory import TRAJECTORY_COLUMNS, TrajectoryRow
+from ilp.sim.trajectory import TRAJECTORY_COLUMNS, TrajectoryRow, _quaternion_from_matrix
 
 
 def _row(**extra: Any) -> TrajectoryRow:
@@ -62,3 +64,15 @@ def test_the_file_writes_nine_digits_and_empty_cells(tmp_path: Path) -> None:
     assert list(cells) == TRAJECTORY_COLUMNS
     assert (cells["frame"], cells["t_s"], cells["est_x_m"]) == ("3", "0.3", "0.333333333")
     assert (cells["fix_found"], cells["est_y_m"], cells["richness"]) == ("0", "", "")
+
+
+def test_the_quaternion_is_scipys_to_the_last_bits_with_w_not_negative() -> None:
+    rng = np.random.default_rng(5)
+    mats = [*Rotation.random(2000, rng=rng).as_matrix()]
+    mats += [R_world_from_nadir_cam(h) for h in (0.0, 40.0, 90.0, 180.0, 271.5)]
+    for R in mats:
+        q = _quaternion_from_matrix(R)
+        ref = Rotation.from_matrix(R).as_quat(scalar_first=True)
+        ref = ref if ref[0] >= 0 else -ref
+        assert q[0] >= 0.0
+        assert np.allclose(q, ref, rtol=0.0, atol=1e-15) or np.allclose(q, -ref, atol=1e-15)

@@ -216,6 +216,8 @@ TRAJECTORY_COLUMNS = [f.name for f in fields(TrajectoryRow) if f.metadata.get("c
 
 def _quaternion_from_matrix(R: NDArray[np.float64]) -> NDArray[np.float64]:
     """Scalar-first unit quaternion (w, x, y, z) of a rotation matrix, with w >= 0."""
+    # Not scipy's Rotation.from_matrix: its quaternions differ from these in the last bits
+    # (up to 4.4e-16), which the store's pose products carry, so the same seed gave other bytes.
     m = R
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     if tr > 0:
