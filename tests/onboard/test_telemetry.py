@@ -304,20 +304,25 @@ def _locate(found: bool) -> LocateResult:
 def test_an_accepted_fix_carries_its_position_and_covariance() -> None:
     cov = np.array([[200.0, 5.0], [5.0, 180.0]])
     fix = AbsoluteFix(
-        4, _locate(True), (1012.0, -3.0), (0.0, -500.0, 2000.0, 500.0), (2, 6), 2000.0,
-        cov, 2003.0, 5.1, (1.0, 0.5), 3000.0,
+        frame=4, result=_locate(True), xy_m=(1012.0, -3.0), bounds=(0.0, -500.0, 2000.0, 500.0),
+        frames=(2, 6), window_m=2000.0, covariance_xy_m2=cov, alt_m=2003.0, sigma_z_m=5.1,
+        predicted_m=(1.0, 0.5), search_radius_m=3000.0,
     )  # fmt: skip
     msg = tm.absolute_fix(fix, t_s=600.0, seq=3)
     assert msg.accepted and msg.reason is None
     assert msg.xy_m == (1012.0, -3.0) and msg.covariance_xy_m2 == ((200.0, 5.0), (5.0, 180.0))
     assert (msg.alt_m, msg.sigma_z_m, msg.search_radius_m) == (2003.0, 5.1, 3000.0)
     assert msg.shift_m == (12.0, -3.0) and msg.confidence == 0.7
-    refused = AbsoluteFix(4, _locate(False), None, (0.0, -500.0, 2000.0, 500.0), (2, 6), 2000.0)
+    refused = AbsoluteFix(
+        frame=4, result=_locate(False), xy_m=None, bounds=(0.0, -500.0, 2000.0, 500.0),
+        frames=(2, 6), window_m=2000.0,
+    )  # fmt: skip
     msg = tm.absolute_fix(refused, t_s=600.0, seq=3)
     assert not msg.accepted and msg.reason == "not distinct" and msg.search_radius_m is None
     bare = AbsoluteFix(
-        4, LocateResult.refused("window outside the reference"), None, (0, 0, 1, 1), (2, 6), 9.0
-    )
+        frame=4, result=LocateResult.refused("window outside the reference"), xy_m=None,
+        bounds=(0, 0, 1, 1), frames=(2, 6), window_m=9.0,
+    )  # fmt: skip
     assert tm.absolute_fix(bare, t_s=0.0, seq=0).reason == "window outside the reference"
 
 
@@ -328,7 +333,7 @@ def test_a_skipped_pair_says_why() -> None:
 
 
 def test_a_lost_frame_is_a_pose_message_without_a_pose_and_a_fault() -> None:
-    nav = NavStep(5, None, "lost", 10, 0, 0, 0.0)
+    nav = NavStep.lost(5, 10)
     result = _result(nav=nav, altimeter_range_m=None, overran=True, onboard_s=90.0)
     msgs = tm.frame_telemetry(result, seq=7)
     assert [msg.seq for msg in msgs] == list(range(7, 7 + len(msgs)))

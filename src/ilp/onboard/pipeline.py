@@ -25,11 +25,13 @@ cycle. Every step reports that on-board time and whether it overran its cycle.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+from pyproj import CRS
 from rasterio.transform import Affine
 
 from ilp.camera import CameraModel
@@ -81,7 +83,7 @@ class PipelineConfig:
         Seed of the on-board random stream (RANSAC).
     dem_cell_m : float or None
         Cell of the DEM and ortho mosaics, metres; ``None`` builds no DEM. Needs a start pose.
-    map_crs : CRS, optional
+    map_crs : pyproj.CRS, optional
         CRS of the flight plane the poses are in, recorded in the mosaics.
     map_spill_dir : Path, optional
         Where the mosaic keeps the chunks it cannot hold in memory.
@@ -147,7 +149,7 @@ class PipelineConfig:
     initial_pose: Pose | None = None
     seed: int = 0
     dem_cell_m: float | None = None
-    map_crs: object = None
+    map_crs: CRS | None = None
     map_spill_dir: Path | None = None
     pyramid_levels: int = 4
     altimeter: AltimeterModel = field(default_factory=AltimeterModel)
@@ -205,7 +207,7 @@ class PipelineConfig:
             raise InputError("the science assessment (science_model) needs the DEM: dem_cell_m")
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, kw_only=True)
 class AbsoluteFix:
     """One absolute-fix attempt: the mosaic over the last ``fix_track_m`` of track matched on
     the reference DEM.
@@ -428,54 +430,33 @@ class Pipeline:
         clock = Stopwatch().start()
         timings: dict[str, float] = {}
         with Stopwatch(timings, "pyramid_s"):
-            pyramid = tuple(image_pyramid(frame.image, self.config.pyramid_levels))
+            pyramid = self._pyramid(frame)
         nav: NavStep | None = None
-        pair: PairDem | None = None
         if self.navigator is not None:
             with Stopwatch(timings, "navigation_s"):
                 nav = self.navigator.step(frame)
-        if self.dem is not None and nav is not None:
-            pair = self.dem.step(
-                frame,
-                nav.pose,
-                restart=nav.method == "predicted",
-                matches=nav.matches,
-                matches_from=nav.reference_index,
-                adjusted=self.navigator.poses if self.navigator is not None else None,
-            )
-            if pair is not None:
-                timings |= pair.timings_s
+        pair = None if nav is None else self._dem(frame, nav)
+        if pair is not None:
+            timings |= pair.timings_s
         fused: FusedPose | None = None
         fix: AbsoluteFix | None = None
         if self.fusion is not None and nav is not None:
             with Stopwatch(timings, "fix_s"):
-                fused = self.fusion.add_frame(
-                    frame.index,
-                    nav.pose,
-                    nav.method == "predicted",
-                    range_m=frame.altimeter_range_m,
-                )
-                fix = self._try_fix(nav)
-                measured = None if fix is None else fix.position_fix()
-                if fix is not None and measured is not None:
-                    fused = self.fusion.add_fix(fix.frame, measured)
+                fused, fix = self._fix(frame, nav)
         cycle = self.cycle_s(frame)
         if frame.altimeter_range_m is not None:
             self._height_m = frame.altimeter_range_m
         slowdown = self.config.processor_slowdown
         science: list[Assessment] = []
-        pose = None if nav is None else nav.pose
-        if self.science is not None and pose is not None and self.dem is not None:
+        if (
+            self.science is not None
+            and self.dem is not None
+            and nav is not None
+            and nav.pose is not None
+        ):
             with Stopwatch(timings, "science_s"):
-                ground_z = float(pose.p_cam_in_world[2]) - self._height_m
-                pushed = self.science.add(frame.index, frame.image, pose, ground_z)
-                if pushed is not None:
-                    science.append(pushed)
-                if pair is not None:
-                    self.science.pair_in(pair.reference_index, pair.index)
-                science += self.science.run(
-                    self.dem.mosaic.window,
-                    lambda: cycle - slowdown * clock.elapsed_s,
+                science = self._science(
+                    frame, nav.pose, pair, lambda: cycle - slowdown * clock.elapsed_s
                 )
         onboard = slowdown * clock.elapsed_s
         return FrameResult(
@@ -495,6 +476,55 @@ class Pipeline:
             onboard_s=onboard,
             overran=onboard > cycle,
         )
+
+    # The stages of :meth:`step`, each named as its time in ``FrameResult.timings_s``.
+
+    def _pyramid(self, frame: Frame) -> tuple[NDArray[np.uint16], ...]:
+        """``pyramid_s``: the frame's image pyramid."""
+        return tuple(image_pyramid(frame.image, self.config.pyramid_levels))
+
+    def _dem(self, frame: Frame, nav: NavStep) -> PairDem | None:
+        """``stereo_s``, ``grid_s``, ``mosaic_s`` (the builder's own times): the stereo pair
+        this frame completes, gridded into the mosaic; ``None`` without a DEM or a pair."""
+        if self.dem is None:
+            return None
+        return self.dem.step(
+            frame,
+            nav.pose,
+            restart=nav.method == "predicted",
+            matches=nav.matches,
+            matches_from=nav.reference_index,
+            adjusted=self.navigator.poses if self.navigator is not None else None,
+        )
+
+    def _fix(self, frame: Frame, nav: NavStep) -> tuple[FusedPose | None, AbsoluteFix | None]:
+        """``fix_s``: the frame into the fusion, and an absolute fix when one is due."""
+        assert self.fusion is not None
+        fused = self.fusion.add_frame(
+            frame.index, nav.pose, nav.method == "predicted", range_m=frame.altimeter_range_m
+        )
+        fix = self._try_fix(nav)
+        measured = None if fix is None else fix.position_fix()
+        if fix is not None and measured is not None:
+            fused = self.fusion.add_fix(fix.frame, measured)
+        return fused, fix
+
+    def _science(
+        self, frame: Frame, pose: Pose, pair: PairDem | None, time_left: Callable[[], float]
+    ) -> list[Assessment]:
+        """``science_s``: the frame into the assessment queue, and the assessments the time
+        left in the cycle allows."""
+        if self.science is None or self.dem is None:
+            return []
+        science: list[Assessment] = []
+        ground_z = float(pose.p_cam_in_world[2]) - self._height_m
+        pushed = self.science.add(frame.index, frame.image, pose, ground_z)
+        if pushed is not None:
+            science.append(pushed)
+        if pair is not None:
+            self.science.pair_in(pair.reference_index, pair.index)
+        science += self.science.run(self.dem.mosaic.window, time_left)
+        return science
 
     def _try_fix(self, nav: NavStep) -> AbsoluteFix | None:
         """Match the mosaic over the last ``fix_track_m`` of track, once that much is flown."""
@@ -529,9 +559,17 @@ class Pipeline:
             result = locate(moved, reference, search)
         except InputError as exc:
             result = LocateResult.refused(str(exc))
-        at = (predicted, radius)
         if not result.found:
-            return AbsoluteFix(middle, result, None, bounds, span, window_m, None, None, None, *at)
+            return AbsoluteFix(
+                frame=middle,
+                result=result,
+                xy_m=None,
+                bounds=bounds,
+                frames=span,
+                window_m=window_m,
+                predicted_m=predicted,
+                search_radius_m=radius,
+            )
         fixed = (
             float(p_mid[0] + predicted[0] + result.shift_m[0]),
             float(p_mid[1] + predicted[1] + result.shift_m[1]),
@@ -549,7 +587,19 @@ class Pipeline:
             sigma_z = math.hypot(result.height_sigma_m, cfg.reference_sigma_z_m)
             if not sigma_z > 0.0:
                 alt = sigma_z = None
-        return AbsoluteFix(middle, result, fixed, bounds, span, window_m, cov, alt, sigma_z, *at)
+        return AbsoluteFix(
+            frame=middle,
+            result=result,
+            xy_m=fixed,
+            bounds=bounds,
+            frames=span,
+            window_m=window_m,
+            covariance_xy_m2=cov,
+            alt_m=alt,
+            sigma_z_m=sigma_z,
+            predicted_m=predicted,
+            search_radius_m=radius,
+        )
 
     def _search_region(
         self, frame: int, p_rt: NDArray[np.float64]

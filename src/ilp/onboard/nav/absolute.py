@@ -555,7 +555,7 @@ def _block_mean(z: NDArray[np.float64], f: int) -> NDArray[np.float64]:
     return out
 
 
-def reference_ground(reference: Dem, crs: CRS) -> Callable[[float, float], float]:
+def reference_ground(reference: Dem, crs: CRS | ProjCRS) -> Callable[[float, float], float]:
     """The reference DEM's heights in a flight-plane CRS, as a function of (x, y) metres.
 
     The reference (any CRS, e.g. the MOLA-like geographic grid) is warped once onto a grid of

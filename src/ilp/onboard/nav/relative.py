@@ -28,8 +28,9 @@ a mosaic cell carries the matching noise of one pair.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from types import MappingProxyType
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -47,7 +48,7 @@ from ilp.onboard.nav.pose import (
 from ilp.onboard.sensors import Frame
 from ilp.onboard.vision.track import Tracker, TrackerConfig, TrackStep
 
-__all__ = ["NavStep", "RelativeNavigator"]
+__all__ = ["NavMethod", "NavStep", "RelativeNavigator"]
 
 #: Fewest 3-D points seen in a frame for resection; below it the pair is bootstrapped.
 _MIN_RESECTION_POINTS = 20
@@ -58,7 +59,11 @@ _TILT_PRIOR_DEG = 0.5
 _MIN_SHARED_POINTS = 15
 
 
-@dataclass(frozen=True)
+#: How a frame's pose was found (:attr:`NavStep.method`).
+NavMethod = Literal["start", "resection", "relative", "predicted", "lost"]
+
+
+@dataclass(frozen=True, kw_only=True)
 class NavStep:
     """The navigator's answer for one frame.
 
@@ -80,7 +85,7 @@ class NavStep:
 
     index: int
     pose: Pose | None
-    method: str
+    method: NavMethod
     tracks: int
     inliers: int
     points_3d: int
@@ -91,6 +96,14 @@ class NavStep:
     bundle_rms_px: float = float("nan")
     reference_index: int | None = None
     matches: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
+
+    @classmethod
+    def lost(cls, index: int, tracks: int, points_3d: int = 0) -> NavStep:
+        """A frame that could not be localised."""
+        return cls(
+            index=index, pose=None, method="lost", tracks=tracks, inliers=0, points_3d=points_3d,
+            rms_px=0.0,
+        )  # fmt: skip
 
 
 class RelativeNavigator:
@@ -162,7 +175,15 @@ class RelativeNavigator:
             self._motion.append((frame.t_s, self._initial))
             self._window = [frame.index]
             self._obs[frame.index] = _pixels(ts.ids, ts.points)
-            return NavStep(frame.index, self._initial, "start", len(ts.ids), 0, 0, 0.0)
+            return NavStep(
+                index=frame.index,
+                pose=self._initial,
+                method="start",
+                tracks=len(ts.ids),
+                inliers=0,
+                points_3d=0,
+                rms_px=0.0,
+            )
         if ts.lost or ts.reference_index is None or ts.reference_index not in self._poses:
             predicted = self._predicted_pose(frame) if self._missed > 0 else None
             if predicted is not None and ts.restarted and len(ts.ids) > 0:
@@ -173,7 +194,7 @@ class RelativeNavigator:
             # Track the next frame from the last one that has a pose, not from this one.
             self.tracker.restore(before)
             self._missed += 1
-            return NavStep(frame.index, None, "lost", len(ts.ids), 0, len(self._points), 0.0)
+            return NavStep.lost(frame.index, len(ts.ids), len(self._points))
         k = ts.stats.tracked
         ids = ts.ids[:k]
         uv_ref = ts.prev_points[:k].astype(np.float64)
@@ -186,7 +207,7 @@ class RelativeNavigator:
             known[:] = False
             # The new tracks link only the reference frame and this one: a new window.
             self._window = [ts.reference_index]
-        nav = NavStep(frame.index, None, "lost", len(ts.ids), 0, 0, 0.0)
+        nav = NavStep.lost(frame.index, len(ts.ids))
         if known.sum() >= _MIN_RESECTION_POINTS:
             nav = self._resect(frame, ts, ids[known], uv_cur[known])
         if nav.pose is None:
@@ -213,20 +234,15 @@ class RelativeNavigator:
         self._forget(ts)
         self._last = (frame.index, pose)
         self._motion = [*self._motion[-1:], (frame.t_s, pose)]
-        return NavStep(
-            nav.index,
-            pose,
-            nav.method,
-            nav.tracks,
-            nav.inliers,
-            len(self._points),
-            nav.rms_px,
-            nav.covariance,
-            agl,
-            n_ba,
-            rms_ba,
-            ts.reference_index,
-            (uv_ref, uv_cur),
+        return replace(
+            nav,
+            pose=pose,
+            points_3d=len(self._points),
+            height_agl_m=agl,
+            bundle_frames=n_ba,
+            bundle_rms_px=rms_ba,
+            reference_index=ts.reference_index,
+            matches=(uv_ref, uv_cur),
         )
 
     def _predicted_pose(self, frame: Frame) -> Pose | None:
@@ -249,7 +265,15 @@ class RelativeNavigator:
         # A new chain: the adjustment window starts again from this frame.
         self._window = [frame.index]
         self._obs = {frame.index: _pixels(ts.ids, ts.points)}
-        return NavStep(frame.index, pose, "predicted", len(ts.ids), 0, 0, 0.0)
+        return NavStep(
+            index=frame.index,
+            pose=pose,
+            method="predicted",
+            tracks=len(ts.ids),
+            inliers=0,
+            points_3d=0,
+            rms_px=0.0,
+        )
 
     def _prediction(self, frame: Frame) -> NDArray[np.float64] | None:
         """Homography seeding the tracker after lost frames: constant velocity over the ground.
@@ -361,16 +385,16 @@ class RelativeNavigator:
             xyz, uv, self.camera, prior=prior, rng=self._rng, tilt_prior_deg=_TILT_PRIOR_DEG
         )
         if not res.ok or res.pose is None:
-            return NavStep(frame.index, None, "lost", len(ts.ids), 0, len(xyz), 0.0)
+            return NavStep.lost(frame.index, len(ts.ids), len(xyz))
         return NavStep(
-            frame.index,
-            res.pose,
-            "resection",
-            len(ts.ids),
-            int(np.count_nonzero(res.inliers)),
-            len(xyz),
-            float(res.rms_px),
-            res.covariance,
+            index=frame.index,
+            pose=res.pose,
+            method="resection",
+            tracks=len(ts.ids),
+            inliers=int(np.count_nonzero(res.inliers)),
+            points_3d=len(xyz),
+            rms_px=float(res.rms_px),
+            covariance=res.covariance,
         )
 
     def _bootstrap(
@@ -393,19 +417,19 @@ class RelativeNavigator:
             self._altimeter_axis(),
         )
         if out.pose_2_in_1 is None:
-            return NavStep(frame.index, None, "lost", len(uv_cur), 0, 0, 0.0)
+            return NavStep.lost(frame.index, len(uv_cur))
         rel = out.relative
         inl = np.asarray(rel.inliers, dtype=bool)
         cur_in_ref = out.pose_2_in_1
         pose = ref_pose.compose(cur_in_ref)
         return NavStep(
-            frame.index,
-            pose,
-            "relative",
-            len(uv_cur),
-            int(np.count_nonzero(inl)),
-            0,
-            float(rel.rms_sampson_px),
+            index=frame.index,
+            pose=pose,
+            method="relative",
+            tracks=len(uv_cur),
+            inliers=int(np.count_nonzero(inl)),
+            points_3d=0,
+            rms_px=float(rel.rms_sampson_px),
         )
 
     def _altimeter_axis(self) -> tuple[float, float, float]:
