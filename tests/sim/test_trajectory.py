@@ -10,10 +10,11 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from ilp.messages import quaternion_from_matrix
 from ilp.onboard.science.assess import Assessment
 from ilp.sim.gondola import R_world_from_nadir_cam
 from ilp.sim.run_folder import write_trajectory
-from ilp.sim.trajectory import TRAJECTORY_COLUMNS, TrajectoryRow, _quaternion_from_matrix
+from ilp.sim.trajectory import TRAJECTORY_COLUMNS, TrajectoryRow
 
 
 def _row(**extra: Any) -> TrajectoryRow:
@@ -71,7 +72,7 @@ def test_the_quaternion_is_scipys_to_the_last_bits_with_w_not_negative() -> None
     mats = [*Rotation.random(2000, rng=rng).as_matrix()]
     mats += [R_world_from_nadir_cam(h) for h in (0.0, 40.0, 90.0, 180.0, 271.5)]
     for R in mats:
-        q = _quaternion_from_matrix(R)
+        q = quaternion_from_matrix(R)
         ref = Rotation.from_matrix(R).as_quat(scalar_first=True)
         ref = ref if ref[0] >= 0 else -ref
         assert q[0] >= 0.0

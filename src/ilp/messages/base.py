@@ -197,27 +197,27 @@ def quaternion_from_matrix(R: ArrayLike) -> tuple[float, float, float, float]:
         raise InputError(f"R must be a finite 3x3 matrix, got shape {m.shape}")
     if np.max(np.abs(m.T @ m - np.eye(3))) > _UNIT_TOL or np.linalg.det(m) <= 0.0:
         raise InputError(f"R must be a rotation matrix, got {m.tolist()}")
-    # Shepperd's method: divide by the largest of the four candidates (no cancellation).
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    cand = (trace, m[0, 0], m[1, 1], m[2, 2])
-    k = int(np.argmax(cand))
-    if k == 0:
-        s = 2.0 * math.sqrt(max(1.0 + trace, 0.0))
-        q = (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
-    elif k == 1:
-        s = 2.0 * math.sqrt(max(1.0 + m[0, 0] - m[1, 1] - m[2, 2], 0.0))
-        q = ((m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s)
-    elif k == 2:
-        s = 2.0 * math.sqrt(max(1.0 + m[1, 1] - m[0, 0] - m[2, 2], 0.0))
-        q = ((m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s)
+    # Shepperd's method: divide by the largest of the four candidates (no cancellation),
+    # the trace first when positive. Not scipy's Rotation.from_matrix: its quaternions differ
+    # from these in the last bits (up to 4.4e-16), which the store's pose products carry at
+    # full precision, so the same seed would give other bytes than the recorded flights.
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
+        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
+        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
     else:
-        s = 2.0 * math.sqrt(max(1.0 + m[2, 2] - m[0, 0] - m[1, 1], 0.0))
-        q = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s)
-    v = np.asarray(q, dtype=np.float64)
-    v /= np.linalg.norm(v)
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
+        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+    v = np.asarray(q) / np.linalg.norm(q)
     if v[0] < 0.0:
         v = -v
-    w, x, y, z = (float(c) + 0.0 for c in v)  # + 0.0: no negative zeros
+    w, x, y, z = (float(c) for c in v)
     return (w, x, y, z)
 
 

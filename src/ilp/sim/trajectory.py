@@ -13,9 +13,9 @@ from datetime import UTC
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from ilp.mars import FlightFrame
+from ilp.messages import quaternion_from_matrix
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import FrameResult
 from ilp.onboard.science.assess import Assessment
@@ -115,7 +115,7 @@ class TrajectoryRow:
         of it (``result``), the estimate's geographic position in ``plane`` (this thread's
         own)."""
         tr = acq.truth
-        q = _quaternion_from_matrix(tr.R_world_from_cam)
+        q = quaternion_from_matrix(tr.R_world_from_cam)
         sun = acq.sun_dir_world
         elev = math.degrees(math.asin(max(-1.0, min(1.0, float(sun[2])))))
         az = math.degrees(math.atan2(float(sun[0]), float(sun[1]))) % 360.0
@@ -151,7 +151,7 @@ class TrajectoryRow:
         if est is not None:
             p = est.p_cam_in_world
             lat, lon = plane.geographic_from_plane(p[0], p[1])
-            qe = _quaternion_from_matrix(est.R_world_from_cam)
+            qe = quaternion_from_matrix(est.R_world_from_cam)
             row.est_x_m, row.est_y_m, row.est_alt_m = p[0], p[1], p[2]
             row.est_lat_deg, row.est_lon_deg = float(lat), float(lon)
             row.est_qw, row.est_qx, row.est_qy, row.est_qz = qe[0], qe[1], qe[2], qe[3]
@@ -212,25 +212,3 @@ class TrajectoryRow:
 
 #: Columns of trajectory.csv, in order: :class:`TrajectoryRow`'s fields but the headings.
 TRAJECTORY_COLUMNS = [f.name for f in fields(TrajectoryRow) if f.metadata.get("column", True)]
-
-
-def _quaternion_from_matrix(R: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Scalar-first unit quaternion (w, x, y, z) of a rotation matrix, with w >= 0."""
-    # Not scipy's Rotation.from_matrix: its quaternions differ from these in the last bits
-    # (up to 4.4e-16), which the store's pose products carry, so the same seed gave other bytes.
-    m = R
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
-    if tr > 0:
-        s = math.sqrt(tr + 1.0) * 2
-        q = [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2
-        q = [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2
-        q = [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-    else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2
-        q = [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-    out = np.asarray(q) / np.linalg.norm(q)
-    return out if out[0] >= 0 else -out
