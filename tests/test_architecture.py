@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import ast
 import sys
+import tomllib
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "ilp"
@@ -39,29 +40,38 @@ def test_ground_never_imports_onboard() -> None:
             assert not name.startswith("ilp.onboard"), f"{path.relative_to(SRC)} imports {name}"
 
 
+#: The deployments (docs/architecture.md); every other module of the package is a domain one.
+DEPLOYMENTS = ("onboard", "sim", "ground", "hardware", "cli")
+#: Top-level modules that are neither: the package's root and the set-up's cache filler.
+TOOLS = ("__init__", "warmup")
+
+
+def _domain_contract() -> list[str]:
+    """The domain modules as the import-linter contract lists them (pyproject.toml)."""
+    doc = tomllib.loads((SRC.parents[1] / "pyproject.toml").read_text(encoding="utf-8"))
+    (contract,) = [
+        c
+        for c in doc["tool"]["importlinter"]["contracts"]
+        if c["name"].startswith("Domain modules stay pure")
+    ]
+    return [m.removeprefix("ilp.") for m in contract["source_modules"]]
+
+
+def test_the_contract_lists_every_domain_module() -> None:
+    # The test below and import-linter check the same list, and it cannot fall behind.
+    found = {p.stem for p in SRC.glob("*.py")} | {p.parent.name for p in SRC.glob("*/__init__.py")}
+    assert sorted(found - {*DEPLOYMENTS, *TOOLS}) == sorted(_domain_contract())
+
+
 def test_domain_modules_stay_pure() -> None:
-    for mod in (
-        "mars",
-        "camera",
-        "dem",
-        "errors",
-        "imageio",
-        "link",
-        "messages",
-        "morphometry",
-        "_morphometry_numba",
-        "record",
-        "scenario",
-        "streams",
-        "timing",
-    ):
+    for mod in _domain_contract():
         package = SRC / mod
         files = sorted(package.rglob("*.py")) if package.is_dir() else [SRC / f"{mod}.py"]
         for path in files:
             for name in _imports(path):
-                assert not name.startswith(
-                    ("ilp.sim", "ilp.onboard", "ilp.ground", "ilp.hardware", "ilp.cli")
-                ), f"{path.relative_to(SRC)} imports {name}"
+                assert not name.startswith(tuple(f"ilp.{d}" for d in DEPLOYMENTS)), (
+                    f"{path.relative_to(SRC)} imports {name}"
+                )
 
 
 def test_messages_import_only_pydantic_numpy_and_domain_modules() -> None:
