@@ -27,6 +27,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
+from ilp import _validate as check
 from ilp.errors import InputError
 
 __all__ = [
@@ -41,36 +42,6 @@ _NO_DISTORTION = (0.0, 0.0, 0.0, 0.0, 0.0)
 # 1e-4 px for any focal length a real camera has.
 _UNDISTORT_TOL = 1e-13
 _UNDISTORT_MAX_ITER = 30
-
-
-def _as_float(name: str, value: Any) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must be a number, got {value!r}") from exc
-
-
-def _check_positive(name: str, value: Any) -> float:
-    number = _as_float(name, value)
-    if not math.isfinite(number) or number <= 0.0:
-        raise InputError(f"{name} must be a positive finite number, got {value!r}")
-    return number
-
-
-def _check_size(name: str, value: Any) -> int:
-    ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
-    if not ok and isinstance(value, (float, np.floating)) and float(value).is_integer():
-        ok = True
-    if not ok or int(value) <= 0:
-        raise InputError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
-def _check_finite(name: str, value: Any) -> float:
-    number = _as_float(name, value)
-    if not math.isfinite(number):
-        raise InputError(f"{name} must be finite, got {value!r}")
-    return number
 
 
 def _normalise_distortion(values: Any) -> tuple[float, float, float, float, float]:
@@ -124,12 +95,12 @@ class CameraModel:
     name: str = "camera"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "width", _check_size("width", self.width))
-        object.__setattr__(self, "height", _check_size("height", self.height))
-        object.__setattr__(self, "fx", _check_positive("fx", self.fx))
-        object.__setattr__(self, "fy", _check_positive("fy", self.fy))
-        object.__setattr__(self, "cx", _check_finite("cx", self.cx))
-        object.__setattr__(self, "cy", _check_finite("cy", self.cy))
+        object.__setattr__(self, "width", check.positive_int("width", self.width))
+        object.__setattr__(self, "height", check.positive_int("height", self.height))
+        object.__setattr__(self, "fx", check.positive("fx", self.fx))
+        object.__setattr__(self, "fy", check.positive("fy", self.fy))
+        object.__setattr__(self, "cx", check.finite("cx", self.cx))
+        object.__setattr__(self, "cy", check.finite("cy", self.cy))
         object.__setattr__(self, "distortion", _normalise_distortion(self.distortion))
         object.__setattr__(self, "name", str(self.name))
 
@@ -160,11 +131,9 @@ class CameraModel:
         name : str
             Camera name.
         """
-        fov = _as_float("fov_deg", fov_deg)
-        if not math.isfinite(fov) or not 0.0 < fov < 180.0:
-            raise InputError(f"fov_deg must be in (0, 180), got {fov_deg!r}")
-        w = _check_size("width", width)
-        h = _check_size("height", height)
+        fov = check.in_range("fov_deg", fov_deg, 0, 180, low_open=True, high_open=True)
+        w = check.positive_int("width", width)
+        h = check.positive_int("height", height)
         f = 0.5 * w / math.tan(math.radians(fov) / 2.0)
         return cls(
             width=w,
@@ -378,7 +347,7 @@ class CameraModel:
             Geometric mean of the along-row and along-column ground size of the centre pixel,
             metres per pixel (``height_m / f`` for a distortion-free camera with square pixels).
         """
-        h = _check_positive("height_m", height_m)
+        h = check.positive("height_m", height_m)
         uc = (self.width - 1) / 2.0
         vc = (self.height - 1) / 2.0
         uv = np.array([[uc - 0.5, vc], [uc + 0.5, vc], [uc, vc - 0.5], [uc, vc + 0.5]])
@@ -403,7 +372,7 @@ class CameraModel:
             ``height`` pixels) and across it (spanning the ``width`` pixels), metres, measured
             through the principal point. For a symmetric camera ``2 h tan(FOV / 2)``.
         """
-        h = _check_positive("height_m", height_m)
+        h = check.positive("height_m", height_m)
         left, right, top, bottom = self._edge_tangents()
         return h * (top + bottom), h * (left + right)
 
@@ -428,10 +397,8 @@ class CameraModel:
         float
             Seconds between frames.
         """
-        v = _check_positive("speed_mps", speed_mps)
-        ov = float(overlap)
-        if not math.isfinite(ov) or not 0.0 <= ov < 1.0:
-            raise InputError(f"overlap must be in [0, 1), got {overlap!r}")
+        v = check.positive("speed_mps", speed_mps)
+        ov = check.in_range("overlap", overlap, 0, 1, high_open=True)
         along, _ = self.footprint_m(height_m)
         return (1.0 - ov) * along / v
 

@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 from pyproj.crs import GeocentricCRS, ProjectedCRS
 from pyproj.crs.coordinate_operation import StereographicConversion
 
+from ilp import _validate as check
 from ilp.errors import InputError
 
 __all__ = [
@@ -178,7 +179,7 @@ def flight_plane_crs(lat0_deg: float, lon0_deg: float) -> pyproj.CRS:
         If the latitude is outside [-90, 90] or either value is not finite.
     """
     lat0 = _check_scalar_lat("lat0_deg", lat0_deg)
-    lon0 = float(_wrap_lon_deg(_check_scalar_finite("lon0_deg", lon0_deg)))
+    lon0 = float(_wrap_lon_deg(check.finite("lon0_deg", lon0_deg)))
     conversion = StereographicConversion(
         latitude_natural_origin=lat0,
         longitude_natural_origin=lon0,
@@ -198,43 +199,22 @@ def flight_plane_crs(lat0_deg: float, lon0_deg: float) -> pyproj.CRS:
 # --------------------------------------------------------------------------------------------
 
 
-def _first_bad(values: NDArray[np.float64], bad: NDArray[np.bool_]) -> float:
-    return float(values[bad].flat[0])
-
-
-def _check_finite(name: str, value: npt.ArrayLike) -> NDArray[np.float64]:
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must be a number or an array of numbers, got {value!r}") from exc
-    bad = ~np.isfinite(array)
-    if np.any(bad):
-        raise InputError(f"{name} must be finite, got {_first_bad(array, bad)!r}")
-    return array
-
-
 def _check_lat(name: str, value: npt.ArrayLike) -> NDArray[np.float64]:
-    array = _check_finite(name, value)
+    """Latitudes (a number or an array), finite and within ±90°."""
+    array = check.finite_array(name, value)
     bad = np.abs(array) > 90.0
     if np.any(bad):
-        raise InputError(f"{name} must be within [-90, 90] deg, got {_first_bad(array, bad)!r}")
+        raise InputError(f"{name} must be within [-90, 90] deg, got {float(array[bad].flat[0])!r}")
     return array
-
-
-def _check_scalar_finite(name: str, value: float) -> float:
-    array = _check_finite(name, value)
-    if array.ndim != 0:
-        raise InputError(f"{name} must be a scalar, got an array of shape {array.shape}")
-    return float(array)
 
 
 def _check_scalar_lat(name: str, value: float) -> float:
-    _check_scalar_finite(name, value)
-    return float(_check_lat(name, value))
+    return float(_check_lat(name, check.finite(name, value)))
 
 
 def _check_points(name: str, value: npt.ArrayLike) -> NDArray[np.float64]:
-    array = _check_finite(name, value)
+    """Points of shape (..., 3), finite (any leading shape: one point or an array of them)."""
+    array = check.finite_array(name, value)
     if array.ndim == 0 or array.shape[-1] != 3:
         raise InputError(f"{name} must have shape (..., 3), got shape {array.shape}")
     return array
@@ -275,8 +255,8 @@ def ecef_from_geographic(
         If a latitude is outside [-90, 90] or a value is not finite.
     """
     lat = np.radians(_check_lat("lat_deg", lat_deg))
-    lon = np.radians(_check_finite("lon_deg", lon_deg))
-    r = MARS_RADIUS_M + _check_finite("height_m", height_m)
+    lon = np.radians(check.finite_array("lon_deg", lon_deg))
+    r = MARS_RADIUS_M + check.finite_array("height_m", height_m)
     lat, lon, r = np.broadcast_arrays(lat, lon, r)
     cos_lat = np.cos(lat)
     return np.stack(
@@ -336,7 +316,7 @@ def R_enu_from_ecef_at(lat_deg: float, lon_deg: float) -> NDArray[np.float64]:
         pole, east is taken toward longitude ``lon_deg + 90``.
     """
     lat = math.radians(_check_scalar_lat("lat_deg", lat_deg))
-    lon = math.radians(_check_scalar_finite("lon_deg", lon_deg))
+    lon = math.radians(check.finite("lon_deg", lon_deg))
     sin_lat, cos_lat = math.sin(lat), math.cos(lat)
     sin_lon, cos_lon = math.sin(lon), math.cos(lon)
     return np.array(
@@ -367,7 +347,7 @@ class FlightFrame:
 
     def __init__(self, lat0_deg: float, lon0_deg: float) -> None:
         self.lat0_deg = _check_scalar_lat("lat0_deg", lat0_deg)
-        self.lon0_deg = float(_wrap_lon_deg(_check_scalar_finite("lon0_deg", lon0_deg)))
+        self.lon0_deg = float(_wrap_lon_deg(check.finite("lon0_deg", lon0_deg)))
         self.crs = flight_plane_crs(self.lat0_deg, self.lon0_deg)
         geographic = _geographic_crs()
         self._plane_from_geographic = pyproj.Transformer.from_crs(
@@ -416,7 +396,7 @@ class FlightFrame:
         """
         # PROJ refuses longitudes beyond 10 rad: wrap first.
         lat, lon = np.broadcast_arrays(
-            _check_lat("lat_deg", lat_deg), _wrap_lon_deg(_check_finite("lon_deg", lon_deg))
+            _check_lat("lat_deg", lat_deg), _wrap_lon_deg(check.finite_array("lon_deg", lon_deg))
         )
         x_m, y_m = self._plane_from_geographic.transform(lon, lat)
         return np.asarray(x_m, dtype=np.float64), np.asarray(y_m, dtype=np.float64)
@@ -436,7 +416,7 @@ class FlightFrame:
         lat_deg, lon_deg : ndarray
             Planetocentric latitude and east longitude in [-180, 180] (deg).
         """
-        x, y = np.broadcast_arrays(_check_finite("x_m", x_m), _check_finite("y_m", y_m))
+        x, y = np.broadcast_arrays(check.finite_array("x_m", x_m), check.finite_array("y_m", y_m))
         lon_deg, lat_deg = self._geographic_from_plane.transform(x, y)
         return np.asarray(lat_deg, dtype=np.float64), np.asarray(lon_deg, dtype=np.float64)
 
@@ -457,7 +437,7 @@ class FlightFrame:
         ndarray
             Scale factor (dimensionless, >= 1), broadcast shape of the inputs.
         """
-        x, y = np.broadcast_arrays(_check_finite("x_m", x_m), _check_finite("y_m", y_m))
+        x, y = np.broadcast_arrays(check.finite_array("x_m", x_m), check.finite_array("y_m", y_m))
         rho_over_2r = np.hypot(x, y) / (2.0 * MARS_RADIUS_M)
         return np.asarray(1.0 + rho_over_2r**2)
 
@@ -574,13 +554,8 @@ _SECONDS_PER_DAY = 86400.0
 
 
 def _check_datetime(name: str, t: datetime) -> datetime:
-    if not isinstance(t, datetime):
-        raise InputError(f"{name} must be a datetime, got {type(t).__name__} {t!r}")
-    if t.tzinfo is None or t.tzinfo.utcoffset(t) is None:
-        raise InputError(
-            f"{name} must be timezone-aware (e.g. tzinfo=datetime.UTC), got naive {t.isoformat()}"
-        )
-    t_utc = t.astimezone(UTC)
+    """``t`` in UTC: timezone-aware and within the leap-second table (1972 on)."""
+    t_utc = check.aware_datetime(name, t).astimezone(UTC)
     if t_utc < _LEAP_SECONDS[0][0]:
         raise InputError(
             f"{name} must be on or after 1972-01-01T00:00Z (start of UTC with leap seconds), "
@@ -797,7 +772,7 @@ def local_mean_solar_time_h(t: datetime, lon_deg: float) -> float:
     float
         LMST (Mars hours) in [0, 24).
     """
-    lon = _check_scalar_finite("lon_deg", lon_deg)
+    lon = check.finite("lon_deg", lon_deg)
     return (_mars24(t).mtc_h + lon / 15.0) % 24.0
 
 
@@ -816,7 +791,7 @@ def local_true_solar_time_h(t: datetime, lon_deg: float) -> float:
     float
         LTST (Mars hours) in [0, 24).
     """
-    lon = _check_scalar_finite("lon_deg", lon_deg)
+    lon = check.finite("lon_deg", lon_deg)
     terms = _mars24(t)
     return (terms.mtc_h + lon / 15.0 + terms.eot_deg / 15.0) % 24.0
 

@@ -70,6 +70,7 @@ from pydantic import (
 )
 from scipy.optimize import elementwise
 
+from ilp import _validate as check
 from ilp.errors import InputError
 from ilp.mars import (
     GM_M3_S2,
@@ -801,11 +802,9 @@ def propagate(orbiter: Orbiter | str | Path, t_tt_s: npt.ArrayLike) -> NDArray[n
         Positions in the MCI frame (m).
     """
     orb = load_orbiter(orbiter)
-    t = np.asarray(t_tt_s, dtype=np.float64)
+    t = check.finite_array("t_tt_s", t_tt_s)
     if t.size == 0:
         return np.empty((*t.shape, 3))
-    if not np.all(np.isfinite(t)):
-        raise InputError("t_tt_s must be finite")
     t0, t1 = float(t.min()), float(t.max())
     (eph,) = _ephemerides([orb], t0, max(t1, t0 + 1.0))
     return eph.position(t)
@@ -881,13 +880,9 @@ def site_ecef(
     up_ecef : ndarray of shape (..., 3)
         Unit normal of the ellipsoid at the foot.
     """
-    lat = np.asarray(lat_deg, dtype=np.float64)
-    lon = np.asarray(lon_deg, dtype=np.float64)
-    alt = np.asarray(alt_m, dtype=np.float64)
-    for name, v in (("lat_deg", lat), ("lon_deg", lon), ("alt_m", alt)):
-        bad = ~np.isfinite(v)
-        if np.any(bad):
-            raise InputError(f"site {name} must be finite, got {float(v[bad].flat[0])!r}")
+    lat = check.finite_array("site lat_deg", lat_deg)
+    lon = check.finite_array("site lon_deg", lon_deg)
+    alt = check.finite_array("site alt_m", alt_m)
     bad_lat = np.abs(lat) > 90.0
     if np.any(bad_lat):
         raise InputError(f"site lat_deg must be in [-90, 90], got {float(lat[bad_lat].flat[0])!r}")
@@ -1199,10 +1194,8 @@ class Pass:
     profile_t_s: NDArray[np.float64] = field(repr=False)
     profile_rate_bps: NDArray[np.float64] = field(repr=False)
 
-    def _seconds(self, t: datetime) -> float:
-        if not isinstance(t, datetime) or t.tzinfo is None:
-            raise InputError(f"pass times must be timezone-aware datetimes, got {t!r}")
-        return (t - self.aos).total_seconds()
+    def _seconds(self, t: datetime, name: str = "t") -> float:
+        return (check.aware_datetime(name, t) - self.aos).total_seconds()
 
     def bytes_between(self, t0: datetime, t1: datetime) -> float:
         """Bytes the link carries between two instants (clipped to the pass).
@@ -1217,8 +1210,8 @@ class Pass:
         float
             The integral of the rate profile over [t0, t1], divided by 8.
         """
-        a = min(max(self._seconds(t0), 0.0), self.duration_s)
-        b = min(max(self._seconds(t1), 0.0), self.duration_s)
+        a = min(max(self._seconds(t0, "t0"), 0.0), self.duration_s)
+        b = min(max(self._seconds(t1, "t1"), 0.0), self.duration_s)
         if b <= a:
             return 0.0
         edges = self.profile_t_s
@@ -1315,10 +1308,8 @@ def find_passes(
     InputError
         Bad orbiter, site, span or parameters.
     """
-    if not (math.isfinite(min_elevation_deg) and -5.0 <= min_elevation_deg < 90.0):
-        raise InputError(f"min_elevation_deg must be in [-5, 90), got {min_elevation_deg!r}")
-    if not (math.isfinite(rate_step_s) and rate_step_s > 0):
-        raise InputError(f"rate_step_s must be positive, got {rate_step_s!r}")
+    check.in_range("min_elevation_deg", min_elevation_deg, -5, 90, high_open=True)
+    check.positive("rate_step_s", rate_step_s)
     if not callable(site):
         site_ecef(*_site_tuple(site))  # validate a fixed site before any work
     orbs = _as_orbiters(orbiters)
