@@ -55,6 +55,7 @@ from typing import Any, Literal, get_args
 import numpy as np
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp.dem import Dem
 from ilp.errors import InputError
 
@@ -196,32 +197,24 @@ class NoiseThresholds:
 # ------------------------------------------------------------------------------------------
 
 
+# r.param.scale silently takes 0 for an exponent outside [0, 4] and 1 for a zscale of 0; a wrong
+# value is an error here.
+
+
 def _check_size(size: int) -> int:
-    if isinstance(size, bool) or not isinstance(size, int | np.integer):
-        raise InputError(f"size must be an odd integer >= 3, got {size!r}")
-    if size < 3 or size % 2 == 0 or size > _MAX_SIZE:
-        raise InputError(f"size must be an odd integer in [3, {_MAX_SIZE}], got {size}")
-    return int(size)
-
-
-def _check_exponent(exponent: float) -> float:
-    # r.param.scale silently takes 0 outside [0, 4]; a wrong value is an error here.
-    if not (math.isfinite(exponent) and 0.0 <= exponent <= 4.0):
-        raise InputError(f"exponent must be in [0, 4], got {exponent}")
-    return float(exponent)
+    """A window size: an odd integer in [3, _MAX_SIZE]."""
+    n = check.integer("size", size)
+    if n < 3 or n % 2 == 0 or n > _MAX_SIZE:
+        raise InputError(f"size must be an odd integer in [3, {_MAX_SIZE}], got {n}")
+    return n
 
 
 def _check_zscale(zscale: float) -> float:
-    # r.param.scale silently takes 1 for 0; a wrong value is an error here.
-    if not math.isfinite(zscale) or zscale == 0.0:
+    """A height scale: finite and not zero."""
+    z = check.finite("zscale", zscale)
+    if z == 0.0:
         raise InputError(f"zscale must be finite and non-zero, got {zscale}")
-    return float(zscale)
-
-
-def _check_tolerance(name: str, value: float) -> float:
-    if not (math.isfinite(value) and value >= 0.0):
-        raise InputError(f"{name} must be finite and >= 0, got {value}")
-    return float(value)
+    return z
 
 
 # ------------------------------------------------------------------------------------------
@@ -264,9 +257,8 @@ def fit_kernels(
         ``coeff_k = Σ kernel[k] * window`` for a, b, c, d, e, f; window rows run south.
     """
     size = _check_size(size)
-    exponent = _check_exponent(exponent)
-    if not (math.isfinite(cell) and cell > 0.0):
-        raise InputError(f"cell size must be finite and > 0, got {cell}")
+    exponent = check.in_range("exponent", exponent, 0, 4)
+    check.positive("cell size", cell)
     h = (size - 1) // 2
     rows, cols = np.mgrid[-h : h + 1, -h : h + 1].astype(np.float64)
     weight = 1.0 / (np.hypot(rows, cols) + 1.0) ** exponent
@@ -317,7 +309,7 @@ def fit_quadratic(
     """
     size = _check_size(size)
     zscale = _check_zscale(zscale)
-    exponent = _check_exponent(exponent)
+    exponent = check.in_range("exponent", exponent, 0, 4)
     kernels = fit_kernels(size, cell_size(dem), exponent, constrained)
     rows, cols = dem.shape
     h = (size - 1) // 2
@@ -850,13 +842,13 @@ def features(
     FeatureMap
         The classes (0 at the edges and around invalid cells) and the tolerances used.
     """
-    slope_tolerance = _check_tolerance("slope_tolerance", slope_tolerance)
-    curvature_tolerance = _check_tolerance("curvature_tolerance", curvature_tolerance)
-    if auto_fraction is not None and not (0.0 < auto_fraction < 1.0):
-        raise InputError(f"auto_fraction must be in (0, 1), got {auto_fraction}")
+    slope_tolerance = check.non_negative("slope_tolerance", slope_tolerance)
+    curvature_tolerance = check.non_negative("curvature_tolerance", curvature_tolerance)
+    if auto_fraction is not None:
+        check.in_range("auto_fraction", auto_fraction, 0, 1, low_open=True, high_open=True)
     size = _check_size(size)
     zscale = _check_zscale(zscale)
-    exponent = _check_exponent(exponent)
+    exponent = check.in_range("exponent", exponent, 0, 4)
     rows, cols = dem.shape
     classes = np.zeros((rows, cols), dtype=np.uint8)
     if rows < size or cols < size:
@@ -961,10 +953,8 @@ def noise_thresholds(
     -------
     NoiseThresholds
     """
-    if not (math.isfinite(sigma) and sigma > 0.0):
-        raise InputError(f"sigma must be finite and > 0, got {sigma}")
-    if not (0.0 < false_alarm < 1.0):
-        raise InputError(f"false_alarm must be in (0, 1), got {false_alarm}")
+    check.positive("sigma", sigma)
+    check.in_range("false_alarm", false_alarm, 0, 1, low_open=True, high_open=True)
     # scipy.optimize alone takes ~0.4 s to import: only the commands that need it pay.
     from scipy import optimize, special
 
