@@ -40,6 +40,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from PIL import Image, ImageFile
 
+from ilp import _validate as check
 from ilp.errors import InputError
 
 __all__ = [
@@ -134,8 +135,7 @@ class Codestream:
         bytes
             A valid raw J2K codestream of ``layer_sizes[layers - 1]`` bytes.
         """
-        if isinstance(layers, bool) or not isinstance(layers, int | np.integer):
-            raise InputError(f"layers must be an integer, got {layers!r}")
+        check.integer("layers", layers)
         if not 1 <= layers <= self.n_layers:
             raise InputError(f"layers must be in 1..{self.n_layers}, got {layers}")
         end = self.layer_ends[layers - 1]
@@ -354,8 +354,8 @@ def _check_image(image: ArrayLike, name: str = "image") -> NDArray[np.uint8 | np
 
 
 def _check_levels(levels: int, shape: tuple[int, int]) -> int:
-    if isinstance(levels, bool) or not isinstance(levels, int | np.integer):
-        raise InputError(f"levels must be an integer, got {levels!r}")
+    """Wavelet levels: an integer in 0..10 that the image (or tile) is large enough for."""
+    check.integer("levels", levels)
     if not 0 <= levels <= 10:
         raise InputError(f"levels must be in 0..10, got {levels}")
     if min(shape) < 2**levels:
@@ -561,12 +561,10 @@ def _prepare(
     arr = _check_image(image)
     if roi is None:
         return arr, _check_levels(levels, arr.shape), None
-    if isinstance(tile_size, bool) or not isinstance(tile_size, int | np.integer):
-        raise InputError(f"tile_size must be an integer, got {tile_size!r}")
+    check.integer("tile_size", tile_size)
     if tile_size < 32 or tile_size & (tile_size - 1):
         raise InputError(f"tile_size must be a power of two >= 32, got {tile_size}")
-    if not 0.0 < roi_floor <= 1.0:
-        raise InputError(f"roi_floor must be in (0, 1], got {roi_floor}")
+    check.in_range("roi_floor", roi_floor, 0, 1, low_open=True)
     lv = _check_levels(levels, (min(tile_size, arr.shape[0]), min(tile_size, arr.shape[1])))
     # Edge tiles must also hold 2**levels px a side.
     for n in arr.shape:
@@ -767,8 +765,7 @@ def encode_to_budget(
         If ``nbytes`` cannot hold the headers and the first layer, or on bad input.
     """
     arr, lv, weights = _prepare(image, levels, roi, tile_size, roi_floor)
-    if isinstance(nbytes, bool) or not isinstance(nbytes, int | np.integer) or nbytes <= 0:
-        raise InputError(f"nbytes must be a positive integer, got {nbytes!r}")
+    check.positive_int("nbytes", nbytes)
     if isinstance(n_layers, bool) or not 1 <= n_layers <= _MAX_LAYERS:
         raise InputError(f"n_layers must be in 1..{_MAX_LAYERS}, got {n_layers!r}")
     if not ladder_ratio > 1.0:
@@ -915,10 +912,9 @@ def decode(
         uint8 or uint16 samples.
     """
     raw = _as_codestream_bytes(data)
-    if isinstance(reduce, bool) or not isinstance(reduce, int | np.integer) or reduce < 0:
-        raise InputError(f"reduce must be a non-negative integer, got {reduce!r}")
-    if layers is not None and (not isinstance(layers, int | np.integer) or layers < 1):
-        raise InputError(f"layers must be a positive integer, got {layers!r}")
+    check.count("reduce", reduce)
+    if layers is not None:
+        check.positive_int("layers", layers)
     parsed = _parse_main_only(raw)
     if reduce > parsed:
         raise InputError(f"reduce={reduce} exceeds the codestream's {parsed} levels")
@@ -1073,8 +1069,7 @@ def psnr(a: ArrayLike, b: ArrayLike, peak: float) -> float:
     x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
     if x.shape != y.shape:
         raise InputError(f"psnr needs arrays of one shape, got {x.shape} and {y.shape}")
-    if not peak > 0:
-        raise InputError(f"peak must be positive, got {peak}")
+    check.positive("peak", peak, allow_inf=True)
     mse = float(np.mean((x - y) ** 2))
     return math.inf if mse == 0 else 10.0 * math.log10(peak**2 / mse)
 
@@ -1117,9 +1112,7 @@ def encode_dem(
     h = np.asarray(heights_m)
     if h.ndim != 2 or h.dtype.kind != "f":
         raise InputError(f"heights_m must be a 2-D float array, got {h.dtype} {h.shape}")
-    bound = float(error_bound_m)
-    if not (math.isfinite(bound) and bound > 0):
-        raise InputError(f"error_bound_m must be positive and finite, got {error_bound_m}")
+    bound = check.positive("error_bound_m", error_bound_m)
     h = h.astype(np.float64)
     valid = ~np.isnan(h)
     if not valid.any():

@@ -31,6 +31,7 @@ import numpy as np
 from affine import Affine
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp.camera import CameraModel
 from ilp.dem import Dem
 from ilp.errors import InputError
@@ -213,8 +214,7 @@ def level_block(level: str, footprint_cells: float | None) -> int | None:
     to √2 times wider). ``None`` (no flight scale) lets each tile's own size decide."""
     if footprint_cells is None or level not in _MAX_CELLS:
         return None
-    if not (math.isfinite(footprint_cells) and footprint_cells > 0):
-        raise InputError(f"footprint_cells must be positive, got {footprint_cells}")
+    check.positive("footprint_cells", footprint_cells)
     return max(1, math.ceil(math.sqrt(2.0) * footprint_cells / _MAX_CELLS[level]))
 
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ilp import _validate as check
 from ilp.errors import InputError
 
 __all__ = ["LevelChoice", "TimeModel"]
@@ -87,8 +88,7 @@ class TimeModel:
         """A measured cost of ``level`` on this machine (seconds of the step)."""
         if level not in self._costs:
             raise InputError(f"unknown level {level!r}; the levels are {list(self.levels)}")
-        if not (np.isfinite(seconds) and seconds >= 0):
-            raise InputError(f"{level}: a cost must be finite and >= 0, got {seconds}")
+        check.non_negative(f"{level}: a cost", seconds)
         self._costs[level].append(float(seconds))
 
     def predict_s(self, level: str) -> float:

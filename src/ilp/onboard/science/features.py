@@ -33,6 +33,7 @@ import numpy as np
 from affine import Affine
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp import morphometry
 from ilp.dem import Dem
 from ilp.errors import InputError
@@ -72,8 +73,8 @@ def decimate(dem: Dem, max_cells: int, block: int | None = None) -> Dem:
     """
     if max_cells < 8:
         raise InputError(f"max_cells must be at least 8, got {max_cells}")
-    if block is not None and (isinstance(block, bool) or not isinstance(block, int) or block < 1):
-        raise InputError(f"block must be a whole number of cells >= 1, got {block!r}")
+    if block is not None:
+        check.positive_int("block", block)
     z = dem.as_float()
     k = max(1, math.ceil(max(z.shape) / max_cells)) if block is None else block
     if k == 1:

@@ -26,6 +26,7 @@ import numpy as np
 from affine import Affine
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.science.features import decimate
@@ -106,12 +107,6 @@ def _check_dem(dem: object, name: str = "dem") -> Dem:
     ):
         raise InputError(f"{name} heights must be numeric, got dtype {dem.array.dtype}")
     return dem
-
-
-def _check_positive(name: str, value: float) -> float:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
-        raise InputError(f"{name} must be a finite number > 0, got {value!r}")
-    return float(value)
 
 
 def estimate_noise(dem: Dem) -> float:
@@ -210,14 +205,14 @@ def extract_ridges(
     scales = tuple(sigma_cells)
     if not scales:
         raise InputError("sigma_cells must hold at least one scale")
-    scales = tuple(sorted(_check_positive("sigma_cells", v) for v in scales))
-    snr = _check_positive("snr", snr)
-    flank_sigmas = _check_positive("flank_sigmas", flank_sigmas)
+    scales = tuple(sorted(check.positive("sigma_cells", v) for v in scales))
+    snr = check.positive("snr", snr)
+    flank_sigmas = check.positive("flank_sigmas", flank_sigmas)
     grid = _grid(dem, max_cells, block)
     z = grid.as_float()
     res = grid.resolution[0]
     feats = dict.fromkeys(RIDGE_FEATURES, math.nan)
-    sigma = estimate_noise(grid) if noise_m is None else _check_positive("noise_m", noise_m)
+    sigma = estimate_noise(grid) if noise_m is None else check.positive("noise_m", noise_m)
     feats["dem_noise_m"] = sigma
     empty = Ridges(
         features=feats,

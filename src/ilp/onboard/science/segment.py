@@ -31,12 +31,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ilp import _validate as check
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.science.channels import Channels, _channels
 from ilp.onboard.science.craters import CraterFits, _disc_share, _find_craters
 from ilp.onboard.science.lines import _to_xy
-from ilp.onboard.science.ridges import Ridges, _check_dem, _check_positive, _grid
+from ilp.onboard.science.ridges import Ridges, _check_dem, _grid
 
 __all__ = ["FULL_LEVELS", "SEGMENT_FEATURES", "Segmentation", "segment"]
 
@@ -153,13 +154,11 @@ def segment(
         raise InputError(
             f"ridges must be the Ridges of extract_ridges, got {type(ridges).__name__}"
         )
-    if not (0.0 < min_completeness <= 1.0):
-        raise InputError(f"min_completeness must be in (0, 1], got {min_completeness}")
-    if not (0.0 < min_template_score <= 1.0):
-        raise InputError(f"min_template_score must be in (0, 1], got {min_template_score}")
-    min_diameter_cells = _check_positive("min_diameter_cells", min_diameter_cells)
-    max_diameter_share = _check_positive("max_diameter_share", max_diameter_share)
-    channel_sigma_cells = _check_positive("channel_sigma_cells", channel_sigma_cells)
+    check.in_range("min_completeness", min_completeness, 0, 1, low_open=True)
+    check.in_range("min_template_score", min_template_score, 0, 1, low_open=True)
+    min_diameter_cells = check.positive("min_diameter_cells", min_diameter_cells)
+    max_diameter_share = check.positive("max_diameter_share", max_diameter_share)
+    channel_sigma_cells = check.positive("channel_sigma_cells", channel_sigma_cells)
     grid = _grid(dem, max_cells, block)
     if grid.shape != ridges.crest.shape or grid.transform != ridges.transform:
         raise InputError(
