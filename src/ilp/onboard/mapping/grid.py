@@ -30,6 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from rasterio.crs import CRS
 from rasterio.transform import Affine
 
+from ilp import _validate as check
 from ilp.dem import Dem
 from ilp.errors import InputError
 
@@ -138,26 +139,10 @@ def as_rasterio_crs(crs: Any) -> CRS | None:
         raise InputError(f"cannot use {crs!r} as a CRS: {exc}") from exc
 
 
-def _check_bounds(bounds: ArrayLike, cell_m: float) -> tuple[float, float, float, float, float]:
-    try:
-        b = np.asarray(bounds, dtype=np.float64).reshape(-1)
-        cell = float(cell_m)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"bounds must be 4 numbers, got {bounds!r}") from exc
-    if b.shape != (4,) or not np.all(np.isfinite(b)):
-        raise InputError(
-            f"bounds must be 4 finite numbers (x_min, y_min, x_max, y_max): {bounds!r}"
-        )
-    if not (math.isfinite(cell) and cell > 0.0):
-        raise InputError(f"cell_m must be a positive number, got {cell_m!r}")
-    if not (b[2] > b[0] and b[3] > b[1]):
-        raise InputError(f"bounds must have x_max > x_min and y_max > y_min, got {b.tolist()}")
-    return float(b[0]), float(b[1]), float(b[2]), float(b[3]), cell
-
-
 def snap_bounds(bounds: ArrayLike, cell_m: float) -> tuple[float, float, float, float]:
     """Grow bounds outward to whole multiples of ``cell_m`` (the mosaics' common lattice)."""
-    x0, y0, x1, y1, cell = _check_bounds(bounds, cell_m)
+    x0, y0, x1, y1 = check.bounds("bounds", bounds)
+    cell = check.positive("cell_m", cell_m)
     return (
         math.floor(x0 / cell) * cell,
         math.floor(y0 / cell) * cell,
@@ -172,7 +157,8 @@ def lattice(bounds: ArrayLike, cell_m: float) -> tuple[Affine, tuple[int, int]]:
     The grid starts at ``(x_min, y_max)``; the last column/row reaches ``x_max``/``y_min``
     or just beyond when the extent is not a whole number of cells.
     """
-    x0, y0, x1, y1, cell = _check_bounds(bounds, cell_m)
+    x0, y0, x1, y1 = check.bounds("bounds", bounds)
+    cell = check.positive("cell_m", cell_m)
     cols = max(1, math.ceil((x1 - x0) / cell - 1e-9))
     rows = max(1, math.ceil((y1 - y0) / cell - 1e-9))
     return Affine(cell, 0.0, x0, 0.0, -cell, y1), (rows, cols)
@@ -612,16 +598,6 @@ def nan_median3x3(a: NDArray[np.floating]) -> NDArray[np.float64]:
 # ------------------------------------------------------------------------------ gridding
 
 
-def _check_points(points: ArrayLike, name: str = "points") -> NDArray[np.float64]:
-    try:
-        p = np.asarray(points, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must be an (N, 3) array of numbers") from exc
-    if p.ndim != 2 or p.shape[1] != 3:
-        raise InputError(f"{name} must have shape (N, 3), got {p.shape}")
-    return p
-
-
 def grid_points(
     points: ArrayLike,
     sigma_z: ArrayLike,
@@ -671,21 +647,16 @@ def grid_points(
     InputError
         Bad shapes, bounds, cell size or non-positive sigmas.
     """
-    p = _check_points(points)
-    try:
-        s = np.asarray(sigma_z, dtype=np.float64).reshape(-1)
-    except (TypeError, ValueError) as exc:
-        raise InputError("sigma_z must be an (N,) array of numbers") from exc
+    p = check.array("points", points, (None, 3))  # NaN points are skipped, not refused
+    s = check.array("sigma_z", sigma_z).reshape(-1)
     if s.shape != (p.shape[0],):
         raise InputError(f"sigma_z must have shape ({p.shape[0]},), got {s.shape}")
     if _any_nonpositive(s):
         raise InputError("sigma_z must be positive")
     if min_points < 1:
         raise InputError(f"min_points must be >= 1, got {min_points}")
-    if not (math.isfinite(correlation_m) and correlation_m >= 0.0):
-        raise InputError(f"correlation_m must be >= 0, got {correlation_m}")
-    if not reject_k > 0.0:
-        raise InputError(f"reject_k must be > 0, got {reject_k}")
+    check.non_negative("correlation_m", correlation_m)
+    check.positive("reject_k", reject_k, allow_inf=True)  # inf: no outlier rejection
     transform, shape = lattice(bounds, cell_m)
     rcrs = as_rasterio_crs(crs)
     cell = transform.a

@@ -31,6 +31,7 @@ from rasterio.crs import CRS
 from rasterio.transform import Affine
 from rasterio.windows import Window
 
+from ilp import _validate as check
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.onboard.mapping.grid import DemTile, OrthoTile, as_rasterio_crs
@@ -105,9 +106,7 @@ class DemMosaic:
         spill_dir: str | Path | None = None,
         inflate_on_disagreement: bool = True,
     ) -> None:
-        cell = float(cell_m)
-        if not (math.isfinite(cell) and cell > 0.0):
-            raise InputError(f"cell_m must be positive, got {cell_m!r}")
+        cell = check.positive("cell_m", cell_m)
         if chunk_cells < 8 or max_chunks < 1:
             raise InputError(
                 f"need chunk_cells >= 8 and max_chunks >= 1, got {chunk_cells}, {max_chunks}"
@@ -348,9 +347,7 @@ class DemMosaic:
         InputError
             If the rectangle is empty or not finite.
         """
-        x0, y0, x1, y1 = (float(v) for v in bounds)
-        if not (np.all(np.isfinite([x0, y0, x1, y1])) and x1 > x0 and y1 > y0):
-            raise InputError(f"bounds must be finite with x_max > x_min, y_max > y_min: {bounds}")
+        x0, y0, x1, y1 = check.bounds("bounds", bounds)
         cell, c = self.cell_m, self.chunk_cells
         col0, col1 = math.floor(x0 / cell), math.ceil(x1 / cell)
         row0, row1 = math.floor(y0 / cell), math.ceil(y1 / cell)  # cell rows counted up in y

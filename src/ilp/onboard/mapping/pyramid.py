@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp.camera import CameraModel
 from ilp.errors import InputError
 from ilp.onboard.sensors import Frame
@@ -42,8 +43,7 @@ def image_pyramid(image: NDArray[np.uint16] | Frame, levels: int = 4) -> list[ND
     img = image.image if isinstance(image, Frame) else image
     if not isinstance(img, np.ndarray) or img.ndim != 2 or img.dtype != np.uint16:
         raise InputError("image must be a 2-D uint16 array")
-    if isinstance(levels, bool) or not isinstance(levels, int) or levels < 1:
-        raise InputError(f"levels must be a positive integer, got {levels!r}")
+    check.positive_int("levels", levels)
     rows, cols = img.shape
     if min(rows, cols) < 2 ** (levels - 1):
         raise InputError(f"a {rows}×{cols} image is too small for {levels} pyramid levels")
@@ -55,8 +55,7 @@ def image_pyramid(image: NDArray[np.uint16] | Frame, levels: int = 4) -> list[ND
 
 def level_camera(camera: CameraModel, level: int) -> CameraModel:
     """The camera model of pyramid level ``level`` (same distortion, scaled intrinsics)."""
-    if isinstance(level, bool) or not isinstance(level, int) or level < 0:
-        raise InputError(f"level must be a non-negative integer, got {level!r}")
+    check.count("level", level)
     s = 2.0**level
     return CameraModel(
         width=-(-camera.width // 2**level),
