@@ -54,6 +54,22 @@ def _cpu() -> list[str]:
     return [platform.machine(), *(f for f in __cpu_dispatch__ if __cpu_features__.get(f))]
 
 
+def _record_without_times(run: Path) -> str:
+    """SHA-256 of the flight record's messages without the step times measured on board."""
+    from ilp.record import read_record
+
+    docs = []
+    for message in read_record(run / "flight.mcap"):
+        doc = message.model_dump(mode="json")
+        if doc["kind"] == "time_budget":
+            for key in ("onboard_s", "timings_s", "overran"):
+                doc.pop(key)
+        if doc["kind"] == "richness":
+            doc.pop("timings_s")
+        docs.append(doc)
+    return hashlib.sha256(json.dumps(docs, sort_keys=True).encode()).hexdigest()
+
+
 def _fingerprint(run: Path) -> dict[str, object]:
     """SHA-256 of every file a flight writes, and the three records that carry measured times
     or random session numbers without them."""
@@ -64,12 +80,17 @@ def _fingerprint(run: Path) -> dict[str, object]:
     state = json.loads((run / "ground" / "state.json").read_text())
     state.pop("recent_sessions")
     science = json.dumps(_science_without_times(run), sort_keys=True).encode()
-    normalised = {"summary.json": summary, "science.json": hashlib.sha256(science).hexdigest(),
-                  "ground/state.json": state}  # fmt: skip
+    normalised = {
+        "summary.json": summary,
+        "science.json": hashlib.sha256(science).hexdigest(),
+        "ground/state.json": state,
+        "flight.mcap": _record_without_times(run),
+    }
     files = {
         str(p.relative_to(run)): hashlib.sha256(p.read_bytes()).hexdigest()
         for p in sorted(run.rglob("*"))
-        if p.is_file() and str(p.relative_to(run)) not in {*normalised, "report.html"}
+        if p.is_file()
+        and str(p.relative_to(run)) not in {*normalised, "report.html", "flight.mcap"}
     }
     return {"cpu": _cpu(), "files": files, "records": normalised}
 
@@ -136,6 +157,37 @@ def test_same_seed_same_bytes_whatever_the_scheduling(mars_run: Path, tmp_path: 
     for name in names:
         assert (mars_run / name).read_bytes() == (tmp_path / name).read_bytes(), name
     assert _science_without_times(mars_run) == _science_without_times(tmp_path)
+    assert _record_without_times(mars_run) == _record_without_times(tmp_path)
+
+
+def test_the_flight_publishes_what_it_records(tmp_path: Path) -> None:
+    from ilp.record import FlightRecord, read_record
+
+    class Collect:
+        def __init__(self) -> None:
+            self.messages: list[object] = []
+
+        def publish(self, message: object) -> None:
+            self.messages.append(message)
+
+    live = Collect()
+    fly(_scenario("mars-default").with_frames(3), tmp_path, publish=live)
+    recorded = list(read_record(tmp_path / "flight.mcap"))
+    assert recorded == live.messages
+    kinds = [m.kind for m in recorded]
+    for kind in ("frame_acquired", "pose_relative", "time_budget", "truth_pose", "pass_end"):
+        assert kind in kinds
+    assert kinds.count("frame_acquired") == kinds.count("truth_pose") == 3
+    # Each sender numbers its own messages: the gondola's run 0, 1, 2, ... in order.
+    truth = [m.seq for m in recorded if m.kind == "truth_pose"]
+    received = [m.seq for m in recorded if m.kind == "product_received"]
+    gondola = [m.seq for m in recorded if m.kind not in ("truth_pose", "product_received")]
+    assert truth == [0, 1, 2] and gondola == list(range(len(gondola)))
+    assert received == list(range(len(received)))
+    with FlightRecord(tmp_path / "flight.mcap") as record:
+        topics = record.channels()
+    assert topics["/camera/thumbnail"].schema_name == "foxglove.CompressedImage"
+    assert topics["/truth/track"].schema_name == "foxglove.PosesInFrame"
 
 
 def test_other_seed_other_world(mars_run: Path, tmp_path: Path) -> None:

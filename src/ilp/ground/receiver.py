@@ -41,6 +41,7 @@ from ilp.link.frames import (
     _STATUS_REFUSED,
     _TO_RECEIVER,
 )
+from ilp.messages import ProductReceived
 
 __all__ = ["CommandResult", "ProductRecord", "Receiver", "ReceiverConfig"]
 
@@ -120,6 +121,18 @@ class ProductRecord:
     held: tuple[tuple[int, int], ...]
     verified_bytes: int
     verified_sha256: str
+
+    def message(self, *, t_s: float, seq: int) -> ProductReceived:
+        """The ground's telemetry of this record (``product_received``)."""
+        return ProductReceived(
+            seq=seq,
+            t_s=t_s,
+            product_id=self.product_id,
+            total_bytes=self.total_size,
+            received_bytes=sum(b - a for a, b in self.held),
+            verified_bytes=self.verified_bytes,
+            verified_sha256=self.verified_sha256 or None,
+        )
 
 
 @dataclass(frozen=True)

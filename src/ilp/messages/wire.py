@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Annotated, Any, Protocol, runtime_checkable
 
 from pydantic import Field, ValidationError
@@ -62,6 +62,7 @@ __all__ = [
     "TELEMETRY_KINDS",
     "Broadcast",
     "Command",
+    "Feed",
     "Message",
     "Publisher",
     "Telemetry",
@@ -330,3 +331,42 @@ class Broadcast:
         """Publish ``message`` to each publisher in turn."""
         for p in self.publishers:
             p.publish(message)
+
+
+class Feed:
+    """One sender's messages, numbered in the order they are published.
+
+    The gondola numbers its messages from 0 whatever builds them (the frame loop, the
+    downlink's passes); a builder takes :attr:`seq`, the next number, and :meth:`publish`
+    moves it on past what was built. The ground's receiver and the simulator are other
+    senders, with feeds of their own.
+
+    Parameters
+    ----------
+    publisher : Publisher
+        Where the messages go (the flight record, a live feed, both through
+        :class:`Broadcast`).
+    """
+
+    def __init__(self, publisher: Publisher) -> None:
+        self.publisher = publisher
+        #: The number the next message takes.
+        self.seq = 0
+
+    def publish(self, messages: Message | Sequence[Message]) -> None:
+        """Publish a message, or several in order, numbered from :attr:`seq`.
+
+        Raises
+        ------
+        InputError
+            If a message is not numbered :attr:`seq` on (it was built for another place in
+            the feed).
+        """
+        batch = list(messages) if isinstance(messages, Sequence) else [messages]
+        for message in batch:
+            if message.seq != self.seq:
+                raise InputError(
+                    f"{message.kind} numbered {message.seq}, not {self.seq} in its feed"
+                )
+            self.publisher.publish(message)
+            self.seq += 1

@@ -27,6 +27,7 @@ from __future__ import annotations
 import shutil
 from collections.abc import Callable
 from concurrent.futures import Future
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,12 +42,15 @@ from ilp.camera import write_ros_camera_info
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import FlightFrame
+from ilp.messages import Broadcast, CameraPose, Feed, Publisher, TruthPose
 from ilp.onboard.mapping.builder import PairDem
 from ilp.onboard.nav.bundle import AltimeterModel
 from ilp.onboard.nav.fusion import FusionConfig
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import Pipeline, PipelineConfig
 from ilp.onboard.science.assess import Assessment, RichnessModel
+from ilp.onboard.telemetry import finish_telemetry, frame_telemetry, store_occupancy
+from ilp.record import FlightRecorder
 from ilp.scenario import Scenario
 from ilp.sim.concurrent import SimulatorThread
 from ilp.sim.evaluate import Placement, footprint_completeness, mosaic_error, tile_error
@@ -329,6 +333,7 @@ def fly(
     concurrent: bool = True,
     products: ProductLevel = "standard",
     stage: Callable[[str, int, int | None], None] | None = None,
+    publish: Publisher | None = None,
 ) -> FlightResult:
     """Fly a scenario in the simulator and write its run folder.
 
@@ -363,16 +368,19 @@ def fly(
         Called with (stage, done, total or None) as the stages after the frames go:
         ``"mosaic"``, ``"passes"`` (the relay passes after the last frame, counted),
         ``"products"`` (the truth's products still being written).
+    publish : Publisher, optional
+        Also takes every message of the flight as it is published (a live feed); the run
+        folder's ``flight.mcap`` records them all the same (docs/messages.md).
 
     Returns
     -------
     FlightResult
         The run folder and its summary (also written as ``summary.json``).
     """
-    with SimulatorThread(concurrent) as sim:
+    with SimulatorThread(concurrent) as sim, ExitStack() as stack:
         check_products_level(products)
         news = _News(progress, status, stage)
-        return _fly(scenario, Path(out_dir), scenario_file, news, sim, products)
+        return _fly(scenario, Path(out_dir), scenario_file, news, sim, products, (stack, publish))
 
 
 @dataclass(frozen=True)
@@ -395,6 +403,7 @@ def _fly(
     news: _News,
     sim: SimulatorThread,
     products_level: ProductLevel,
+    outlet: tuple[ExitStack, Publisher | None],
 ) -> FlightResult:
     clock = Stopwatch().start()
     if out.exists() and not out.is_dir():
@@ -411,8 +420,21 @@ def _fly(
     timings["render_s"] = 0.0
     timings |= {"onboard_s": 0.0, **dict.fromkeys(_ONBOARD_STAGES, 0.0)}
     timings |= {"dem_truth_s": 0.0, "io_s": 0.0, "products_s": 0.0, "wait_s": 0.0}
+    timings["telemetry_s"] = 0.0
 
     world = World(scenario)
+    # The flight's messages: the gondola's, the ground receiver's and the simulator's (truth),
+    # each sender numbering its own, all into the flight record (and the live feed, if any).
+    stack, live = outlet
+    recorder = stack.enter_context(
+        FlightRecorder(
+            out / "flight.mcap",
+            world.utc(0.0),
+            metadata={"scenario": scenario.name, "seed": str(scenario.seed)},
+        )
+    )
+    to = recorder if live is None else Broadcast(recorder, live)
+    gondola, ground, simulator = Feed(to), Feed(to), Feed(to)
     # This thread's own flight frame: the world's belongs to the simulator's thread.
     plane = FlightFrame(scenario.location.lat_deg, scenario.location.lon_deg)
     write_ros_camera_info(frames_dir / "camera.yaml", world.camera)
@@ -442,6 +464,7 @@ def _fly(
             lambda t_s: drift.position_at(t_s, plane),
             news.status,
             richness_model,
+            (gondola, ground),
         )
         # The passes due at release (the first frame's are the same: it is taken at t = 0).
         downlink.passes_until(world.utc(0.0))
@@ -509,6 +532,14 @@ def _fly(
             result = pipeline.step(frame)
         for key, value in result.timings_s.items():
             timings[key] += value
+        with Stopwatch(timings, "telemetry_s"):
+            gondola.publish(frame_telemetry(result, seq=gondola.seq))
+            true_pose = CameraPose.from_rotation(
+                acq.truth.R_world_from_cam, acq.truth.p_cam_in_world
+            )
+            simulator.publish(
+                TruthPose(seq=simulator.seq, t_s=frame.t_s, frame=frame.index, pose=true_pose)
+            )
         write_jobs.append(sim.submit(timed, write_pyramid, frames_dir, frame.index, result.pyramid))
         polygons.append(shot.polygon)
         row = TrajectoryRow.of(acq, result, plane)
@@ -525,6 +556,8 @@ def _fly(
                 downlink.add_frame(row.as_dict(), frame.image, bits, footprint_half_m)
                 for a in result.science:
                     downlink.set_richness(a, frame.t_s)
+            with Stopwatch(timings, "telemetry_s"):
+                gondola.publish(store_occupancy(downlink.store, t_s=frame.t_s, seq=gondola.seq))
         for a in result.science:
             if (assessed := by_frame.get(a.frame)) is not None:
                 assessed.record_assessment(a, frame.index)
@@ -543,8 +576,11 @@ def _fly(
 
     if not rows:
         raise InputError("the flight produced no frame: check frames/duration_s")
+    last_pairs: list[PairDem] = []
+    last_assessments: list[Assessment] = []
     with Stopwatch(timings, "onboard_s"):
         for pair in pipeline.finish():
+            last_pairs.append(pair)
             for key, value in pair.timings_s.items():
                 timings[key] += value
             if products_level == "full":
@@ -553,11 +589,16 @@ def _fly(
     with Stopwatch(timings, "science_s"):
         last = rows[-1]
         for a in pipeline.finish_science():
+            last_assessments.append(a)
             if downlink is not None:
                 downlink.set_richness(a, last.t_s)
             if (assessed := by_frame.get(a.frame)) is not None:
                 assessed.record_assessment(a, None)
             assessments.append((a, -1))
+    with Stopwatch(timings, "telemetry_s"):
+        gondola.publish(
+            finish_telemetry(last_pairs, last_assessments, t_s=last.t_s, seq=gondola.seq)
+        )
     write_science(out / "science.json", assessments, steps, scenario.processor.slowdown)
     with Stopwatch(timings, "wait_s"):
         pairs = []
@@ -591,12 +632,14 @@ def _fly(
             )
             downlink_summary = downlink.summary()
             downlink.close()
+    with Stopwatch(timings, "telemetry_s"):
+        recorder.close()
     news.at("products")
     with Stopwatch(timings, "references_s"):
         terrain = make_terrain(scenario.terrain, world.resolution_m, scenario.seed, plane)
         products = write_references(scenario, terrain, plane, out, rows, polygons, onboard_mola)
     truth, dem, truth_s = truth_job.result()
-    products |= truth | {"science": "science.json"}
+    products |= truth | {"science": "science.json", "record": "flight.mcap"}
     shutil.rmtree(out / "work", ignore_errors=True)
     timings |= truth_s
     timings["products_s"] = truth_s["dem_error_s"] + truth_s["overview_s"] + timings["references_s"]

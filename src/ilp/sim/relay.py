@@ -31,9 +31,11 @@ from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.ground.receiver import Receiver, ReceiverConfig
 from ilp.mars import MARS_EQUATORIAL_RADIUS_M, MARS_POLAR_RADIUS_M, MARS_RADIUS_M
+from ilp.messages import Feed
 from ilp.onboard.downlink.manager import Downlink
 from ilp.onboard.downlink.sender import Sender, SenderConfig, WorkItem
 from ilp.onboard.science.assess import Assessment, RichnessModel, assess
+from ilp.onboard.telemetry import pass_ended, pass_started, store_occupancy
 from ilp.scenario import Scenario
 from ilp.sim.channel import Channel, ChannelConfig
 from ilp.sim.link_pass import LinkChannel, PassReport, PassWindow, run_pass
@@ -220,16 +222,28 @@ class Relay:
         predicted: orbit.Pass | None,
         true_site: tuple[float, float, float],
         status: Callable[[str], None] | None = None,
+        feeds: tuple[Feed, Feed] | None = None,
     ) -> PassRecord:
         """Plan a scheduled pass on board from its latest prediction, then play the true pass.
 
         ``scheduled`` is the pass as forecast before the flight (its key); ``predicted`` the
         same pass predicted again at its AOS from the on-board position estimate (None: the
         gondola expects nothing and plans nothing); ``true_site`` where the balloon really is.
+        ``feeds`` (the gondola's, the ground's) take the pass's telemetry: its start and end
+        and the store's occupancy after it from the gondola, each product the pass delivered
+        from the ground's receiver.
         """
         aos_utc = _iso(scheduled.aos)
         budget = 0 if predicted is None else predicted.bytes
         work = downlink.plan(aos_utc, budget)
+        key = _pass_key(scheduled)
+        if feeds is not None:
+            feeds[0].publish(
+                pass_started(
+                    work, pass_key=key, orbiter=scheduled.orbiter, aos_utc=scheduled.aos,
+                    los_utc=scheduled.los, t_s=self._t_s(scheduled.aos), seq=feeds[0].seq,
+                )
+            )  # fmt: skip
         truth = self.same_pass(scheduled, true_site)
         reports: list[PassReport] = []
         transmitted: dict[str, int] = {}
@@ -281,12 +295,29 @@ class Relay:
                     unsent = True
                     break
         downlink.end_pass(los_utc, transmitted)
+        completed = not unsent and (truth is not None or not (work.first or work.then))
+        if feeds is not None:
+            los = scheduled.los if truth is None else truth.los
+            gondola, ground = feeds
+            gondola.publish(
+                pass_ended(
+                    reports, pass_key=key, orbiter=scheduled.orbiter, aos_utc=scheduled.aos,
+                    los_utc=los, cut_short=link_cut, completed=completed,
+                    store_bytes_after=downlink.store.usage(), t_s=self._t_s(los),
+                    seq=gondola.seq,
+                )
+            )  # fmt: skip
+            gondola.publish(store_occupancy(downlink.store, t_s=self._t_s(los), seq=gondola.seq))
+            on_ground = self.receiver.products()
+            for pid in sorted(transmitted):
+                if pid in on_ground:
+                    ground.publish(on_ground[pid].message(t_s=self._t_s(los), seq=ground.seq))
         rejected: dict[str, int] = {}
         for r in reports:
             for k, v in r.rejected.items():
                 rejected[k] = rejected.get(k, 0) + v
         record = PassRecord(
-            key=_pass_key(scheduled),
+            key=key,
             orbiter=scheduled.orbiter,
             aos=aos_utc,
             los=los_utc,
@@ -299,7 +330,7 @@ class Relay:
             goodput_bytes=sum(r.goodput_bytes for r in reports),
             confirmed=confirmed,
             cut_short=link_cut,
-            completed=not unsent and (truth is not None or not (work.first or work.then)),
+            completed=completed,
             efficiency=(
                 sum(r.goodput_bytes for r in reports)
                 / max(sum(r.air_bytes_to_receiver + r.air_bytes_to_sender for r in reports), 1)
@@ -317,6 +348,10 @@ class Relay:
                 f"{record.confirmed} confirmations"
             )
         return record
+
+    def _t_s(self, t: datetime) -> float:
+        """Flight time of ``t``, seconds from the epoch."""
+        return (t - self.epoch).total_seconds()
 
     def _append(self, record: PassRecord) -> None:
         with self.log_path.open("a") as f:
@@ -369,6 +404,9 @@ class FlightDownlink:
     model : RichnessModel, optional
         The on-board richness rule bases (the DEM tiles are rated with them); the shipped ones
         by default.
+    feeds : tuple of Feed, optional
+        The gondola's and the ground's telemetry feeds, for each pass's messages
+        (:meth:`Relay.fly_pass`).
     """
 
     def __init__(
@@ -381,12 +419,15 @@ class FlightDownlink:
         true_site: Callable[[float], tuple[float, float, float]],
         status: Callable[[str], None] | None = None,
         model: RichnessModel | None = None,
+        feeds: tuple[Feed, Feed] | None = None,
     ) -> None:
         from ilp.onboard.downlink.manager import DownlinkConfig
         from ilp.onboard.store import ProductStore
 
         spec = scenario.downlink
         self.scenario, self.run_dir, self.epoch, self.status = scenario, run_dir, epoch, status
+        #: The gondola's and the ground's telemetry feeds (None: no telemetry).
+        self.feeds = feeds
         _claim(run_dir, scenario)
         self.store = ProductStore.open(run_dir / "store.sqlite", int(spec.store.capacity_mb * 1e6))
         self.downlink = Downlink(
@@ -449,7 +490,9 @@ class FlightDownlink:
             # the AOS itself once the frames are over).
             lat, lon, alt = self.true_site(max((p.aos - self.epoch).total_seconds(), self._now_s))
             site = (lat, lon, ellipsoid_height_m(lat, alt))
-            out.append(self.relay.fly_pass(self.downlink, p, predicted, site, self.status))
+            out.append(
+                self.relay.fly_pass(self.downlink, p, predicted, site, self.status, self.feeds)
+            )
             self._log(p.los)
         return out
 
