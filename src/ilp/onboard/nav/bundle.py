@@ -59,6 +59,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
+from ilp import _validate as check
 from ilp.camera import CameraModel
 from ilp.errors import InputError
 from ilp.onboard.nav.pose import Pose, _exp_so3, _project_with_jacobian, _skew
@@ -106,8 +107,7 @@ class AltimeterModel:
             raise InputError("the altimeter needs a positive noise (sigma_m or sigma_frac)")
         if self.neighbours < 3:
             raise InputError(f"neighbours must be >= 3, got {self.neighbours}")
-        if not 0.0 < self.max_offset_frac <= 1.0:
-            raise InputError(f"max_offset_frac must be in (0, 1], got {self.max_offset_frac}")
+        check.in_range("max_offset_frac", self.max_offset_frac, 0, 1, low_open=True)
 
     @property
     def unit_axis_cam(self) -> _Float:
@@ -176,8 +176,7 @@ class BundleConfig:
             raise InputError(f"tilt_prior_deg must be > 0 or None, got {self.tilt_prior_deg}")
         if self.max_nfev < 1 or self.robust_rounds < 1:
             raise InputError("max_nfev and robust_rounds must be >= 1")
-        if not self.ftol > 0.0:
-            raise InputError(f"ftol must be > 0, got {self.ftol}")
+        check.positive("ftol", self.ftol, allow_inf=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -275,14 +274,10 @@ def _check_inputs(
 ) -> tuple[_Float, NDArray[np.int64], NDArray[np.int64], _Float]:
     if len(poses) == 0 or not all(isinstance(p, Pose) for p in poses):
         raise InputError("poses must be a non-empty sequence of Pose")
-    x = np.asarray(points, dtype=np.float64)
-    if x.ndim != 2 or x.shape[1] != 3:
-        raise InputError(f"points must have shape (P, 3), got {x.shape}")
-    if not np.all(np.isfinite(x)):
-        raise InputError("points must be finite")
+    x = check.points("points", points, 3)
     f = np.asarray(obs_frame)
     j = np.asarray(obs_point)
-    q = np.asarray(obs_uv, dtype=np.float64)
+    q = check.array("obs_uv", obs_uv)
     m = f.shape[0] if f.ndim == 1 else -1
     if f.ndim != 1 or j.shape != (m,) or q.shape != (m, 2):
         raise InputError(
@@ -295,9 +290,7 @@ def _check_inputs(
     j = j.astype(np.int64)
     if m and (f.min() < 0 or f.max() >= len(poses) or j.min() < 0 or j.max() >= x.shape[0]):
         raise InputError("obs_frame / obs_point index outside the poses / points")
-    if not np.all(np.isfinite(q)):
-        raise InputError("obs_uv must be finite")
-    return x, f, j, q
+    return x, f, j, check.finite_array("obs_uv", q)
 
 
 def bundle_adjust(

@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ilp import _validate as check
 from ilp.camera import CameraModel
 from ilp.errors import InputError
 
@@ -62,21 +63,6 @@ _Float = NDArray[np.float64]
 
 
 # ---------------------------------------------------------------------- small helpers
-
-
-def _array(name: str, value: ArrayLike, shape: tuple[int | None, ...]) -> _Float:
-    """``value`` as a float64 array of ``shape`` (``None`` = any length), or InputError."""
-    try:
-        arr = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must be an array of numbers, got {value!r}") from exc
-    ok = arr.ndim == len(shape) and all(
-        want is None or have == want for have, want in zip(arr.shape, shape, strict=True)
-    )
-    if not ok:
-        text = "(" + ", ".join("N" if s is None else str(s) for s in shape) + ")"
-        raise InputError(f"{name} must have shape {text}, got {arr.shape}")
-    return arr
 
 
 def _skew(v: _Float) -> _Float:
@@ -229,12 +215,8 @@ class Pose:
     p_cam_in_world: _Float
 
     def __post_init__(self) -> None:
-        r = _array("R_world_from_cam", self.R_world_from_cam, (3, 3)).copy()
-        p = _array("p_cam_in_world", self.p_cam_in_world, (3,)).copy()
-        if not (np.all(np.isfinite(r)) and np.all(np.isfinite(p))):
-            raise InputError("a pose must be finite")
-        if np.max(np.abs(r.T @ r - np.eye(3))) > _ORTHO_TOL or np.linalg.det(r) <= 0.0:
-            raise InputError(f"R_world_from_cam must be a rotation matrix, got {r.tolist()}")
+        r = check.rotation("R_world_from_cam", self.R_world_from_cam, tol=_ORTHO_TOL).copy()
+        p = check.finite_array("p_cam_in_world", self.p_cam_in_world, (3,)).copy()
         r.setflags(write=False)
         p.setflags(write=False)
         object.__setattr__(self, "R_world_from_cam", r)
@@ -253,8 +235,8 @@ class Pose:
         tvec : array_like of 3 float
             ``t_cam_from_world``, metres.
         """
-        rv: _Float = _array("rvec", np.ravel(np.asarray(rvec, dtype=np.float64)), (3,))
-        tv: _Float = _array("tvec", np.ravel(np.asarray(tvec, dtype=np.float64)), (3,))
+        rv: _Float = check.array("rvec", np.ravel(np.asarray(rvec, dtype=np.float64)), (3,))
+        tv: _Float = check.array("tvec", np.ravel(np.asarray(tvec, dtype=np.float64)), (3,))
         r_cw = _exp_so3(rv)
         return cls(r_cw.T, -(r_cw.T @ tv))
 
@@ -353,7 +335,7 @@ class Pose:
 
     def perturbed(self, delta: ArrayLike) -> Pose:
         """The pose moved by ``delta = (dp (m), dtheta (rad, world frame))``, shape (6,)."""
-        d = _array("delta", delta, (6,))
+        d = check.array("delta", delta, (6,))
         return Pose(_exp_so3(d[3:]) @ self.R_world_from_cam, self.p_cam_in_world + d[:3])
 
     def error_to(self, reference: Pose) -> _Float:
@@ -585,8 +567,8 @@ def resect(
     ``tilt_prior_deg`` (keyword) adds a prior of that sigma pulling the optical axis toward
     the vertical, for a camera that hangs under a balloon; ``None`` (default) adds none.
     """
-    x = _array("points_world", points_world, (None, 3))
-    q = _array("uv", uv, (None, 2))
+    x = check.array("points_world", points_world, (None, 3))
+    q = check.array("uv", uv, (None, 2))
     n = x.shape[0]
     if q.shape[0] != n:
         raise InputError(f"points_world and uv must have the same N, got {n} and {q.shape[0]}")
@@ -872,8 +854,8 @@ def relative_orientation(
     InputError
         If the arrays have the wrong shape or the parameters are out of range.
     """
-    q1 = _array("uv1", uv1, (None, 2))
-    q2 = _array("uv2", uv2, (None, 2))
+    q1 = check.array("uv1", uv1, (None, 2))
+    q2 = check.array("uv2", uv2, (None, 2))
     n = q1.shape[0]
     if q2.shape[0] != n:
         raise InputError(f"uv1 and uv2 must have the same N, got {n} and {q2.shape[0]}")
@@ -1086,17 +1068,15 @@ def scale_from_altimeter(
     InputError
         If the arrays have the wrong shape or ``range_m`` is not positive.
     """
-    pts = _array("points_cam1_unit_scale", points_cam1_unit_scale, (None, 3))
-    q = _array("uv", uv, (None, 2))
+    pts = check.array("points_cam1_unit_scale", points_cam1_unit_scale, (None, 3))
+    q = check.array("uv", uv, (None, 2))
     if q.shape[0] != pts.shape[0]:
         raise InputError(
             f"points_cam1_unit_scale and uv must have the same N, got {pts.shape[0]}, {q.shape[0]}"
         )
-    rng_m = float(range_m)
-    if not (math.isfinite(rng_m) and rng_m > 0.0):
-        raise InputError(f"range_m must be a positive finite number, got {range_m!r}")
-    axis = _array("altimeter_axis_cam", altimeter_axis_cam, (3,))
-    origin = _array("altimeter_origin_cam_m", altimeter_origin_cam_m, (3,))
+    rng_m = check.positive("range_m", range_m)
+    axis = check.array("altimeter_axis_cam", altimeter_axis_cam, (3,))
+    origin = check.array("altimeter_origin_cam_m", altimeter_origin_cam_m, (3,))
     norm_axis = float(np.linalg.norm(axis))
     if not (math.isfinite(norm_axis) and norm_axis > 0.0) or not np.all(np.isfinite(origin)):
         raise InputError("altimeter_axis_cam must be a finite non-zero vector")
@@ -1233,8 +1213,8 @@ def triangulate(
     InputError
         If the arrays have the wrong shape.
     """
-    q1 = _array("uv1", uv1, (None, 2))
-    q2 = _array("uv2", uv2, (None, 2))
+    q1 = check.array("uv1", uv1, (None, 2))
+    q2 = check.array("uv2", uv2, (None, 2))
     n = q1.shape[0]
     if q2.shape[0] != n:
         raise InputError(f"uv1 and uv2 must have the same N, got {n} and {q2.shape[0]}")
@@ -1370,8 +1350,8 @@ def metric_relative_pose(
     altimeter_axis_cam : array_like of 3 float
         The beam direction in the camera frame (default: the optical axis).
     """
-    p1 = _array("uv1", uv1, (None, 2))
-    p2 = _array("uv2", uv2, (None, 2))
+    p1 = check.array("uv1", uv1, (None, 2))
+    p2 = check.array("uv2", uv2, (None, 2))
     rel = relative_orientation(p1, p2, camera, rng=rng)
     if not rel.ok:
         return MetricRelative(None, rel, math.nan, rel.reason)

@@ -35,6 +35,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ilp import _validate as check
 from ilp.camera import CameraModel
 from ilp.errors import InputError
 from ilp.onboard.sensors import Frame
@@ -134,10 +135,10 @@ class StereoConfig:
         lo, hi = self.stretch_percentiles
         if not 0.0 <= lo < hi <= 100.0:
             raise InputError(f"stretch_percentiles must satisfy 0 <= lo < hi <= 100, got {lo, hi}")
-        if not (math.isfinite(self.sigma_disparity_px) and self.sigma_disparity_px > 0.0):
-            raise InputError(f"sigma_disparity_px must be > 0, got {self.sigma_disparity_px}")
-        if not (math.isfinite(self.relief_margin_frac) and 0.0 < self.relief_margin_frac < 1.0):
-            raise InputError(f"relief_margin_frac must be in (0, 1), got {self.relief_margin_frac}")
+        check.positive("sigma_disparity_px", self.sigma_disparity_px)
+        check.in_range(
+            "relief_margin_frac", self.relief_margin_frac, 0, 1, low_open=True, high_open=True
+        )
         if not 1 <= self.pre_filter_cap <= 63:
             raise InputError(f"pre_filter_cap must be in 1..63, got {self.pre_filter_cap}")
         if self.disparity_margin_px < 0.0:
@@ -247,11 +248,10 @@ def _check_pose(name: str, pose: tuple[ArrayLike, ArrayLike]) -> tuple[NDArray, 
         ) from exc
     if R.shape != (3, 3) or p.shape != (3,):
         raise InputError(f"{name}: R must be 3×3 and p of length 3, got {R.shape} and {p.shape}")
-    if not (np.all(np.isfinite(R)) and np.all(np.isfinite(p))):
-        raise InputError(f"{name}: pose is not finite")
-    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0.0:
-        raise InputError(f"{name}: R_world_from_cam is not a rotation")
-    return R, p
+    return (
+        check.rotation(f"{name}: R_world_from_cam", R),
+        check.finite_array(f"{name}: p_cam_in_world", p),
+    )
 
 
 def _check_frame(name: str, frame: Frame) -> None:

@@ -28,6 +28,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ilp import _validate as check
 from ilp.camera import CameraModel
 from ilp.errors import InputError
 from ilp.onboard.sensors import Frame
@@ -78,24 +79,18 @@ def _as_u16(name: str, image: object) -> NDArray[np.uint16]:
 
 
 def _check_prediction(prediction: ArrayLike | None) -> NDArray[np.float64] | None:
-    if prediction is None:
-        return None
-    h = np.asarray(prediction, np.float64)
-    if h.shape != (3, 3) or not np.all(np.isfinite(h)):
-        raise InputError(f"prediction must be a finite 3×3 homography, got shape {h.shape}")
-    return h
+    """A homography prediction (3, 3), finite, or None (no prediction)."""
+    return None if prediction is None else check.finite_array("prediction", prediction, (3, 3))
 
 
 def _check_points(name: str, pts: ArrayLike | None) -> NDArray[np.float32]:
+    """Pixel points (N, 2) as OpenCV takes them (float32); None or empty for none."""
     if pts is None:
         return np.zeros((0, 2), np.float32)
     arr = np.asarray(pts, dtype=np.float32)
     if arr.size == 0:
         return np.zeros((0, 2), np.float32)
-    if arr.ndim != 2 or arr.shape[1] != 2:
-        raise InputError(f"{name} must have shape (N, 2), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InputError(f"{name} must be finite")
+    check.points(name, arr, 2)  # in float32: a value beyond its range is not finite
     return np.ascontiguousarray(arr)
 
 
@@ -236,8 +231,7 @@ def detect(
         raise InputError(f"n_target must be >= 0, got {n_target}")
     if not (math.isfinite(min_distance_px) and min_distance_px >= 1.0):
         raise InputError(f"min_distance_px must be >= 1, got {min_distance_px}")
-    if not 0.0 <= quality < 1.0:
-        raise InputError(f"quality must be in [0, 1), got {quality}")
+    check.in_range("quality", quality, 0, 1, high_open=True)
     if mask is not None and (not isinstance(mask, np.ndarray) or mask.shape != img.shape):
         got = getattr(mask, "shape", type(mask).__name__)
         raise InputError(f"mask must be an array of the image's shape {img.shape}, got {got}")
@@ -397,9 +391,7 @@ class TrackerConfig:
         if not 0 <= self.levels <= 6:
             raise InputError(f"levels must be in 0..6, got {self.levels}")
         for name in ("fb_threshold_px", "ransac_threshold_px", "lk_epsilon_px"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0):
-                raise InputError(f"{name} must be positive, got {value}")
+            check.positive(name, getattr(self, name))
         if self.max_gap_frames < 0:
             raise InputError(f"max_gap_frames must be >= 0, got {self.max_gap_frames}")
 
