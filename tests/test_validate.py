@@ -42,10 +42,18 @@ def test_number_takes_python_and_numpy_reals(value, expected) -> None:
 
 
 @pytest.mark.parametrize(
-    "value", [True, False, np.bool_(True), "1.5", b"1", None, 1 + 2j, [1.0], np.array([1.0])]
+    "value", [True, False, np.bool_(True), "1.5", b"1", None, 1 + 2j, {1.0}, object()]
 )
-def test_number_refuses_bools_strings_and_arrays(value) -> None:
-    assert "arg must be a number" in _refused(v.number, value)
+def test_number_refuses_bools_and_strings(value) -> None:
+    assert "arg must be a number, got" in _refused(v.number, value)
+
+
+@pytest.mark.parametrize(
+    ("value", "shape"),
+    [([1.0], (1,)), ((1.0, 2.0), (2,)), (np.zeros((2, 3)), (2, 3)), ([[1], [1, 2]], (2,))],
+)
+def test_number_refuses_arrays(value, shape) -> None:
+    assert _refused(v.number, value) == f"arg must be a scalar, got an array of shape {shape}"
 
 
 def test_number_keeps_nan_and_inf() -> None:

@@ -56,15 +56,20 @@ def number(name: str, value: Any) -> float:
 
     >>> number("fx", 800)
     800.0
+    >>> number("lat0_deg", [1.0, 2.0])
+    Traceback (most recent call last):
+    ...
+    ilp.errors.InputError: lat0_deg must be a scalar, got an array of shape (2,)
     >>> number("fx", True)
     Traceback (most recent call last):
     ...
     ilp.errors.InputError: fx must be a number, got True
     """
-    if isinstance(value, bool | np.bool_ | str | bytes) or (
-        isinstance(value, np.ndarray) and value.ndim != 0
-    ):
+    if isinstance(value, bool | np.bool_ | str | bytes):
         raise InputError(f"{name} must be a number, got {_shown(value)}")
+    if isinstance(value, np.ndarray | list | tuple) and np.ndim(np.asarray(value, object)) != 0:
+        shape = np.asarray(value, object).shape
+        raise InputError(f"{name} must be a scalar, got an array of shape {shape}")
     try:
         return float(value)
     except (TypeError, ValueError, OverflowError):
