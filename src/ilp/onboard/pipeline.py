@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from pyproj import CRS
 from rasterio.transform import Affine
 
+from ilp import _validate as check
 from ilp.camera import CameraModel
 from ilp.dem import Dem
 from ilp.errors import InputError
@@ -167,36 +168,29 @@ class PipelineConfig:
     bits: int = 12
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.overlap < 1.0:
-            raise InputError(f"overlap must be in [0, 1), got {self.overlap}")
-        if not self.nominal_speed_mps > 0:
-            raise InputError(f"nominal_speed_mps must be positive, got {self.nominal_speed_mps}")
-        if not self.initial_height_m > 0:
-            raise InputError(f"initial_height_m must be positive, got {self.initial_height_m}")
+        check.in_range("overlap", self.overlap, 0, 1, high_open=True)
+        check.positive("nominal_speed_mps", self.nominal_speed_mps, allow_inf=True)
+        check.positive("initial_height_m", self.initial_height_m, allow_inf=True)
         if not 0 < self.min_cycle_s <= self.max_cycle_s:
             raise InputError(
                 f"need 0 < min_cycle_s <= max_cycle_s, got {self.min_cycle_s}, {self.max_cycle_s}"
             )
         if self.dem_cell_m is not None:
-            if not self.dem_cell_m > 0:
-                raise InputError(f"dem_cell_m must be positive, got {self.dem_cell_m}")
+            check.positive("dem_cell_m", self.dem_cell_m, allow_inf=True)
             if self.initial_pose is None:
                 raise InputError("a DEM (dem_cell_m) needs localisation: give initial_pose")
         if not 0 <= self.dem_lag < _NAV_WINDOW:
             raise InputError(f"dem_lag must be in 0..{_NAV_WINDOW - 1}, got {self.dem_lag}")
         if self.reference_dem is not None and self.dem_cell_m is None:
             raise InputError("absolute fixes (reference_dem) need the DEM mosaic: give dem_cell_m")
-        if not self.fix_track_m > 0:
-            raise InputError(f"fix_track_m must be positive, got {self.fix_track_m}")
+        check.positive("fix_track_m", self.fix_track_m, allow_inf=True)
         if not (self.fix_search_sigmas > 0 and self.fix_search_min_m > 0):
             raise InputError(
                 "fix_search_sigmas and fix_search_min_m must be positive, got "
                 f"{self.fix_search_sigmas} and {self.fix_search_min_m}"
             )
         for name in ("fix_drift_frac", "reference_sigma_z_m"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise InputError(f"{name} must be a finite number >= 0, got {value}")
+            check.non_negative(name, getattr(self, name))
         if not 1 <= self.pyramid_levels <= 8:
             raise InputError(f"pyramid_levels must be in 1..8, got {self.pyramid_levels}")
         if not (math.isfinite(self.processor_slowdown) and self.processor_slowdown >= 1.0):

@@ -39,8 +39,6 @@ import contextlib
 import hashlib
 import itertools
 import json
-import math
-import operator
 import sqlite3
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -49,6 +47,7 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any, Literal
 
+from ilp import _validate
 from ilp.errors import IlpError, InputError
 
 __all__ = [
@@ -445,19 +444,6 @@ def _check_layer_ends(layer_ends: Sequence[int], size: int, pid: str) -> list[in
     return ends
 
 
-def _check_count(value: object, what: str) -> int:
-    """An integer >= 0 (Python or numpy), else InputError naming ``what``."""
-    try:
-        if isinstance(value, bool):
-            raise TypeError
-        n = operator.index(value)  # type: ignore[arg-type]
-    except TypeError:
-        raise InputError(f"{what} must be an integer, got {value!r}") from None
-    if n < 0:
-        raise InputError(f"{what} must be >= 0, got {n}")
-    return int(n)
-
-
 def _connect(path: Path, *, readonly: bool) -> sqlite3.Connection:
     if readonly:
         if not path.exists():
@@ -558,7 +544,7 @@ class ProductStore:
         if path.exists() and not path.is_file():
             raise StoreFileError(f"{path}: not a file")
         if capacity_bytes is not None:
-            capacity_bytes = _check_count(capacity_bytes, "capacity_bytes")
+            capacity_bytes = _validate.count("capacity_bytes", capacity_bytes)
         con = _connect(path, readonly=False)
         try:
             version = con.execute("PRAGMA user_version").fetchone()[0]
@@ -655,7 +641,7 @@ class ProductStore:
 
     def set_capacity(self, capacity_bytes: int) -> None:
         """Change the budget; refused below the current usage (nothing may be dropped)."""
-        capacity_bytes = _check_count(capacity_bytes, "capacity_bytes")
+        capacity_bytes = _validate.count("capacity_bytes", capacity_bytes)
         with self._write() as cur:
             use = cur.execute("SELECT usage_bytes FROM budget").fetchone()[0]
             if capacity_bytes < use:
@@ -849,10 +835,8 @@ class ProductStore:
         data = bytes(payload)
         if not data:
             raise InputError(f"{pid}: empty payload")
-        if isinstance(frame, bool) or int(frame) != frame or frame < 0:
-            raise InputError(f"{pid}: frame must be an integer >= 0, got {frame!r}")
-        if not math.isfinite(float(priority)):
-            raise InputError(f"{pid}: priority must be finite, got {priority!r}")
+        _validate.count(f"{pid}: frame", frame)
+        _validate.finite(f"{pid}: priority", priority)
         _check_time(created_utc, f"{pid}: created_utc")
         try:
             meta_json = json.dumps(dict(meta or {}), sort_keys=True, allow_nan=False)
@@ -984,9 +968,7 @@ class ProductStore:
         """
         pid = self._check_id(product_id)
         _check_time(t_utc, f"{pid}: t_utc")
-        if isinstance(keep_layers, bool) or int(keep_layers) != keep_layers or keep_layers < 1:
-            raise InputError(f"{pid}: keep_layers must be an integer >= 1, got {keep_layers!r}")
-        keep = int(keep_layers)
+        keep = _validate.positive_int(f"{pid}: keep_layers", keep_layers)
         with self._write(pid) as cur:
             rec = self._row(cur, pid)
             if self._replayed(cur, pid, op_key):
@@ -1057,8 +1039,8 @@ class ProductStore:
         _check_time(t_utc, f"{pid}: t_utc")
         if layers is not None and n_bytes is not None:
             raise InputError(f"{pid}: give layers or n_bytes, not both")
-        layers = None if layers is None else _check_count(layers, f"{pid}: layers")
-        n_bytes = None if n_bytes is None else _check_count(n_bytes, f"{pid}: n_bytes")
+        layers = None if layers is None else _validate.count(f"{pid}: layers", layers)
+        n_bytes = None if n_bytes is None else _validate.count(f"{pid}: n_bytes", n_bytes)
         with self._write(pid) as cur:
             rec = self._row(cur, pid)
             if self._replayed(cur, pid, op_key):
@@ -1134,7 +1116,7 @@ class ProductStore:
         """
         pid = self._check_id(product_id)
         _check_time(t_utc, f"{pid}: t_utc")
-        n_bytes = _check_count(n_bytes, f"{pid}: n_bytes")
+        n_bytes = _validate.count(f"{pid}: n_bytes", n_bytes)
         with self._write(pid) as cur:
             rec = self._row(cur, pid)
             if self._replayed(cur, pid, op_key):
@@ -1180,7 +1162,7 @@ class ProductStore:
         """
         pid = self._check_id(product_id)
         _check_time(t_utc, f"{pid}: t_utc")
-        n_bytes = _check_count(n_bytes, f"{pid}: n_bytes")
+        n_bytes = _validate.count(f"{pid}: n_bytes", n_bytes)
         given = str(sha256).lower()
         with self._write(pid) as cur:
             rec = self._row(cur, pid)
@@ -1240,8 +1222,7 @@ class ProductStore:
         """
         pid = self._check_id(product_id)
         _check_time(t_utc, f"{pid}: t_utc")
-        if isinstance(priority, bool) or not math.isfinite(float(priority)):
-            raise InputError(f"{pid}: priority must be finite, got {priority!r}")
+        _validate.finite(f"{pid}: priority", priority)
         with self._write(pid) as cur:
             rec = self._row(cur, pid)
             if self._replayed(cur, pid, op_key):

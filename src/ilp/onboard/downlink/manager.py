@@ -39,6 +39,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp import codec
 from ilp.errors import InputError
 from ilp.onboard.downlink.planner import (
@@ -213,8 +214,7 @@ class Downlink:
                 f"frame {frame}: image must be a 2-D uint16 array, got {image.dtype} "
                 f"of shape {image.shape}"
             )
-        if not 0.0 <= richness <= 1.0:
-            raise InputError(f"frame {frame}: richness must be in [0, 1], got {richness}")
+        check.in_range(f"frame {frame}: richness", richness, 0, 1)
         pid = image_id(frame)
         self._cells[pid] = tuple(int(c) for c in cells)
         self._pixels[pid] = int(image.size)
@@ -259,8 +259,7 @@ class Downlink:
         UnknownProduct
             The frame is not in the store.
         """
-        if not 0.0 <= richness <= 1.0:
-            raise InputError(f"frame {frame}: richness must be in [0, 1], got {richness}")
+        check.in_range(f"frame {frame}: richness", richness, 0, 1)
         pid = image_id(frame)
         rec = self.store.get(pid)
         if richness_map is not None and rec.state is ProductState.ACQUIRED:

@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp.errors import InputError
 
 __all__ = [
@@ -118,12 +119,9 @@ class PlanConfig:
     coverage_floor: float = 0.25
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.margin < 1.0:
-            raise InputError(f"PlanConfig.margin must be in [0, 1), got {self.margin}")
+        check.in_range("PlanConfig.margin", self.margin, 0, 1, high_open=True)
         for name in ("age_scale_s", "richness_floor", "coverage_floor"):
-            value = getattr(self, name)
-            if not value > 0.0:
-                raise InputError(f"PlanConfig.{name} must be positive, got {value}")
+            check.positive(f"PlanConfig.{name}", getattr(self, name), allow_inf=True)
 
 
 @dataclass(frozen=True)

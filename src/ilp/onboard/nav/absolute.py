@@ -53,6 +53,7 @@ from rasterio.transform import Affine
 from rasterio.warp import Resampling, reproject, transform_bounds
 from scipy import ndimage
 
+from ilp import _validate as check
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import flight_plane_crs
@@ -201,8 +202,7 @@ class LocateConfig:
             "max_refine_cells": self.max_refine_cells,
         }
         for name, value in checks.items():
-            if not (math.isfinite(value) and value > 0):
-                raise InputError(f"LocateConfig.{name} must be positive, got {value!r}")
+            check.positive(f"LocateConfig.{name}", value)
         for name, value in {
             "min_peak": self.min_peak,
             "max_secondary_ratio": self.max_secondary_ratio,
@@ -210,12 +210,9 @@ class LocateConfig:
             "refine_fraction": self.refine_fraction,
             "min_explained": self.min_explained,
         }.items():
-            if not (0.0 <= value <= 1.0):
-                raise InputError(f"LocateConfig.{name} must be within [0, 1], got {value!r}")
-        if not (math.isfinite(self.min_relief_m) and self.min_relief_m >= 0):
-            raise InputError(f"LocateConfig.min_relief_m must be >= 0, got {self.min_relief_m!r}")
-        if not (math.isfinite(self.smoothing_m) and self.smoothing_m >= 0):
-            raise InputError(f"LocateConfig.smoothing_m must be >= 0, got {self.smoothing_m!r}")
+            check.in_range(f"LocateConfig.{name}", value, 0, 1)
+        check.non_negative("LocateConfig.min_relief_m", self.min_relief_m)
+        check.non_negative("LocateConfig.smoothing_m", self.smoothing_m)
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,7 @@ import gtsam
 import numpy as np
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp.errors import InputError
 from ilp.onboard.nav.pose import Pose
 
@@ -131,9 +132,7 @@ class FusionConfig:
             "tilt_prior_deg",
             "range_sigma_m",
         ):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise InputError(f"{name} must be a positive number, got {value}")
+            check.positive(name, getattr(self, name))
 
 
 @dataclass(frozen=True)
@@ -158,10 +157,8 @@ class PositionFix:
     sigma_z_m: float | None = None
 
     def __post_init__(self) -> None:
-        xy = np.asarray(self.xy_m, dtype=np.float64)
+        check.finite_array("xy_m", self.xy_m, (2,))
         cov = np.asarray(self.covariance_xy_m2, dtype=np.float64)
-        if xy.shape != (2,) or not np.all(np.isfinite(xy)):
-            raise InputError(f"xy_m must be 2 finite numbers, got {self.xy_m}")
         if cov.shape != (2, 2) or not np.all(np.isfinite(cov)) or not np.allclose(cov, cov.T):
             raise InputError(f"covariance_xy_m2 must be a symmetric 2x2, got {cov.tolist()}")
         if np.min(np.linalg.eigvalsh(cov)) <= 0.0:
