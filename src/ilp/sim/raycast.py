@@ -41,6 +41,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ilp import _validate as check
 from ilp.dem import Dem
 from ilp.errors import InputError
 
@@ -1006,13 +1007,6 @@ def _geo(hf: Heightfield) -> NDArray[np.float64]:
     )
 
 
-def _check_t_max(max_distance_m: float) -> float:
-    t_max = float(max_distance_m)
-    if not t_max > 0.0:  # NaN fails too
-        raise InputError(f"max_distance_m must be positive, got {max_distance_m!r}")
-    return t_max
-
-
 def cast_rays(
     dem: Dem | Heightfield,
     origins: ArrayLike,
@@ -1061,8 +1055,8 @@ def cast_rays(
         raise InputError(
             f"origins and directions must have matching shapes, got {o.shape} and {d.shape}"
         )
-    if not (np.all(np.isfinite(o2)) and np.all(np.isfinite(d2))):
-        raise InputError("origins and directions must be finite")
+    check.finite_array("origins", o2)
+    check.finite_array("directions", d2)
     norm = np.linalg.norm(d2, axis=1)
     if np.any(norm == 0.0):
         raise InputError(
@@ -1073,7 +1067,7 @@ def cast_rays(
     _cast_many(
         np.ascontiguousarray(o2),
         unit,
-        _check_t_max(max_distance_m),
+        check.positive("max_distance_m", max_distance_m, allow_inf=True),
         hf.heights,
         hf.pyramid,
         hf.level_offsets,
@@ -1128,10 +1122,8 @@ def cast_ray_grid(
     if rays.ndim != 3 or rays.shape[2] != 3:
         raise InputError(f"rays_cam must have shape (rows, cols, 3), got {rays.shape}")
     rays = np.ascontiguousarray(rays, dtype=np.float32)
-    rot = _check_rotation(R_world_from_cam)
-    p = np.asarray(p_cam_in_world, dtype=np.float64)
-    if p.shape != (3,) or not np.all(np.isfinite(p)):
-        raise InputError(f"p_cam_in_world must be a finite (3,) vector, got {p!r}")
+    rot = np.ascontiguousarray(check.rotation("R_world_from_cam", R_world_from_cam))
+    p = check.finite_array("p_cam_in_world", p_cam_in_world, (3,))
     rows, cols = rays.shape[:2]
     if boxes is None:
         boxes = tile_boxes(rays)
@@ -1164,7 +1156,7 @@ def cast_ray_grid(
         rays,
         rot,
         p,
-        _check_t_max(max_distance_m),
+        check.positive("max_distance_m", max_distance_m, allow_inf=True),
         caps,
         hf.heights,
         hf.pyramid,
@@ -1175,18 +1167,6 @@ def cast_ray_grid(
         hits,
     )
     return out
-
-
-def _check_rotation(rot: ArrayLike) -> NDArray[np.float64]:
-    r = np.asarray(rot, dtype=np.float64)
-    if r.shape != (3, 3) or not np.all(np.isfinite(r)):
-        raise InputError(f"R_world_from_cam must be a finite 3x3 matrix, got shape {r.shape}")
-    err = float(np.abs(r.T @ r - np.eye(3)).max())
-    if err > 1e-6 or np.linalg.det(r) < 0:
-        raise InputError(
-            f"R_world_from_cam must be a rotation (orthonormal, det +1), got |RᵀR - I| = {err:.3g}"
-        )
-    return np.ascontiguousarray(r)
 
 
 def altimeter_range_m(
@@ -1208,10 +1188,6 @@ def altimeter_range_m(
     float
         Range in metres, NaN when the beam misses the grid.
     """
-    p = np.asarray(p_in_world, dtype=np.float64)
-    d = np.asarray(direction_world, dtype=np.float64)
-    if p.shape != (3,):
-        raise InputError(f"p_in_world must have shape (3,), got {p.shape}")
-    if d.shape != (3,):
-        raise InputError(f"direction_world must have shape (3,), got {d.shape}")
+    p = check.array("p_in_world", p_in_world, (3,))
+    d = check.array("direction_world", direction_world, (3,))
     return float(cast_rays(dem, p[None, :], d[None, :])[0])

@@ -31,6 +31,7 @@ from rasterio.crs import CRS
 from rasterio.transform import Affine
 from scipy import ndimage
 
+from ilp import _validate as check
 from ilp.dem import Dem, read_dem
 from ilp.errors import InputError
 from ilp.mars import GEOGRAPHIC_CRS, MARS_RADIUS_M
@@ -90,13 +91,6 @@ def _cell_means(
             )  # fmt: skip
             total += _sample(dem, xs.ravel(), ys.ravel()).reshape(rows, cols)
     return total / _SUBSAMPLES**2
-
-
-def _check_bounds(bounds: tuple[float, float, float, float]) -> tuple[float, float, float, float]:
-    b = tuple(float(v) for v in bounds)
-    if len(b) != 4 or not all(math.isfinite(v) for v in b) or b[2] <= b[0] or b[3] <= b[1]:
-        raise InputError(f"bounds_plane must be finite (x_min, y_min, x_max, y_max), got {bounds}")
-    return b[0], b[1], b[2], b[3]
 
 
 def _geographic_product(
@@ -231,7 +225,7 @@ def make_reference(
         if spec.path is None:
             raise InputError("a file reference product needs a path")
         return read_dem(spec.path)
-    bounds = _check_bounds(bounds_plane)
+    bounds = check.bounds("bounds_plane", bounds_plane)
     if spec.pixels_per_degree is not None:
         return _geographic_product(terrain, frame, spec, bounds, rng)
     return _plane_product(terrain, frame, spec, bounds, rng)

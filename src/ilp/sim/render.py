@@ -30,6 +30,7 @@ import numba
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ilp import _validate as check
 from ilp.camera import CameraModel
 from ilp.dem import Dem
 from ilp.errors import InputError
@@ -404,20 +405,9 @@ def _camera_tile_boxes(camera: CameraModel) -> NDArray[np.float64]:
     return boxes
 
 
-def _number(name: str, value: Any) -> float:
-    try:
-        return float(value)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must be a number, got {value!r}") from exc
-
-
 def _unit(vec: ArrayLike, name: str) -> NDArray[np.float64]:
-    try:
-        v = np.asarray(vec, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise InputError(f"{name} must be a finite (3,) vector, got {vec!r}") from exc
-    if v.shape != (3,) or not np.all(np.isfinite(v)):
-        raise InputError(f"{name} must be a finite (3,) vector, got {vec!r}")
+    """The unit vector along ``vec``, a finite non-zero (3,) vector."""
+    v = check.finite_array(name, vec, (3,))
     n = float(np.linalg.norm(v))
     if n == 0.0:
         raise InputError(f"{name} must be non-zero, got {vec!r}")
@@ -427,9 +417,7 @@ def _unit(vec: ArrayLike, name: str) -> NDArray[np.float64]:
 def _albedo_grid(albedo: ArrayLike, shape: tuple[int, int]) -> NDArray[np.float32]:
     a = np.asarray(albedo)
     if a.ndim == 0:
-        value = float(a)
-        if not math.isfinite(value) or value < 0.0:
-            raise InputError(f"albedo must be a finite non-negative number, got {value!r}")
+        value = check.non_negative("albedo", a)
         return np.full(shape, value, dtype=np.float32)
     if a.shape != shape:
         raise InputError(f"albedo must have the DEM's shape {shape}, got {a.shape}")
@@ -492,14 +480,10 @@ def render_radiance(
         raise InputError(f"photometry must be one of {PHOTOMETRIES}, got {photometry!r}")
     if not isinstance(camera, CameraModel):
         raise InputError(f"camera must be a CameraModel, got {type(camera).__name__}")
-    amb = _number("ambient_frac", ambient_frac)
-    if not math.isfinite(amb) or amb < 0.0:
-        raise InputError(f"ambient_frac must be a finite non-negative number, got {ambient_frac!r}")
+    amb = check.non_negative("ambient_frac", ambient_frac)
     l_fixed = math.nan
     if lunar_lambert_weight is not None:
-        l_fixed = _number("lunar_lambert_weight", lunar_lambert_weight)
-        if not math.isfinite(l_fixed):
-            raise InputError(f"lunar_lambert_weight must be finite, got {lunar_lambert_weight!r}")
+        l_fixed = check.finite("lunar_lambert_weight", lunar_lambert_weight)
     hf = prepare_heightfield(dem)
     alb = _albedo_grid(albedo, hf.shape)
     sun = _unit(sun_dir_world, "sun_dir_world")
@@ -663,13 +647,9 @@ class ImagerModel:
 
     def __post_init__(self) -> None:
         for name in ("full_well_e", "target_mean_frac"):
-            value = _number(name, getattr(self, name))
-            if not math.isfinite(value) or value <= 0.0:
-                raise InputError(f"{name} must be a positive finite number, got {value!r}")
+            check.positive(name, getattr(self, name))
         for name in ("read_noise_e", "prnu_frac", "dsnu_e", "psf_sigma_px"):
-            value = _number(name, getattr(self, name))
-            if not math.isfinite(value) or value < 0.0:
-                raise InputError(f"{name} must be a finite non-negative number, got {value!r}")
+            check.non_negative(name, getattr(self, name))
         if self.target_mean_frac >= 1.0:
             raise InputError(f"target_mean_frac must be below 1, got {self.target_mean_frac!r}")
         if isinstance(self.bits, bool) or int(self.bits) != self.bits or not 1 <= self.bits <= 16:
@@ -769,9 +749,7 @@ def expose(
             raise InputError("cannot auto-expose a black radiance image (mean 0)")
         exposure = imager.target_mean_frac * imager.full_well_e / mean
     else:
-        exposure = _number("exposure", exposure)
-        if not math.isfinite(exposure) or exposure < 0.0:
-            raise InputError(f"exposure must be a finite non-negative number, got {exposure!r}")
+        exposure = check.non_negative("exposure", exposure)
     if patterns is not None:
         prnu, dsnu = patterns.prnu_gain, patterns.dsnu_e
     else:

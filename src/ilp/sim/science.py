@@ -66,6 +66,7 @@ import numpy as np
 from matplotlib.path import Path as PolygonPath
 from numpy.typing import ArrayLike, NDArray
 
+from ilp import _validate as check
 from ilp.errors import InputError
 from ilp.sim.craters import Craters
 from ilp.sim.terrain import Terrain
@@ -229,11 +230,10 @@ def _length_inside(path: PolygonPath, xy: NDArray[np.float64], step_m: float) ->
 
 
 def _check_polygon(polygon_xy_m: ArrayLike) -> NDArray[np.float64]:
-    p = np.asarray(polygon_xy_m, dtype=np.float64)
-    if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 3:
+    """A footprint polygon: at least 3 finite (x, y) vertices."""
+    p = check.points("polygon_xy_m", polygon_xy_m, 2)
+    if p.shape[0] < 3:
         raise InputError(f"a footprint polygon must have shape (N >= 3, 2), got {p.shape}")
-    if not np.isfinite(p).all():
-        raise InputError("a footprint polygon must have finite vertices")
     return p
 
 
@@ -278,8 +278,7 @@ def truth_science(
     >>> square = [(-1000, -1000), (1000, -1000), (1000, 1000), (-1000, 1000)]
     >>> truth_science(world.terrain, square, resolution_m=5.5).score  # doctest: +SKIP
     """
-    if not (math.isfinite(resolution_m) and resolution_m > 0):
-        raise InputError(f"resolution_m must be positive, got {resolution_m}")
+    check.positive("resolution_m", resolution_m)
     poly = _check_polygon(polygon_xy_m)
     area = polygon_area_m2(poly)
     if area <= 0:
