@@ -56,6 +56,7 @@ from typing import Protocol, overload
 import numpy as np
 from numpy.typing import NDArray
 
+from ilp import _validate as check
 from ilp.errors import InputError
 
 __all__ = [
@@ -198,9 +199,7 @@ class MarsAtmosphere:
     _Z_MAX_M = 50_000.0
 
     def __init__(self, gravity_mps2: float = MARS_GRAVITY_MPS2) -> None:
-        if not (math.isfinite(gravity_mps2) and gravity_mps2 > 0.0):
-            raise InputError(f"MarsAtmosphere: gravity_mps2 must be > 0, got {gravity_mps2!r}")
-        self._g = float(gravity_mps2)
+        self._g = check.positive("MarsAtmosphere: gravity_mps2", gravity_mps2)
 
     def __repr__(self) -> str:
         return f"MarsAtmosphere(gravity_mps2={self._g})"

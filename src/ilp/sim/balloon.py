@@ -82,6 +82,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import solve_ivp
 
+from ilp import _validate as check
 from ilp.errors import InputError
 from ilp.scenario import BalloonSpec, ThrusterSpec
 from ilp.sim.atmosphere import Atmosphere
@@ -231,12 +232,9 @@ class BalloonDynamics:
                 f"BalloonDynamics: {name} density at float_altitude_m = {zf:g} m is "
                 f"{rho_f!r} kg/m³; need a finite value in [1e-5, 1e3] kg/m³ to size the envelope"
             )
-        g = float(atmosphere.gravity_mps2)
-        if not (math.isfinite(g) and g > 0.0):
-            raise InputError(f"BalloonDynamics: {name} gravity must be > 0, got {g!r}")
+        g = check.positive(f"BalloonDynamics: {name} gravity", atmosphere.gravity_mps2)
         for tol_name, tol in (("rtol", rtol), ("atol_m", atol_m), ("atol_mps", atol_mps)):
-            if not (math.isfinite(tol) and 0.0 < tol < 1.0):
-                raise InputError(f"BalloonDynamics: {tol_name} must be in (0, 1), got {tol!r}")
+            check.in_range(f"BalloonDynamics: {tol_name}", tol, 0, 1, low_open=True, high_open=True)
         for needed in ("velocity_and_acceleration", "velocity_mps"):
             if not callable(getattr(wind, needed, None)):
                 raise InputError(

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ilp.errors import InputError
+from ilp import _validate as check
 from ilp.link import Direction
 
 __all__ = ["Channel", "ChannelConfig", "ChannelStats"]
@@ -56,18 +56,11 @@ class ChannelConfig:
     def __post_init__(self) -> None:
         for name in ("ber", "reply_ber"):
             v = getattr(self, name)
-            if v is not None and not 0.0 <= v <= 0.5:
-                raise InputError(f"ChannelConfig.{name} must be in [0, 0.5], got {v}")
-        if not self.mean_good_s > 0:
-            raise InputError(f"ChannelConfig.mean_good_s must be > 0, got {self.mean_good_s}")
-        if not (self.mean_dropout_s >= 0 and math.isfinite(self.mean_dropout_s)):
-            raise InputError(
-                f"ChannelConfig.mean_dropout_s must be finite and >= 0, got {self.mean_dropout_s}"
-            )
-        if not 0.0 <= self.cut_probability <= 1.0:
-            raise InputError(
-                f"ChannelConfig.cut_probability must be in [0, 1], got {self.cut_probability}"
-            )
+            if v is not None:
+                check.in_range(f"ChannelConfig.{name}", v, 0, 0.5)
+        check.positive("ChannelConfig.mean_good_s", self.mean_good_s, allow_inf=True)
+        check.non_negative("ChannelConfig.mean_dropout_s", self.mean_dropout_s)
+        check.in_range("ChannelConfig.cut_probability", self.cut_probability, 0, 1)
 
     @property
     def dropout_fraction(self) -> float:

@@ -42,6 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 from rich.progress import Progress
 
+from ilp import _validate as check
 from ilp.errors import InputError
 from ilp.onboard.science.assess import RichnessModel, assess
 from ilp.onboard.science.segment import Segmentation
@@ -167,8 +168,7 @@ def survey(
     InputError
         A bad diameter, or a run folder that is missing or malformed.
     """
-    if not (math.isfinite(min_diameter_m) and min_diameter_m > 0):
-        raise InputError(f"min_diameter_m must be positive, got {min_diameter_m}")
+    check.positive("min_diameter_m", min_diameter_m)
     run = Path(run_dir)
     model = RichnessModel.shipped()
     frames: list[FrameCraters] = []
@@ -259,10 +259,8 @@ def term_rank_correlation(
         ("recall_degraded", recall_degraded),
         ("state_error", state_error),
     ):
-        if not (0.0 <= p <= 1.0):
-            raise InputError(f"{name} must be in [0, 1], got {p}")
-    if not (math.isfinite(diameter_noise) and diameter_noise >= 0.0):
-        raise InputError(f"diameter_noise must be >= 0, got {diameter_noise}")
+        check.in_range(name, p, 0, 1)
+    check.non_negative("diameter_noise", diameter_noise)
     if len(frames) < 3 or trials < 1:
         raise InputError(f"need at least 3 frames and 1 trial, got {len(frames)} and {trials}")
     exact = np.array([f.truth.craters for f in frames])

@@ -62,6 +62,7 @@ from numba import njit
 from numpy.typing import NDArray
 from rasterio.transform import Affine
 
+from ilp import _validate as check
 from ilp.dem import Dem, read_dem
 from ilp.errors import InputError
 from ilp.scenario import TerrainSpec
@@ -668,8 +669,7 @@ class SyntheticTerrain:
     """
 
     def __init__(self, spec: TerrainSpec, resolution_m: float, seed: int) -> None:
-        if not (math.isfinite(resolution_m) and resolution_m > 0):
-            raise InputError(f"terrain resolution_m must be positive, got {resolution_m!r}")
+        check.positive("terrain resolution_m", resolution_m)
         if not 0 <= int(seed) < 2**63:
             raise InputError(f"terrain seed must be in [0, 2**63), got {seed!r}")
         self.spec = spec
@@ -1049,8 +1049,7 @@ class SyntheticTerrain:
         float or ndarray
             Mean heights, metres: a float for scalar input, else an array of the input shape.
         """
-        if not (math.isfinite(radius_m) and radius_m >= 0):
-            raise InputError(f"mean_height radius_m must be non-negative, got {radius_m!r}")
+        check.non_negative("mean_height radius_m", radius_m)
         xa, ya = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
         if radius_m <= self.resolution_m:
             out = self.height_at(xa, ya)

@@ -64,6 +64,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ilp import _validate as check
 from ilp.errors import InputError
 from ilp.scenario import WindSpec
 
@@ -214,9 +215,7 @@ class _SmoothGround:
         self._flat: float | None = None
         self._fn: GroundHeight | None = None
         if isinstance(ground, int | float):
-            if not math.isfinite(ground):
-                raise InputError(f"ProfileWind: flat ground height must be finite, got {ground}")
-            self._flat = float(ground)
+            self._flat = check.finite("ProfileWind: flat ground height", ground)
         elif callable(ground):
             self._fn = ground
         else:
@@ -371,8 +370,7 @@ class ProfileWind:
             raise InputError(
                 f"ProfileWind needs wind.model 'profile', got {spec.model!r} (use NoWind for none)"
             )
-        if not (math.isfinite(float_height_m) and float_height_m > 0.0):
-            raise InputError(f"ProfileWind: float_height_m must be > 0 m, got {float_height_m!r}")
+        check.positive("ProfileWind: float_height_m", float_height_m)
         if not isinstance(rng, np.random.Generator):
             raise InputError(
                 f"ProfileWind: rng must be a numpy.random.Generator, got {type(rng).__name__}"

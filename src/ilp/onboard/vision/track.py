@@ -78,11 +78,6 @@ def _as_u16(name: str, image: object) -> NDArray[np.uint16]:
     return np.asarray(image, np.uint16)
 
 
-def _check_prediction(prediction: ArrayLike | None) -> NDArray[np.float64] | None:
-    """A homography prediction (3, 3), finite, or None (no prediction)."""
-    return None if prediction is None else check.finite_array("prediction", prediction, (3, 3))
-
-
 def _check_points(name: str, pts: ArrayLike | None) -> NDArray[np.float32]:
     """Pixel points (N, 2) as OpenCV takes them (float32); None or empty for none."""
     if pts is None:
@@ -763,7 +758,7 @@ class Tracker:
                 f"and {b.shape}"
             )
         pts = _check_points("pts_prev", pts_prev)
-        pred = _check_prediction(prediction)
+        pred = None if prediction is None else check.finite_array("prediction", prediction, (3, 3))
         return self._flow(
             a,
             b,
@@ -798,7 +793,7 @@ class Tracker:
         c = self.config
         image8 = to_8bit(img, frame.bits, c.stretch_percentiles)
         phase = self._phase_image(image8)
-        pred = _check_prediction(prediction)
+        pred = None if prediction is None else check.finite_array("prediction", prediction, (3, 3))
         ref = self._ref
         if ref is None:
             return self._restart(frame, image8, phase, lost=False)
