@@ -1,0 +1,153 @@
+// The shell server's HTTP API. Every URL is relative to the page, so each request carries the
+// session cookie the server set when the page was opened with its token; the token itself is
+// never stored by the page.
+
+import type { Envelope, Shown } from "./messages";
+import { SHOWN_KINDS, isShown } from "./messages";
+
+/** A request the server refused or could not answer; `message` is the server's own error. */
+export class ApiError extends Error {
+  readonly status: number;
+
+  constructor(message: string, status: number) {
+    super(message);
+    this.name = "ApiError";
+    this.status = status;
+  }
+}
+
+/** A run folder as the run list gives it; a field its summary lacks is null. */
+export interface RunInfo {
+  id: string;
+  name: string | null;
+  environment: string | null;
+  frames: number | null;
+  created_utc: string | null;
+  start_utc: string | null;
+  duration_s: number | null;
+  distance_m: number | null;
+  has_record: boolean;
+  products_level: string | null;
+  /** Why the summary could not be read, or null. */
+  problem?: string | null;
+}
+
+type Stats = { mean: number; min: number; max: number; std: number } | null;
+
+/** The parts of summary.json (schema ilp.run-summary, docs/run-folder.md) the page shows. */
+export interface RunSummary {
+  frames: number;
+  seed: number;
+  start_utc: string;
+  duration_s: number;
+  scenario: { name: string; environment: string };
+  camera?: { width: number; height: number };
+  truth?: { distance_m: number; height_agl_m: Stats };
+  estimate?: {
+    available: boolean;
+    frames_lost?: number;
+    horizontal_error_m?: { max: number | null; final: number | null };
+    drift_pct_of_distance_final?: number | null;
+    fused?: {
+      available: boolean;
+      fixes_attempted?: number;
+      fixes_accepted?: number;
+      horizontal_error_m?: { max: number | null; final: number | null };
+    };
+  };
+  coverage?: { area_km2: number };
+  downlink?: { passes: number; goodput_bytes: number; frames: number; frames_returned: number };
+}
+
+/** trajectory.csv as the server gives it: the header and the rows (empty cells null). */
+export interface TrajectoryTable {
+  columns: string[];
+  rows: (number | string | null)[][];
+}
+
+export interface Footprint {
+  frame: number;
+  /** The footprint's outline, flight-plane metres (x east, y north). */
+  polygon_xy_m: [number, number][];
+  /** Forward overlap with the previous frame, null for the first. */
+  forward_overlap: number | null;
+}
+
+async function getJson<T>(path: string): Promise<T> {
+  let response: Response;
+  try {
+    response = await fetch(path, { headers: { Accept: "application/json" } });
+  } catch (err) {
+    throw new ApiError(`${path}: the shell server cannot be reached (${String(err)})`, 0);
+  }
+  if (!response.ok) {
+    throw new ApiError(`${path}: ${await errorText(response)}`, response.status);
+  }
+  try {
+    return (await response.json()) as T;
+  } catch {
+    throw new ApiError(`${path}: the server's answer is not JSON`, response.status);
+  }
+}
+
+async function errorText(response: Response): Promise<string> {
+  const status = `${response.status} ${response.statusText}`.trim();
+  try {
+    const body: unknown = await response.json();
+    if (body && typeof body === "object" && "error" in body && typeof body.error === "string") {
+      return `${body.error} (${status})`;
+    }
+  } catch {
+    // Not JSON: the status says it all.
+  }
+  return status;
+}
+
+function runPath(id: string): string {
+  return `/api/runs/${encodeURIComponent(id)}`;
+}
+
+export async function listRuns(): Promise<RunInfo[]> {
+  return (await getJson<{ runs: RunInfo[] }>("/api/runs")).runs;
+}
+
+export function getSummary(id: string): Promise<RunSummary> {
+  return getJson<RunSummary>(runPath(id));
+}
+
+export function getTrajectory(id: string): Promise<TrajectoryTable> {
+  return getJson<TrajectoryTable>(`${runPath(id)}/trajectory`);
+}
+
+export async function getFootprints(id: string): Promise<Footprint[]> {
+  return (await getJson<{ footprints: Footprint[] }>(`${runPath(id)}/footprints`)).footprints;
+}
+
+/** Every message of the kinds the page shows, page after page of the messages endpoint. */
+export async function getMessages(id: string): Promise<Shown[]> {
+  const messages: Shown[] = [];
+  const kinds = SHOWN_KINDS.join(",");
+  let fromS: number | null = 0;
+  // Each page starts at the time the previous one gave; a message on its border may come
+  // twice, and the state keeps one of each (kind, seq).
+  for (let page = 0; fromS !== null && page < 10_000; page++) {
+    const query = new URLSearchParams({ from_s: String(fromS), kinds, limit: "5000" });
+    const body = await getJson<{ messages: Envelope[]; next_from_s: number | null }>(
+      `${runPath(id)}/messages?${query}`,
+    );
+    for (const m of body.messages) if (isShown(m)) messages.push(m);
+    if (body.next_from_s !== null && body.next_from_s <= fromS && body.messages.length === 0) break;
+    fromS = body.next_from_s;
+  }
+  return messages;
+}
+
+export function thumbnailUrl(id: string, frame: number): string {
+  return `${runPath(id)}/frames/${frame}/thumbnail`;
+}
+
+export function replayUrl(id: string, fromS: number, speed: number): string {
+  const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+  const query = new URLSearchParams({ from_s: String(fromS), speed: String(speed) });
+  return `${scheme}//${location.host}${runPath(id)}/replay?${query}`;
+}

@@ -1,0 +1,477 @@
+// The shell's page: the run list, and for the run picked its map, latest frame, plots and
+// replay. The page is opened as /?token=T; the server answers with its session cookie, and
+// the page drops the token from the address bar so it is not bookmarked or shared.
+
+import "./style.css";
+
+import type { RunInfo } from "./api";
+import {
+  ApiError,
+  getFootprints,
+  getMessages,
+  getSummary,
+  getTrajectory,
+  listRuns,
+  thumbnailUrl,
+} from "./api";
+import { Flight } from "./flight";
+import { COLOURS, FlightMap } from "./map";
+import type { FrameAcquired } from "./messages";
+import { Plots } from "./plots";
+import { Replay, SPEEDS } from "./replay";
+
+function byId<T extends HTMLElement>(id: string): T {
+  const el = document.getElementById(id);
+  if (!el) throw new Error(`the page has no #${id}`);
+  return el as T;
+}
+
+const ui = {
+  banner: byId<HTMLDivElement>("error-banner"),
+  bannerText: byId<HTMLSpanElement>("error-text"),
+  bannerClose: byId<HTMLButtonElement>("error-close"),
+  runList: byId<HTMLUListElement>("run-list"),
+  runsStatus: byId<HTMLParagraphElement>("runs-status"),
+  placeholder: byId<HTMLParagraphElement>("placeholder"),
+  run: byId<HTMLElement>("run"),
+  title: byId<HTMLHeadingElement>("run-title"),
+  facts: byId<HTMLDListElement>("run-facts"),
+  play: byId<HTMLButtonElement>("replay-play"),
+  speed: byId<HTMLSelectElement>("replay-speed"),
+  seek: byId<HTMLInputElement>("replay-seek"),
+  clock: byId<HTMLSpanElement>("replay-clock"),
+  counter: byId<HTMLSpanElement>("frame-counter"),
+  replayNote: byId<HTMLParagraphElement>("replay-note"),
+  legend: byId<HTMLUListElement>("map-legend"),
+  frameTitle: byId<HTMLHeadingElement>("frame-title"),
+  thumbnail: byId<HTMLImageElement>("thumbnail"),
+  thumbNone: byId<HTMLParagraphElement>("thumb-none"),
+  frameInfo: byId<HTMLParagraphElement>("frame-info"),
+  faults: byId<HTMLUListElement>("faults"),
+};
+
+// ---- errors -------------------------------------------------------------------------------
+
+function showError(text: string): void {
+  ui.bannerText.textContent = text;
+  ui.banner.hidden = false;
+}
+
+function errorText(err: unknown): string {
+  if (err instanceof ApiError) return err.message;
+  if (err instanceof Error) return `The page failed: ${err.message}`;
+  return `The page failed: ${String(err)}`;
+}
+
+ui.bannerClose.addEventListener("click", () => {
+  ui.banner.hidden = true;
+});
+window.addEventListener("error", (ev) => showError(`The page failed: ${ev.message}`));
+window.addEventListener("unhandledrejection", (ev) => showError(errorText(ev.reason)));
+
+// ---- formatting ---------------------------------------------------------------------------
+
+function fmtDistance(m: number | null | undefined): string {
+  if (m === null || m === undefined || !Number.isFinite(m)) return "–";
+  return Math.abs(m) >= 1000 ? `${(m / 1000).toFixed(m >= 10_000 ? 1 : 2)} km` : `${m.toFixed(0)} m`;
+}
+
+function fmtDuration(s: number | null | undefined): string {
+  if (s === null || s === undefined || !Number.isFinite(s)) return "–";
+  if (s < 120) return `${s.toFixed(0)} s`;
+  const h = Math.floor(s / 3600);
+  const m = Math.floor((s % 3600) / 60);
+  return h > 0 ? `${h} h ${String(m).padStart(2, "0")} min` : `${m} min ${Math.round(s % 60)} s`;
+}
+
+function fmtUtc(iso: string | null | undefined): string {
+  if (!iso) return "–";
+  const m = /^(\d{4}-\d{2}-\d{2})T(\d{2}:\d{2})/.exec(iso);
+  return m ? `${m[1]} ${m[2]} UTC` : iso;
+}
+
+function fmtClock(t_s: number): string {
+  const sign = t_s < 0 ? "−" : "";
+  const a = Math.abs(t_s);
+  const h = Math.floor(a / 3600);
+  const m = Math.floor((a % 3600) / 60);
+  const s = Math.floor(a % 60);
+  const mm = String(m).padStart(2, "0");
+  const ss = String(s).padStart(2, "0");
+  return `${sign}${h}:${mm}:${ss}`;
+}
+
+// ---- the run list -------------------------------------------------------------------------
+
+let runs: RunInfo[] = [];
+
+async function loadRuns(): Promise<void> {
+  try {
+    runs = await listRuns();
+  } catch (err) {
+    ui.runsStatus.textContent = "The run list could not be loaded.";
+    showError(errorText(err));
+    return;
+  }
+  ui.runList.replaceChildren(
+    ...runs.map((run) => {
+      const li = document.createElement("li");
+      li.dataset["testid"] = "run-item";
+      li.dataset["run"] = run.id;
+      const button = document.createElement("button");
+      button.type = "button";
+      button.className = "run-item";
+      const name = document.createElement("span");
+      name.className = "run-name";
+      name.textContent = run.id;
+      const scenario = document.createElement("span");
+      scenario.className = "run-meta";
+      scenario.textContent = `${run.name ?? "?"} · ${run.environment ?? "?"}`;
+      const meta = document.createElement("span");
+      meta.className = "run-meta";
+      meta.textContent = run.problem
+        ? run.problem
+        : `${run.frames ?? "–"} frames · ${fmtDistance(run.distance_m)} · ${fmtUtc(run.created_utc)}`;
+      if (run.problem) meta.classList.add("run-problem");
+      button.append(name, scenario, meta);
+      const record = run.has_record ? "" : ", no flight record";
+      button.title = `run ${run.id}: ${run.environment ?? "?"}, flight start ${fmtUtc(run.start_utc)}, products ${run.products_level ?? "?"}${record}`;
+      button.addEventListener("click", () => {
+        location.hash = `run=${encodeURIComponent(run.id)}`;
+      });
+      li.append(button);
+      return li;
+    }),
+  );
+  ui.runsStatus.textContent =
+    runs.length === 0 ? "No run folder yet: fly one with `ilp fly SCENARIO --out RUNS/NAME`." : "";
+  ui.runsStatus.hidden = runs.length > 0;
+}
+
+function markSelected(id: string | null): void {
+  for (const li of ui.runList.querySelectorAll<HTMLLIElement>("li")) {
+    li.classList.toggle("selected", li.dataset["run"] === id);
+    li.querySelector("button")?.setAttribute("aria-current", String(li.dataset["run"] === id));
+  }
+}
+
+// ---- the run view -------------------------------------------------------------------------
+
+let map: FlightMap | null = null;
+let plots: Plots | null = null;
+let flight: Flight | null = null;
+let replay: Replay | null = null;
+/** The frame picked on the map, shown until the replay brings a newer one. */
+let pickedFrame: number | null = null;
+let opening = 0;
+
+function views(): { map: FlightMap; plots: Plots } {
+  if (!map) {
+    map = new FlightMap(byId("map"), (frame) => {
+      pickedFrame = frame;
+      render();
+    });
+  }
+  if (!plots) {
+    plots = new Plots({
+      altitude: byId("plot-altitude"),
+      cycle: byId("plot-cycle"),
+      richness: byId("plot-richness"),
+      store: byId("plot-store"),
+      passes: byId("plot-passes"),
+    });
+  }
+  return { map, plots };
+}
+
+function runIdFromHash(): string | null {
+  const m = /^#run=(.+)$/.exec(location.hash);
+  return m ? decodeURIComponent(m[1]!) : null;
+}
+
+async function openRun(id: string): Promise<void> {
+  const mine = ++opening;
+  replay?.stop();
+  replay = null;
+  markSelected(id);
+  ui.placeholder.textContent = "Loading the run…";
+  ui.placeholder.hidden = false;
+  try {
+    const run = runs.find((r) => r.id === id);
+    // The summary first: it says whether the server knows the run at all.
+    const summary = await getSummary(id);
+    const info: RunInfo = run ?? {
+      id,
+      name: summary.scenario?.name ?? null,
+      environment: summary.scenario?.environment ?? null,
+      frames: summary.frames,
+      created_utc: null,
+      start_utc: summary.start_utc,
+      duration_s: summary.duration_s,
+      distance_m: summary.truth?.distance_m ?? null,
+      has_record: true,
+      products_level: null,
+    };
+    const [trajectory, footprints, messages] = await Promise.all([
+      getTrajectory(id),
+      getFootprints(id).catch((err: unknown) => {
+        // A minimal run folder keeps no footprints.json.
+        if (err instanceof ApiError && err.status === 404) return [];
+        throw err;
+      }),
+      info.has_record ? getMessages(id) : Promise.resolve([]),
+    ]);
+    if (mine !== opening) return;
+    flight = new Flight(info, summary, trajectory, footprints, messages);
+  } catch (err) {
+    if (mine !== opening) return;
+    flight = null;
+    ui.run.hidden = true;
+    ui.placeholder.textContent = `The run “${id}” could not be opened.`;
+    showError(errorText(err));
+    return;
+  }
+  pickedFrame = null;
+  ui.placeholder.hidden = true;
+  ui.run.hidden = false;
+  showFacts(flight);
+  const [t0, t1] = flight.spanS;
+  ui.seek.min = String(Math.floor(t0));
+  ui.seek.max = String(Math.ceil(t1));
+  ui.seek.value = ui.seek.max;
+  ui.play.disabled = !flight.hasRecord;
+  ui.speed.disabled = !flight.hasRecord;
+  ui.seek.disabled = !flight.hasRecord;
+  ui.replayNote.hidden = flight.hasRecord;
+  ui.play.textContent = "▶ Replay";
+  ui.play.dataset["state"] = "idle";
+  const v = views();
+  v.map.show(flight);
+  replay = new Replay(id, Number(ui.speed.value), {
+    message: (m) => {
+      if (!flight) return;
+      flight.add(m);
+      if (m.kind === "frame_acquired") pickedFrame = null;
+      scheduleRender();
+    },
+    end: () => {
+      scheduleRender();
+    },
+    error: (text) => showError(text),
+    state: (state) => {
+      ui.play.textContent = state === "playing" ? "❚❚ Pause" : state === "paused" ? "▶ Resume" : "▶ Replay";
+      ui.play.dataset["state"] = state;
+    },
+  });
+  render();
+}
+
+function showFacts(f: Flight): void {
+  const s = f.summary;
+  const est = s.estimate;
+  const fused = est?.fused;
+  const facts: [string, string][] = [
+    ["frames", String(s.frames)],
+    ["distance", fmtDistance(s.truth?.distance_m ?? f.run.distance_m)],
+    ["duration", fmtDuration(s.duration_s)],
+    ["flight start", fmtUtc(s.start_utc)],
+    ["environment", `${s.scenario?.environment ?? f.run.environment}, seed ${s.seed}`],
+  ];
+  if (est?.available) {
+    facts.push(["final nav. error", fmtDistance(est.horizontal_error_m?.final)]);
+    const drift = est.drift_pct_of_distance_final;
+    if (drift !== null && drift !== undefined) facts.push(["drift", `${drift.toFixed(2)} % of distance`]);
+  }
+  if (fused?.available) {
+    facts.push(["fixes", `${fused.fixes_accepted ?? 0} of ${fused.fixes_attempted ?? 0} accepted`]);
+  }
+  if (s.downlink) {
+    facts.push(["downlink", `${s.downlink.passes} passes, ${s.downlink.frames_returned} of ${s.downlink.frames} frames`]);
+  }
+  ui.title.textContent = f.run.name && f.run.name !== f.run.id ? `${f.run.id} · ${f.run.name}` : f.run.id;
+  ui.facts.replaceChildren(
+    ...facts.flatMap(([k, v]) => {
+      const dt = document.createElement("dt");
+      dt.textContent = k;
+      const dd = document.createElement("dd");
+      dd.textContent = v;
+      return [dt, dd];
+    }),
+  );
+}
+
+let renderQueued = false;
+
+function scheduleRender(): void {
+  if (renderQueued) return;
+  renderQueued = true;
+  requestAnimationFrame(() => {
+    renderQueued = false;
+    render();
+  });
+}
+
+function render(): void {
+  if (!flight) return;
+  const v = views();
+  v.map.update(flight);
+  v.plots.update(flight);
+  renderFrame(flight);
+  renderFaults(flight);
+  const [t0, t1] = flight.spanS;
+  const now = Number.isFinite(flight.nowS) ? flight.nowS : t1;
+  if (!seeking) ui.seek.value = String(Math.min(Math.max(now, t0), t1));
+  ui.clock.textContent = `t ${fmtClock(now)} / ${fmtClock(t1)}`;
+  const latest = flight.latestFrame();
+  const last = flight.trajectory.length - 1;
+  ui.counter.textContent = `frame ${latest ? latest.frame : "–"} / ${last >= 0 ? last : "–"}`;
+  ui.counter.dataset["frame"] = latest ? String(latest.frame) : "";
+  ui.counter.dataset["last"] = String(last);
+}
+
+function renderFrame(f: Flight): void {
+  const latest = f.latestFrame();
+  const frame = pickedFrame ?? latest?.frame ?? null;
+  ui.frameTitle.textContent = pickedFrame === null ? "Latest frame" : `Frame ${pickedFrame} (picked on the map)`;
+  if (frame === null) {
+    ui.thumbnail.hidden = true;
+    ui.thumbNone.hidden = false;
+    ui.frameInfo.textContent = "";
+    return;
+  }
+  const src = thumbnailUrl(f.run.id, frame);
+  if (ui.thumbnail.getAttribute("src") !== src) {
+    ui.thumbnail.src = src;
+    ui.thumbnail.alt = `Thumbnail of frame ${frame}`;
+  }
+  ui.thumbnail.dataset["frame"] = String(frame);
+  ui.thumbnail.hidden = false;
+  ui.thumbNone.hidden = true;
+  const message: FrameAcquired | undefined = f.frames.find((m) => m.frame === frame);
+  const row = f.trajectory.column("frame").indexOf(frame);
+  const parts = [`frame ${frame}`];
+  const t = message?.t_s ?? f.trajectory.column("t_s")[row];
+  if (t !== undefined) parts.push(`t ${fmtClock(t)}`);
+  if (message) {
+    parts.push(
+      message.altimeter_range_m === null ? "altimeter drop-out" : `altimeter ${fmtDistance(message.altimeter_range_m)}`,
+      `next frame in ${message.cycle_s.toFixed(1)} s`,
+      `${message.image_cols}×${message.image_rows} px (thumbnail ${message.thumbnail.cols}×${message.thumbnail.rows})`,
+    );
+  } else if (row >= 0) {
+    parts.push(`height above ground ${fmtDistance(f.trajectory.column("true_height_agl_m")[row])}`);
+  }
+  ui.frameInfo.textContent = parts.join(" · ");
+}
+
+let faultCount = -1;
+
+function renderFaults(f: Flight): void {
+  if (f.faults.length === faultCount) return;
+  faultCount = f.faults.length;
+  if (f.faults.length === 0) {
+    const li = document.createElement("li");
+    li.className = "hint";
+    li.textContent = "None so far.";
+    ui.faults.replaceChildren(li);
+    return;
+  }
+  ui.faults.replaceChildren(
+    ...f.faults.slice(-8).map((m) => {
+      const li = document.createElement("li");
+      li.className = `fault fault-${m.severity}`;
+      const frame = m.frame === null ? "" : `frame ${m.frame} · `;
+      li.textContent = `${fmtClock(m.t_s)} · ${frame}${m.severity} ${m.code}: ${m.message}`;
+      return li;
+    }),
+  );
+}
+
+// ---- the replay controls ------------------------------------------------------------------
+
+let seeking = false;
+
+function setupControls(): void {
+  for (const s of SPEEDS) {
+    const option = document.createElement("option");
+    option.value = String(s);
+    option.textContent = `×${s}`;
+    ui.speed.append(option);
+  }
+  ui.speed.value = "10";
+  ui.speed.addEventListener("change", () => replay?.setSpeed(Number(ui.speed.value)));
+  ui.play.addEventListener("click", () => {
+    if (!flight || !replay) return;
+    if (replay.state === "playing") {
+      replay.pause();
+    } else if (replay.state === "paused") {
+      replay.resume();
+    } else {
+      const [, t1] = flight.spanS;
+      // From where the slider was put, or from the start when the view is at the end.
+      const from = Number.isFinite(flight.nowS) && flight.nowS < t1 ? flight.nowS : 0;
+      flight.showUpTo(from);
+      pickedFrame = null;
+      faultCount = -1;
+      render();
+      replay.start(from);
+    }
+  });
+  ui.seek.addEventListener("input", () => {
+    if (!flight) return;
+    seeking = true;
+    flight.showUpTo(Number(ui.seek.value));
+    pickedFrame = null;
+    faultCount = -1;
+    scheduleRender();
+  });
+  ui.seek.addEventListener("change", () => {
+    seeking = false;
+    if (!flight || !replay) return;
+    const t = Number(ui.seek.value);
+    flight.showUpTo(t);
+    faultCount = -1;
+    replay.seek(t);
+    render();
+  });
+  for (const [label, colour, dashed] of [
+    ["true track", COLOURS.truth, false],
+    ["relative navigation", COLOURS.relative, true],
+    ["fused", COLOURS.fused, false],
+    ["absolute fix, 2σ", COLOURS.fixAccepted, false],
+    ["fix refused (window)", COLOURS.fixRefused, true],
+    ["frame footprint", COLOURS.footprint, false],
+  ] as const) {
+    const li = document.createElement("li");
+    const swatch = document.createElement("span");
+    swatch.className = dashed ? "swatch dashed" : "swatch";
+    // Set through the CSS object model, which the page's style policy allows.
+    swatch.style.borderColor = colour;
+    li.append(swatch, label);
+    ui.legend.append(li);
+  }
+}
+
+// ---- start --------------------------------------------------------------------------------
+
+function dropToken(): void {
+  const url = new URL(location.href);
+  if (!url.searchParams.has("token")) return;
+  url.searchParams.delete("token");
+  history.replaceState(history.state, "", `${url.pathname}${url.search}${url.hash}`);
+}
+
+async function start(): Promise<void> {
+  dropToken();
+  setupControls();
+  await loadRuns();
+  const route = async (): Promise<void> => {
+    const id = runIdFromHash();
+    if (id !== null) await openRun(id);
+  };
+  window.addEventListener("hashchange", () => void route());
+  window.addEventListener("resize", () => map?.resize());
+  await route();
+}
+
+void start();

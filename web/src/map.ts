@@ -1,0 +1,238 @@
+// The map of the flight plane: Leaflet on a metric CRS (no tiles, no globe). A LatLng here is
+// (y north, x east) in metres of the flight plane, and zoom 0 is one screen pixel per metre.
+
+import * as L from "leaflet";
+import "leaflet/dist/leaflet.css";
+
+import type { Fix, Flight, TrackPoint } from "./flight";
+import type { Vec2 } from "./messages";
+
+/** The flight plane (docs/architecture.md): x east, y north, metres; y grows up the screen. */
+export const FLIGHT_PLANE_CRS: L.CRS = L.extend({}, L.CRS.Simple, {
+  // x east to the right, y north upward; one pixel per metre at zoom 0.
+  transformation: new L.Transformation(1, 0, -1, 0),
+  // Euclidean distance in metres, which the scale bar reads.
+  distance(a: L.LatLng, b: L.LatLng): number {
+    return Math.hypot(b.lng - a.lng, b.lat - a.lat);
+  },
+  infinite: true,
+});
+
+const ll = (x_m: number, y_m: number): L.LatLng => L.latLng(y_m, x_m);
+
+export const COLOURS = {
+  truth: "#1d1d1d",
+  relative: "#e07b00",
+  fused: "#1565c0",
+  fixAccepted: "#2e7d32",
+  fixRefused: "#c62828",
+  footprint: "#6d7b8a",
+  now: "#d81b60",
+} as const;
+
+/** The outline of the 2σ ellipse of a 2×2 covariance (m²) about `centre`, metres. */
+export function ellipse2Sigma(centre: Vec2, cov: [Vec2, Vec2], points = 64): Vec2[] {
+  const [[a, b], [, c]] = cov;
+  const mean = (a + c) / 2;
+  const half = Math.hypot((a - c) / 2, b);
+  const major = Math.sqrt(Math.max(mean + half, 0));
+  const minor = Math.sqrt(Math.max(mean - half, 0));
+  const theta = 0.5 * Math.atan2(2 * b, a - c);
+  const [cos, sin] = [Math.cos(theta), Math.sin(theta)];
+  const out: Vec2[] = [];
+  for (let i = 0; i < points; i++) {
+    const t = (2 * Math.PI * i) / points;
+    const u = 2 * major * Math.cos(t);
+    const v = 2 * minor * Math.sin(t);
+    out.push([centre[0] + u * cos - v * sin, centre[1] + u * sin + v * cos]);
+  }
+  return out;
+}
+
+export class FlightMap {
+  private readonly map: L.Map;
+  private readonly footprints = L.layerGroup();
+  private readonly fixes = L.layerGroup();
+  private readonly tracks: Record<"truth" | "relative" | "fused", L.Polyline>;
+  private readonly now: L.CircleMarker;
+  private readonly footprintLayers = new Map<number, L.Polygon>();
+  private fixCount = -1;
+  private readonly onFrame: (frame: number) => void;
+
+  constructor(container: HTMLElement, onFrame: (frame: number) => void) {
+    this.onFrame = onFrame;
+    this.map = L.map(container, {
+      crs: FLIGHT_PLANE_CRS,
+      minZoom: -14,
+      maxZoom: 6,
+      zoomSnap: 0.25,
+      zoomDelta: 0.5,
+      attributionControl: false,
+      renderer: L.svg({ padding: 0.5 }),
+    });
+    this.map.setView([0, 0], -4);
+    L.control.scale({ metric: true, imperial: false, maxWidth: 160, position: "bottomleft" }).addTo(this.map);
+    this.addCoordinates();
+
+    this.footprints.addTo(this.map);
+    const line = (colour: string, weight: number, dash?: string): L.Polyline =>
+      L.polyline([], {
+        color: colour,
+        weight,
+        opacity: 0.95,
+        ...(dash ? { dashArray: dash } : {}),
+        // One screen point per frame: never thin the track.
+        smoothFactor: 0,
+        interactive: false,
+      }).addTo(this.map);
+    this.tracks = {
+      truth: line(COLOURS.truth, 3),
+      relative: line(COLOURS.relative, 2, "6 4"),
+      fused: line(COLOURS.fused, 2),
+    };
+    this.fixes.addTo(this.map);
+    this.now = L.circleMarker([0, 0], {
+      radius: 6,
+      color: "#fff",
+      weight: 2,
+      fillColor: COLOURS.now,
+      fillOpacity: 1,
+      interactive: false,
+    });
+    for (const [name, track] of Object.entries(this.tracks)) {
+      // The tests and the reader find each track by its name.
+      track.getElement()?.setAttribute("data-testid", `track-${name === "truth" ? "true" : name}`);
+    }
+  }
+
+  /** A new run: forget the last one's layers and fit its whole flight in view. */
+  show(flight: Flight): void {
+    this.footprints.clearLayers();
+    this.footprintLayers.clear();
+    this.fixes.clearLayers();
+    this.fixCount = -1;
+    this.now.remove();
+    const bounds = L.latLngBounds([]);
+    for (const f of flight.footprints) for (const [x, y] of f.polygon_xy_m) bounds.extend(ll(x, y));
+    const x = flight.trajectory.column("true_x_m");
+    const y = flight.trajectory.column("true_y_m");
+    x.forEach((xi, i) => Number.isFinite(xi) && Number.isFinite(y[i]!) && bounds.extend(ll(xi, y[i]!)));
+    this.map.invalidateSize();
+    if (bounds.isValid()) this.map.fitBounds(bounds, { padding: [16, 16], maxZoom: 2 });
+    this.update(flight);
+  }
+
+  /** Draw what `flight` shows up to its time. */
+  update(flight: Flight): void {
+    this.setTrack("truth", flight.trueTrack());
+    this.setTrack("relative", flight.relativeTrack());
+    this.setTrack("fused", flight.fusedTrack());
+    this.updateFootprints(flight);
+    this.updateFixes(flight.fixes());
+    const truth = flight.trueTrack();
+    const last = truth[truth.length - 1];
+    if (last) {
+      this.now.setLatLng(ll(last.x_m, last.y_m));
+      if (!this.map.hasLayer(this.now)) this.now.addTo(this.map);
+    } else {
+      this.now.remove();
+    }
+  }
+
+  /** The container changed size. */
+  resize(): void {
+    this.map.invalidateSize();
+  }
+
+  private setTrack(name: keyof FlightMap["tracks"], points: TrackPoint[]): void {
+    const track = this.tracks[name];
+    track.setLatLngs(points.map((p) => ll(p.x_m, p.y_m)));
+    track.getElement()?.setAttribute("data-points", String(points.length));
+  }
+
+  private updateFootprints(flight: Flight): void {
+    const shown = new Set<number>();
+    for (const f of flight.visibleFootprints()) {
+      shown.add(f.frame);
+      if (this.footprintLayers.has(f.frame)) continue;
+      const polygon = L.polygon(
+        f.polygon_xy_m.map(([x, y]) => ll(x, y)),
+        { color: COLOURS.footprint, weight: 1, opacity: 0.7, fillOpacity: 0.08 },
+      );
+      const overlap = f.forward_overlap === null ? "" : `, forward overlap ${(100 * f.forward_overlap).toFixed(0)} %`;
+      polygon.bindTooltip(`frame ${f.frame}${overlap}`, { sticky: true });
+      polygon.on("click", () => this.onFrame(f.frame));
+      polygon.addTo(this.footprints);
+      polygon.getElement()?.setAttribute("data-testid", "footprint");
+      this.footprintLayers.set(f.frame, polygon);
+    }
+    for (const [frame, polygon] of this.footprintLayers) {
+      if (!shown.has(frame)) {
+        polygon.remove();
+        this.footprintLayers.delete(frame);
+      }
+    }
+  }
+
+  private updateFixes(fixes: Fix[]): void {
+    if (fixes.length === this.fixCount) return;
+    this.fixCount = fixes.length;
+    this.fixes.clearLayers();
+    for (const fix of fixes) {
+      if (fix.accepted && fix.xy_m) {
+        if (fix.covariance_xy_m2) {
+          const outline = ellipse2Sigma(fix.xy_m, fix.covariance_xy_m2).map(([x, y]) => ll(x, y));
+          L.polygon(outline, {
+            color: COLOURS.fixAccepted,
+            weight: 1.5,
+            fillOpacity: 0.12,
+            interactive: false,
+          }).addTo(this.fixes);
+        }
+        const marker = L.circleMarker(ll(fix.xy_m[0], fix.xy_m[1]), {
+          radius: 4,
+          color: COLOURS.fixAccepted,
+          fillColor: COLOURS.fixAccepted,
+          fillOpacity: 1,
+        });
+        const sigma = fix.covariance_xy_m2
+          ? `, σ ${Math.sqrt(Math.max(fix.covariance_xy_m2[0][0], fix.covariance_xy_m2[1][1])).toFixed(0)} m`
+          : "";
+        marker.bindTooltip(`absolute fix of frame ${fix.frame}, accepted${sigma} (ellipse: 2σ)`);
+        marker.addTo(this.fixes);
+        marker.getElement()?.setAttribute("data-testid", "fix-accepted");
+      } else if (fix.bounds_m) {
+        const [x0, y0, x1, y1] = fix.bounds_m;
+        const box = L.rectangle(L.latLngBounds(ll(x0, y0), ll(x1, y1)), {
+          color: COLOURS.fixRefused,
+          weight: 1.5,
+          dashArray: "4 4",
+          fill: false,
+        });
+        box.bindTooltip(`absolute fix of frame ${fix.frame} refused: ${fix.reason ?? "no reason given"}`, {
+          sticky: true,
+        });
+        box.addTo(this.fixes);
+        box.getElement()?.setAttribute("data-testid", "fix-refused");
+      }
+    }
+  }
+
+  private addCoordinates(): void {
+    const Readout = L.Control.extend({
+      onAdd: () => {
+        const div = L.DomUtil.create("div", "map-readout");
+        div.textContent = "x — m, y — m";
+        this.map.on("mousemove", (e: L.LeafletMouseEvent) => {
+          div.textContent = `x ${fmtM(e.latlng.lng)}, y ${fmtM(e.latlng.lat)}`;
+        });
+        return div;
+      },
+    });
+    new Readout({ position: "bottomright" }).addTo(this.map);
+  }
+}
+
+function fmtM(v: number): string {
+  return Math.abs(v) >= 10_000 ? `${(v / 1000).toFixed(2)} km` : `${v.toFixed(0)} m`;
+}
