@@ -1,0 +1,55 @@
+"""Fixtures of the shell's tests: a real short flight's run folder, flown once, and a runs
+folder around a copy of it."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+from ilp.scenario import load_scenario
+from ilp.sim.flight import fly
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="session")
+def flown_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 4-frame flight of the default scenario at 256² pixels: its whole run folder."""
+    scenario = load_scenario(
+        ROOT / "scenarios" / "mars-default.yaml", ["camera.width=256", "camera.height=256"]
+    ).with_frames(4)
+    out = tmp_path_factory.mktemp("flight") / "a"
+    fly(scenario, out)
+    return out
+
+
+def make_runs_dir(root: Path, flown_run: Path) -> Path:
+    """A runs folder: ``a`` (the flight), ``b`` (a newer summary only: no record), a folder
+    without a summary and a file, which are no runs."""
+    runs = root / "runs"
+    runs.mkdir()
+    shutil.copytree(flown_run, runs / "a")
+    summary = json.loads((flown_run / "summary.json").read_text())
+    summary["created_utc"] = "2099-01-01T00:00:00Z"
+    summary["scenario"]["name"] = "newer"
+    (runs / "b").mkdir()
+    (runs / "b" / "summary.json").write_text(json.dumps(summary))
+    (runs / "nosummary").mkdir()
+    (runs / "nosummary" / "trajectory.csv").write_text("frame\n0\n")
+    (runs / "notes.txt").write_text("not a run")
+    return runs
+
+
+@pytest.fixture(scope="module")
+def runs_dir(tmp_path_factory: pytest.TempPathFactory, flown_run: Path) -> Path:
+    """A runs folder of this module's own (see :func:`make_runs_dir`)."""
+    return make_runs_dir(tmp_path_factory.mktemp("shell"), flown_run)
+
+
+@pytest.fixture(scope="session")
+def token() -> str:
+    """The shell's access token in the tests."""
+    return "test-token_0123456789"
