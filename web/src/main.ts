@@ -17,7 +17,7 @@ import {
 import { Flight } from "./flight";
 import { COLOURS, FlightMap } from "./map";
 import type { FrameAcquired } from "./messages";
-import { Plots } from "./plots";
+import { Plots, formatBytes } from "./plots";
 import { Replay, SPEEDS } from "./replay";
 
 function byId<T extends HTMLElement>(id: string): T {
@@ -48,6 +48,7 @@ const ui = {
   thumbNone: byId<HTMLParagraphElement>("thumb-none"),
   frameInfo: byId<HTMLParagraphElement>("frame-info"),
   faults: byId<HTMLUListElement>("faults"),
+  passList: byId<HTMLUListElement>("pass-list"),
 };
 
 // ---- errors -------------------------------------------------------------------------------
@@ -318,15 +319,51 @@ function render(): void {
   v.plots.update(flight);
   renderFrame(flight);
   renderFaults(flight);
-  const [t0, t1] = flight.spanS;
-  const now = Number.isFinite(flight.nowS) ? flight.nowS : t1;
-  if (!seeking) ui.seek.value = String(Math.min(Math.max(now, t0), t1));
-  ui.clock.textContent = `t ${fmtClock(now)} / ${fmtClock(t1)}`;
+  renderClock();
+  renderPasses(flight);
   const latest = flight.latestFrame();
   const last = flight.trajectory.length - 1;
   ui.counter.textContent = `frame ${latest ? latest.frame : "–"} / ${last >= 0 ? last : "–"}`;
   ui.counter.dataset["frame"] = latest ? String(latest.frame) : "";
   ui.counter.dataset["last"] = String(last);
+}
+
+/** The replay's clock on the slider and beside it (the server's pace, between messages too). */
+function renderClock(): void {
+  if (!flight) return;
+  const [t0, t1] = flight.spanS;
+  const playing = replay !== null && (replay.state === "playing" || replay.state === "paused");
+  const shown = Number.isFinite(flight.nowS) ? flight.nowS : t1;
+  const now = Math.min(Math.max(playing ? Math.max(replay!.clockS(), shown) : shown, t0), t1);
+  if (!seeking) ui.seek.value = String(now);
+  ui.clock.textContent = `t ${fmtClock(now)} / ${fmtClock(t1)}`;
+}
+
+setInterval(() => {
+  if (replay?.state === "playing") renderClock();
+}, 250);
+
+function renderPasses(f: Flight): void {
+  const ended = new Map(f.passEnds.map((e) => [e.pass_key, e]));
+  const items = f.passStarts.map((start) => {
+    const end = ended.get(start.pass_key);
+    const li = document.createElement("li");
+    const span = `${fmtUtc(start.aos_utc)}–${fmtUtc(end?.los_utc ?? start.los_utc).slice(11)}`;
+    const what = end
+      ? `${formatBytes(end.goodput_bytes)} delivered of ${formatBytes(start.planned_bytes)} planned, ` +
+        `${end.products_confirmed} products confirmed${end.cut_short ? ", cut short" : ""}` +
+        `${end.completed ? "" : ", work left"}`
+      : `under way: ${formatBytes(start.planned_bytes)} planned of ${formatBytes(start.predicted_bytes)} predicted`;
+    li.textContent = `${start.orbiter} · ${span} (t ${fmtClock(start.t_s)}) · ${what}`;
+    return li;
+  });
+  if (items.length === 0) {
+    const li = document.createElement("li");
+    li.className = "hint";
+    li.textContent = "No relay pass so far.";
+    items.push(li);
+  }
+  ui.passList.replaceChildren(...items);
 }
 
 function renderFrame(f: Flight): void {

@@ -54,9 +54,12 @@ export class FlightMap {
   private readonly footprints = L.layerGroup();
   private readonly fixes = L.layerGroup();
   private readonly tracks: Record<"truth" | "relative" | "fused", L.Polyline>;
+  private readonly truthPoints = L.layerGroup();
   private readonly now: L.CircleMarker;
   private readonly footprintLayers = new Map<number, L.Polygon>();
   private fixCount = -1;
+  /** The true track's frames, one dot each (click: that frame's thumbnail). */
+  private truthDots: L.CircleMarker[] = [];
   private readonly onFrame: (frame: number) => void;
 
   constructor(container: HTMLElement, onFrame: (frame: number) => void) {
@@ -75,21 +78,23 @@ export class FlightMap {
     this.addCoordinates();
 
     this.footprints.addTo(this.map);
-    const line = (colour: string, weight: number, dash?: string): L.Polyline =>
+    const line = (colour: string, weight: number, opacity: number, dash?: string): L.Polyline =>
       L.polyline([], {
         color: colour,
         weight,
-        opacity: 0.95,
+        opacity,
         ...(dash ? { dashArray: dash } : {}),
         // One screen point per frame: never thin the track.
         smoothFactor: 0,
         interactive: false,
       }).addTo(this.map);
     this.tracks = {
-      truth: line(COLOURS.truth, 3),
-      relative: line(COLOURS.relative, 2, "6 4"),
-      fused: line(COLOURS.fused, 2),
+      // The truth wide and faint underneath, so the estimates drawn over it stay visible.
+      truth: line(COLOURS.truth, 6, 0.35),
+      relative: line(COLOURS.relative, 2, 0.95, "6 4"),
+      fused: line(COLOURS.fused, 2, 0.95),
     };
+    this.truthPoints.addTo(this.map);
     this.fixes.addTo(this.map);
     this.now = L.circleMarker([0, 0], {
       radius: 6,
@@ -111,6 +116,8 @@ export class FlightMap {
     this.footprintLayers.clear();
     this.fixes.clearLayers();
     this.fixCount = -1;
+    this.truthPoints.clearLayers();
+    this.truthDots = [];
     this.now.remove();
     const bounds = L.latLngBounds([]);
     for (const f of flight.footprints) for (const [x, y] of f.polygon_xy_m) bounds.extend(ll(x, y));
@@ -125,6 +132,7 @@ export class FlightMap {
   /** Draw what `flight` shows up to its time. */
   update(flight: Flight): void {
     this.setTrack("truth", flight.trueTrack());
+    this.updateTruthDots(flight);
     this.setTrack("relative", flight.relativeTrack());
     this.setTrack("fused", flight.fusedTrack());
     this.updateFootprints(flight);
@@ -148,6 +156,28 @@ export class FlightMap {
     const track = this.tracks[name];
     track.setLatLngs(points.map((p) => ll(p.x_m, p.y_m)));
     track.getElement()?.setAttribute("data-points", String(points.length));
+  }
+
+  private updateTruthDots(flight: Flight): void {
+    const frames = flight.trajectory.column("frame");
+    const x = flight.trajectory.column("true_x_m");
+    const y = flight.trajectory.column("true_y_m");
+    const shown = flight.lastRow() + 1;
+    while (this.truthDots.length > shown) this.truthDots.pop()!.remove();
+    for (let i = this.truthDots.length; i < shown; i++) {
+      const frame = frames[i]!;
+      const dot = L.circleMarker(ll(x[i]!, y[i]!), {
+        radius: 3,
+        color: COLOURS.truth,
+        weight: 1,
+        fillColor: "#fff",
+        fillOpacity: 1,
+      });
+      dot.bindTooltip(`frame ${frame} (click: its thumbnail)`);
+      dot.on("click", () => this.onFrame(frame));
+      dot.addTo(this.truthPoints);
+      this.truthDots.push(dot);
+    }
   }
 
   private updateFootprints(flight: Flight): void {
@@ -186,6 +216,7 @@ export class FlightMap {
             color: COLOURS.fixAccepted,
             weight: 1.5,
             fillOpacity: 0.12,
+            smoothFactor: 0,
             interactive: false,
           }).addTo(this.fixes);
         }

@@ -149,11 +149,11 @@ export class Plots {
       testid: "plot-altitude",
       xLabel: time,
       axes: [
-        { scale: "alt", label: "altitude above datum (m)", side: 3 },
-        { scale: "agl", label: "height above ground (m)", side: 1 },
+        { scale: "alt", label: "altitude (m)", side: 3 },
+        { scale: "agl", label: "above ground (m)", side: 1 },
       ],
       series: [
-        { label: "altitude, true", scale: "alt", stroke: COLOURS.truth, width: 2, points: true },
+        { label: "altitude above datum, true", scale: "alt", stroke: COLOURS.truth, width: 2, points: true },
         { label: "altitude, relative nav.", scale: "alt", stroke: COLOURS.relative, dash: [6, 4] },
         { label: "altitude, fused", scale: "alt", stroke: COLOURS.fused },
         { label: "height above ground, true", scale: "agl", stroke: "#7b1fa2", width: 2, points: true },
@@ -163,7 +163,7 @@ export class Plots {
     this.cycle = new Plot(containers.cycle, {
       testid: "plot-cycle",
       xLabel: time,
-      axes: [{ scale: "s", label: "seconds (log)", side: 3, log: true }],
+      axes: [{ scale: "s", label: "s (log scale)", side: 3, log: true }],
       series: [
         { label: "cycle (time to next frame)", scale: "s", stroke: "#455a64", width: 2, stepped: true },
         { label: "on-board time of the step", scale: "s", stroke: "#ef6c00", points: true },
@@ -220,10 +220,21 @@ export class Plots {
     );
 
     const budgets = flight.budgets;
+    const cycleX = budgets.map((b) => minutes(b.t_s));
+    const cycles: Y = budgets.map((b) => b.cycle_s);
+    const onboard: Y = budgets.map((b) => (b.onboard_s > 0 ? b.onboard_s : null));
+    const lastBudget = budgets[budgets.length - 1];
+    if (lastBudget) {
+      // The last step's cycle held to the next frame.
+      cycleX.push(minutes(lastBudget.t_s + lastBudget.cycle_s));
+      cycles.push(lastBudget.cycle_s);
+      onboard.push(null);
+    }
     this.cycle.set(
-      budgets.map((b) => minutes(b.t_s)),
-      [budgets.map((b) => b.cycle_s), budgets.map((b) => (b.onboard_s > 0 ? b.onboard_s : null))],
-      [minutes(f0), Math.max(minutes(f1), ...budgets.map((b) => minutes(b.t_s + b.cycle_s)))],
+      cycleX,
+      [cycles, onboard],
+      // To the end of the last frame's cycle.
+      [minutes(f0), minutes(f1 + lastFinite(tr.column("cycle_s")))],
     );
 
     const along = flight.distanceAlongM();
@@ -241,11 +252,18 @@ export class Plots {
     );
 
     const store = flight.store;
-    this.store.set(
-      store.map((s) => minutes(s.t_s)),
-      [store.map((s) => s.stored_bytes), store.map((s) => s.pending_products)],
-      runRange,
-    );
+    const storeX = store.map((s) => minutes(s.t_s));
+    const stored: Y = store.map((s) => s.stored_bytes);
+    const pending: Y = store.map((s) => s.pending_products);
+    const lastStore = store[store.length - 1];
+    const nowMin = minutes(Number.isFinite(flight.nowS) ? flight.nowS : s1);
+    if (lastStore && nowMin > minutes(lastStore.t_s)) {
+      // The store as the last report left it, up to now.
+      storeX.push(nowMin);
+      stored.push(lastStore.stored_bytes);
+      pending.push(lastStore.pending_products);
+    }
+    this.store.set(storeX, [stored, pending], runRange);
 
     const steps = passSteps(flight.passStarts, flight.passEnds);
     this.passes.set(
@@ -267,6 +285,11 @@ export class Plots {
       fused: frames.map((f) => fused.get(f) ?? null),
     };
   }
+}
+
+function lastFinite(values: number[]): number {
+  for (let i = values.length - 1; i >= 0; i--) if (Number.isFinite(values[i]!)) return values[i]!;
+  return 0;
 }
 
 function finite(v: number): number | null {

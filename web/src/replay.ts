@@ -39,6 +39,10 @@ export class Replay {
   private outbox: Command[] = [];
   /** For each command sent and not yet answered: whether it seeks. */
   private unanswered: boolean[] = [];
+  // The replay's clock of flight time: anchorS at the wall time anchorMs, running at speed
+  // while playing (the server's clock, as the messages and its replay_state answers set it).
+  private anchorS = 0;
+  private anchorMs = performance.now();
 
   constructor(runId: string, speed: number, events: ReplayEvents) {
     this.runId = runId;
@@ -50,9 +54,21 @@ export class Replay {
     return this.current;
   }
 
+  /** The flight time the replay is at, seconds. */
+  clockS(): number {
+    if (this.current !== "playing") return this.anchorS;
+    return this.anchorS + ((performance.now() - this.anchorMs) / 1000) * this.speed;
+  }
+
+  private setClock(tS: number): void {
+    this.anchorS = tS;
+    this.anchorMs = performance.now();
+  }
+
   /** Play from flight time `fromS`. */
   start(fromS: number): void {
     const t = Math.max(0, fromS);
+    this.setClock(t);
     if (this.socket) {
       this.send({ seek_s: t, pause: false });
     } else {
@@ -63,16 +79,19 @@ export class Replay {
 
   /** Go on from where the paused replay is. */
   resume(): void {
+    this.setClock(this.anchorS);
     this.send({ pause: false });
     this.setState("playing");
   }
 
   pause(): void {
+    this.setClock(this.clockS());
     this.send({ pause: true });
     this.setState("paused");
   }
 
   setSpeed(speed: number): void {
+    this.setClock(this.clockS());
     this.speed = speed;
     this.send({ speed });
   }
@@ -81,6 +100,7 @@ export class Replay {
   seek(tS: number): void {
     if (!this.socket) return; // the next start begins there
     const t = Math.max(0, tS);
+    this.setClock(t);
     if (this.current === "playing") {
       this.send({ seek_s: t });
     } else {
@@ -136,6 +156,7 @@ export class Replay {
     const m = data as Envelope;
     if (m.kind === "replay_state" || m.kind === "error") {
       this.unanswered.shift();
+      if (m.kind === "replay_state" && !this.unanswered.includes(true)) this.setClock(m.t_s);
       if (m.kind === "error") {
         const error = "error" in data ? String(data.error) : "a command was refused";
         this.events.error(`replay: ${error}`);
@@ -144,9 +165,11 @@ export class Replay {
     }
     if (this.unanswered.includes(true)) return; // the old position's, before a seek
     if (m.kind === "end_of_record") {
+      this.setClock(this.clockS());
       this.setState("ended");
       this.events.end();
     } else if (isShown(m)) {
+      if (m.t_s > this.clockS()) this.setClock(m.t_s);
       this.events.message(m);
     }
   }
