@@ -1,0 +1,316 @@
+"""The shell's page in a real browser (Debian's chromium, driven by Playwright): a user's path
+through two flown runs served by a real ``ilp shell``.
+
+The module's runs folder holds the shell tests' 4-frame flight (``flown_run``) and a 3-frame one
+of its own (seed 7); it starts ``ilp shell`` on them as a subprocess on a free port (bound to
+127.0.0.1, the default) and walks the page: the run list, a run's map, its
+thumbnail and plots, a replay at ×100, the other run; without the token the server's 401; a
+run that is not there, the error banner. Each step's screenshot is kept in
+``test-artifacts/shell-browser/`` (git-ignored) for a person to look at; nothing is compared
+pixel by pixel.
+
+Skipped only when ``/usr/bin/chromium`` or the front end's build (``web/dist/index.html``)
+is missing; ``scripts/setup`` installs both.
+"""
+
+from __future__ import annotations
+
+import queue
+import re
+import secrets
+import shutil
+import socket
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+INDEX = ROOT / "web" / "dist" / "index.html"
+ARTIFACTS = ROOT / "test-artifacts" / "shell-browser"
+
+if not CHROMIUM.is_file():
+    pytest.skip(
+        f"{CHROMIUM} is missing: scripts/setup installs Debian's chromium for these tests",
+        allow_module_level=True,
+    )
+if not INDEX.is_file():
+    pytest.skip(
+        f"{INDEX.relative_to(ROOT)} is missing: scripts/setup builds the front end "
+        "(npm ci && npm run build in web/)",
+        allow_module_level=True,
+    )
+
+from playwright.sync_api import Browser, ConsoleMessage, Page, expect, sync_playwright  # noqa: E402
+
+from ilp.scenario import load_scenario  # noqa: E402
+from ilp.sim.flight import fly  # noqa: E402
+
+SMALL = ["camera.width=256", "camera.height=256"]
+#: Seconds for the server to print its URL (it imports FastAPI and the package first).
+START_TIMEOUT_S = 60.0
+#: Milliseconds a page step may take.
+STEP_MS = 20_000
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _Shell:
+    """``ilp shell`` running as a subprocess, and what it printed."""
+
+    def __init__(self, runs: Path) -> None:
+        self.token = secrets.token_urlsafe(24)
+        self.port = _free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.lines: list[str] = []
+        self.proc = subprocess.Popen(
+            [
+                str(ROOT / ".venv" / "bin" / "ilp"),
+                "shell",
+                "--runs",
+                str(runs),
+                "--port",
+                str(self.port),
+                "--token",
+                self.token,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=ROOT,
+        )
+        self._printed: queue.Queue[str | None] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+            self._printed.put(line)
+        self._printed.put(None)
+
+    def wait_for_url(self) -> str:
+        """The URL with the token the shell printed, once it did."""
+        want = re.compile(rf"http://127\.0\.0\.1:{self.port}/\?token=\S+")
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            try:
+                line = self._printed.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if line is None:
+                break
+            found = want.search(line)
+            if found:
+                return found.group(0)
+        output = "\n".join(self.lines)
+        raise AssertionError(f"ilp shell printed no URL (exit {self.proc.poll()}):\n{output}")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=15)
+        self._reader.join(timeout=5)
+        assert self.proc.stdout is not None
+        self.proc.stdout.close()
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory, flown_run: Path) -> Path:
+    """A runs folder with two flown runs: ``a`` (the 4-frame flight) and ``b`` (3 frames,
+    seed 7, flown after it: the newest)."""
+    root = tmp_path_factory.mktemp("runs")
+    shutil.copytree(flown_run, root / "a")
+    scenario = load_scenario(ROOT / "scenarios" / "mars-default.yaml", [*SMALL, "seed=7"])
+    fly(scenario.with_frames(3), root / "b")
+    return root
+
+
+@pytest.fixture(scope="module")
+def shell(runs: Path) -> Iterator[_Shell]:
+    """``ilp shell`` serving ``runs``; its printed URL checked."""
+    server = _Shell(runs)
+    try:
+        url = server.wait_for_url()
+        assert url == f"{server.base}/?token={server.token}"
+        yield server
+    finally:
+        server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    """Debian's chromium, headless."""
+    with sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=str(CHROMIUM), headless=True)
+        try:
+            yield chromium
+        finally:
+            chromium.close()
+
+
+@pytest.fixture
+def page(browser: Browser) -> Iterator[Page]:
+    """A fresh page (its own cookies) the size of a ground-station screen."""
+    context = browser.new_context(viewport={"width": 1440, "height": 1300})
+    context.set_default_timeout(STEP_MS)
+    try:
+        yield context.new_page()
+    finally:
+        context.close()
+
+
+def _shot(page: Page, name: str) -> Path:
+    """Keep a screenshot of the page as a test artefact."""
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    path = ARTIFACTS / f"{name}.png"
+    page.screenshot(path=str(path), full_page=True)
+    return path
+
+
+def _points(page: Page, testid: str) -> int:
+    """The number of points the map's track ``testid`` holds."""
+    text = page.get_attribute(f"[data-testid={testid}]", "data-points")
+    return int(text or 0)
+
+
+def _frame(page: Page) -> int | None:
+    """The frame the page's frame counter shows."""
+    text = page.get_attribute("[data-testid=frame-counter]", "data-frame")
+    return int(text) if text else None
+
+
+def test_a_user_opens_a_run_and_replays_it(shell: _Shell, page: Page) -> None:
+    problems: list[str] = []
+
+    def note(message: ConsoleMessage) -> None:
+        if message.type in ("error", "warning"):
+            problems.append(f"{message.type}: {message.text}")
+
+    page.on("console", note)
+    page.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
+
+    # The URL the shell printed: the run list, newest first, and the token out of the
+    # address bar.
+    page.goto(f"{shell.base}/?token={shell.token}")
+    items = page.locator("[data-testid=run-item]")
+    expect(items).to_have_count(2)
+    expect(items.nth(0)).to_have_attribute("data-run", "b")
+    expect(items.nth(0)).to_contain_text("3 frames")
+    expect(items.nth(1)).to_have_attribute("data-run", "a")
+    expect(items.nth(1)).to_contain_text("4 frames")
+    assert "token" not in page.url
+    _shot(page, "01-run-list")
+
+    # Open run a: its map, thumbnail, plots and facts.
+    page.locator("[data-testid=run-item][data-run=a] button").click()
+    expect(page.get_by_test_id("run-view")).to_be_visible()
+    expect(page.get_by_test_id("run-title")).to_contain_text("a")
+    track = page.get_by_test_id("track-true")
+    expect(track).to_have_attribute("data-points", "4")
+    d = track.get_attribute("d") or ""
+    assert len(re.findall(r"[ML]\s*-?\d", d)) == 4, d  # an SVG path through four points
+    expect(page.get_by_test_id("track-fused")).to_have_attribute("data-points", "4")
+    expect(page.get_by_test_id("footprint")).to_have_count(4)
+    expect(page.get_by_test_id("frame-counter")).to_have_text("frame 3 / 3")
+    thumb = page.get_by_test_id("thumbnail")
+    expect(thumb).to_have_attribute("data-frame", "3")
+    page.wait_for_function(
+        "() => { const i = document.querySelector('[data-testid=thumbnail]');"
+        " return i.complete && i.naturalWidth > 0; }"
+    )
+    for name in ("altitude", "cycle", "richness", "store", "passes"):
+        plot = page.get_by_test_id(f"plot-{name}")
+        expect(plot.locator("canvas")).to_have_count(1)
+        assert int(plot.get_attribute("data-points") or 0) > 0, name
+    expect(page.get_by_test_id("plot-altitude")).to_have_attribute("data-points", "4")
+    expect(page.get_by_test_id("pass-list")).to_contain_text("delivered")
+    expect(page.get_by_test_id("error-banner")).to_be_hidden()
+    _shot(page, "02-run-a")
+
+    # Replay it at ×100: the track starts over and grows to the last frame.
+    page.get_by_test_id("replay-speed").select_option("100")
+    page.get_by_test_id("replay-play").click()
+    expect(page.get_by_test_id("replay-play")).to_have_attribute("data-state", "playing")
+    seen: list[int] = []
+    deadline = time.monotonic() + STEP_MS / 1000
+    shot_mid = False
+    while time.monotonic() < deadline:
+        seen.append(_points(page, "track-true"))
+        if not shot_mid and 1 < seen[-1] < 4:
+            _shot(page, "03-replay-under-way")
+            shot_mid = True
+        if _frame(page) == 3 and seen[-1] == 4:
+            break
+        time.sleep(0.1)
+    assert _frame(page) == 3, seen
+    assert seen[0] < 4 and seen[-1] == 4, seen
+    assert sorted(seen) == seen, f"the track shrank during the replay: {seen}"
+    assert len(set(seen)) >= 3, f"the track did not grow frame by frame: {seen}"
+    expect(page.get_by_test_id("frame-counter")).to_have_text("frame 3 / 3")
+    _shot(page, "04-replay-last-frame")
+
+    # Pause, then seek back to the second frame's time: the view goes back with it.
+    page.get_by_test_id("replay-play").click()
+    expect(page.get_by_test_id("replay-play")).to_have_attribute("data-state", "paused")
+    page.get_by_test_id("replay-seek").evaluate(
+        "(el) => { el.value = '150'; el.dispatchEvent(new Event('input'));"
+        " el.dispatchEvent(new Event('change')); }"
+    )
+    expect(track).to_have_attribute("data-points", "2")
+    expect(page.get_by_test_id("frame-counter")).to_have_text("frame 1 / 3")
+    expect(page.get_by_test_id("replay-clock")).to_contain_text("t 0:02:30")
+    _shot(page, "05-replay-paused-after-seek")
+
+    # The other run: its own track replaces the first's.
+    page.locator("[data-testid=run-item][data-run=b] button").click()
+    expect(page.get_by_test_id("run-title")).to_contain_text("b")
+    expect(track).to_have_attribute("data-points", "3")
+    expect(page.get_by_test_id("frame-counter")).to_have_text("frame 2 / 2")
+    expect(page.get_by_test_id("replay-play")).to_have_attribute("data-state", "idle")
+    _shot(page, "06-run-b")
+
+    assert problems == []
+
+
+def test_without_the_token_the_server_answers_401_not_the_app(shell: _Shell, page: Page) -> None:
+    response = page.goto(f"{shell.base}/")
+    assert response is not None
+    assert response.status == 401
+    expect(page.locator("body")).to_contain_text("access token")
+    expect(page.get_by_test_id("run-list")).to_have_count(0)
+    _shot(page, "07-no-token-401")
+
+    response = page.goto(f"{shell.base}/?token=not-{shell.token}")
+    assert response is not None
+    assert response.status == 401
+    expect(page.locator("body")).to_contain_text("wrong access token")
+
+
+def test_an_api_error_shows_the_error_banner(shell: _Shell, page: Page) -> None:
+    # A bookmark of a run that is no longer there: the server's 404, in the banner.
+    page.goto(f"{shell.base}/?token={shell.token}#run=no-such-run")
+    banner = page.get_by_test_id("error-banner")
+    expect(banner).to_be_visible()
+    expect(banner).to_contain_text("no run 'no-such-run'")
+    expect(banner).to_contain_text("404")
+    # The page is still there: the run list works and another run opens.
+    expect(page.get_by_test_id("run-item")).to_have_count(2)
+    expect(page.get_by_test_id("run-view")).to_be_hidden()
+    _shot(page, "08-error-banner")
+    page.get_by_role("button", name="Dismiss").click()
+    expect(banner).to_be_hidden()
+    page.locator("[data-testid=run-item][data-run=a] button").click()
+    expect(page.get_by_test_id("track-true")).to_have_attribute("data-points", "4")
