@@ -98,6 +98,7 @@ def _ilp(*args: str) -> subprocess.CompletedProcess[str]:
         (["--frobnicate"], "No such option: --frobnicate"),
         (["terrain", "features", "--no-such-flag"], "No such option"),
         (["science", "richness", "d.tif", "--bits", "40"], "Invalid value for '--bits'"),
+        (["shell", "--port", "70000"], "Invalid value for '--port'"),
         ([], "Usage: ilp"),
         (["terrain"], "Usage: ilp terrain"),
     ],
@@ -123,6 +124,7 @@ COMMANDS = [
     ["store", "check"],
     ["compress"],
     ["passes"],
+    ["shell"],
     ["science", "richness"],
     ["version"],
 ]

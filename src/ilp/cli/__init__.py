@@ -7,9 +7,9 @@ so does every user error (a bad scenario, a missing file), as one clear message.
 an internal error: one line (``--debug`` shows the traceback) and exit code 1.
 
 The commands: :mod:`~ilp.cli.fly` (``fly``, ``report``), :mod:`~ilp.cli.compress`,
-:mod:`~ilp.cli.passes`, and the groups :mod:`~ilp.cli.scenario`, :mod:`~ilp.cli.terrain`,
-:mod:`~ilp.cli.store` and :mod:`~ilp.cli.science`; what several of them use is in
-:mod:`~ilp.cli.options`.
+:mod:`~ilp.cli.passes`, :mod:`~ilp.cli.shell`, and the groups :mod:`~ilp.cli.scenario`,
+:mod:`~ilp.cli.terrain`, :mod:`~ilp.cli.store` and :mod:`~ilp.cli.science`; what several of
+them use is in :mod:`~ilp.cli.options`.
 
 Start-up stays short: the package imports only typer; each command imports what it uses, so
 ``ilp --help`` and ``ilp --version`` load no numerical library, and ``ilp version`` is answered
@@ -28,7 +28,7 @@ from typing import Annotated
 import typer
 
 from ilp import __version__
-from ilp.cli import compress, fly, passes, scenario, science, store, terrain
+from ilp.cli import compress, fly, passes, scenario, science, shell, store, terrain
 from ilp.cli.options import quick_exit_allowed
 from ilp.cli.terrain import simple_call
 from ilp.errors import IlpError
@@ -81,6 +81,7 @@ app.command()(fly.fly)
 app.command()(fly.report)
 app.command()(compress.compress)
 app.command()(passes.passes)
+app.command()(shell.shell)
 app.add_typer(scenario.scenario_app, name="scenario")
 app.add_typer(terrain.terrain_app, name="terrain")
 app.add_typer(store.store_app, name="store")

@@ -133,11 +133,16 @@ class Server(uvicorn.Server):
         )
 
     @contextlib.contextmanager
-    def capture_signals(self) -> Generator[None, None, None]:
-        """SIGINT and SIGTERM stop the server while it runs (on the main thread)."""
+    def stop_on_signals(self) -> Generator[None, None, None]:
+        """While in the block, SIGINT and SIGTERM stop the server (on the main thread; on
+        another, signals do not arrive and the block does nothing).
+
+        Enter it before telling the user the server is there, so a ctrl-C that comes before
+        uvicorn has started stops it as cleanly as one that comes after.
+        """
         if threading.current_thread() is not threading.main_thread():
-            yield  # signals reach the main thread only: a server on another one is stopped
-            return  # with should_exit
+            yield
+            return
         stops = (signal.SIGINT, signal.SIGTERM)
         previous = {sig: signal.signal(sig, self.handle_exit) for sig in stops}
         try:
@@ -146,7 +151,16 @@ class Server(uvicorn.Server):
             for sig, handler in previous.items():
                 signal.signal(sig, handler)
 
+    @contextlib.contextmanager
+    def capture_signals(self) -> Generator[None, None, None]:
+        """uvicorn's hook around a run: :meth:`stop_on_signals`, and no signal raised again
+        after the stop."""
+        with self.stop_on_signals():
+            yield
+
 
 def serve(app: ASGIApp, sock: socket.socket) -> None:
     """Serve ``app`` on the listening socket ``sock`` until SIGINT or SIGTERM."""
-    Server(app).run(sockets=[sock])
+    server = Server(app)
+    with server.stop_on_signals():
+        server.run(sockets=[sock])
