@@ -67,7 +67,11 @@ function errorText(err: unknown): string {
 ui.bannerClose.addEventListener("click", () => {
   ui.banner.hidden = true;
 });
-window.addEventListener("error", (ev) => showError(`The page failed: ${ev.message}`));
+window.addEventListener("error", (ev) => {
+  // The browser's note that a resize took two frames is no failure.
+  if (ev.message?.startsWith("ResizeObserver loop")) return;
+  showError(`The page failed: ${ev.message}`);
+});
 window.addEventListener("unhandledrejection", (ev) => showError(errorText(ev.reason)));
 
 // ---- formatting ---------------------------------------------------------------------------
@@ -360,11 +364,26 @@ function renderPasses(f: Flight): void {
   if (items.length === 0) {
     const li = document.createElement("li");
     li.className = "hint";
-    li.textContent = "No relay pass so far.";
+    li.textContent = f.hasRecord
+      ? "No relay pass so far."
+      : "The run has no flight record (flight.mcap) to show its passes from.";
     items.push(li);
   }
   ui.passList.replaceChildren(...items);
 }
+
+ui.thumbnail.addEventListener("error", () => {
+  // No thumbnail to show: a run without a flight record, or a frame the record lacks.
+  ui.thumbnail.hidden = true;
+  ui.thumbNone.hidden = false;
+  ui.thumbNone.textContent = `No thumbnail of frame ${ui.thumbnail.dataset["frame"] ?? "?"}${
+    flight?.hasRecord ? "" : " (the run has no flight record)"
+  }.`;
+});
+ui.thumbnail.addEventListener("load", () => {
+  ui.thumbnail.hidden = false;
+  ui.thumbNone.hidden = true;
+});
 
 function renderFrame(f: Flight): void {
   const latest = f.latestFrame();
@@ -373,17 +392,19 @@ function renderFrame(f: Flight): void {
   if (frame === null) {
     ui.thumbnail.hidden = true;
     ui.thumbNone.hidden = false;
+    ui.thumbNone.textContent = "No frame yet.";
     ui.frameInfo.textContent = "";
     return;
   }
   const src = thumbnailUrl(f.run.id, frame);
   if (ui.thumbnail.getAttribute("src") !== src) {
-    ui.thumbnail.src = src;
+    ui.thumbnail.dataset["frame"] = String(frame);
     ui.thumbnail.alt = `Thumbnail of frame ${frame}`;
+    ui.thumbnail.src = src; // shown once loaded (or a note if it cannot be)
+  } else if (ui.thumbnail.complete && ui.thumbnail.naturalWidth > 0) {
+    ui.thumbnail.hidden = false;
+    ui.thumbNone.hidden = true;
   }
-  ui.thumbnail.dataset["frame"] = String(frame);
-  ui.thumbnail.hidden = false;
-  ui.thumbNone.hidden = true;
   const message: FrameAcquired | undefined = f.frames.find((m) => m.frame === frame);
   const row = f.trajectory.column("frame").indexOf(frame);
   const parts = [`frame ${frame}`];

@@ -107,10 +107,13 @@ class Plot {
     };
     const empty: uPlot.AlignedData = [[], ...spec.series.map(() => [])];
     this.chart = new uPlot(opts, empty, container);
-    new ResizeObserver(() => {
-      const width = Math.max(container.clientWidth, 240);
-      if (width !== this.chart.width) this.chart.setSize({ width, height: HEIGHT_PX });
-    }).observe(container);
+    // Resized on the next frame, not inside the observer's callback (no resize loop).
+    new ResizeObserver(() =>
+      requestAnimationFrame(() => {
+        const width = Math.max(container.clientWidth, 240);
+        if (width !== this.chart.width) this.chart.setSize({ width, height: HEIGHT_PX });
+      }),
+    ).observe(container);
   }
 
   set(x: number[], ys: Y[], xRange: [number, number]): void {
@@ -219,9 +222,15 @@ export class Plots {
       frameRange,
     );
 
-    const budgets = flight.budgets;
+    // The record's time budgets; without a record, trajectory.csv's cycles (no on-board time).
+    const budgets = flight.hasRecord
+      ? flight.budgets
+      : tr
+          .column("t_s")
+          .slice(0, last + 1)
+          .map((t_s, i) => ({ t_s, cycle_s: tr.column("cycle_s")[i]!, onboard_s: 0 }));
     const cycleX = budgets.map((b) => minutes(b.t_s));
-    const cycles: Y = budgets.map((b) => b.cycle_s);
+    const cycles: Y = budgets.map((b) => finite(b.cycle_s));
     const onboard: Y = budgets.map((b) => (b.onboard_s > 0 ? b.onboard_s : null));
     const lastBudget = budgets[budgets.length - 1];
     if (lastBudget) {
@@ -240,7 +249,14 @@ export class Plots {
     const along = flight.distanceAlongM();
     const rowOf = new Map<number, number>();
     tr.column("frame").forEach((frame, i) => rowOf.set(frame, i));
-    const rated = flight.richness
+    // The record's assessments; without a record, trajectory.csv's richness column.
+    const assessed = flight.hasRecord
+      ? flight.richness
+      : tr
+          .column("frame")
+          .slice(0, last + 1)
+          .map((frame, i) => ({ frame, richness: finite(tr.column("richness")[i]!) }));
+    const rated = assessed
       .map((r) => ({ d: along[rowOf.get(r.frame) ?? -1], r: r.richness }))
       .filter((p): p is { d: number; r: number | null } => p.d !== undefined)
       .sort((a, b) => a.d - b.d);
