@@ -169,6 +169,10 @@ let replay: Replay | null = null;
 /** The frame picked on the map, shown until the replay brings a newer one. */
 let pickedFrame: number | null = null;
 let opening = 0;
+/** The faults listed (the list is redrawn when their number changes). */
+let faultCount = -1;
+/** The seek slider is being dragged: the replay does not move it meanwhile. */
+let seeking = false;
 
 function views(): { map: FlightMap; plots: Plots } {
   if (!map) {
@@ -237,6 +241,7 @@ async function openRun(id: string): Promise<void> {
     return;
   }
   pickedFrame = null;
+  faultCount = -1;
   ui.placeholder.hidden = true;
   ui.run.hidden = false;
   showFacts(flight);
@@ -422,8 +427,6 @@ function renderFrame(f: Flight): void {
   ui.frameInfo.textContent = parts.join(" · ");
 }
 
-let faultCount = -1;
-
 function renderFaults(f: Flight): void {
   if (f.faults.length === faultCount) return;
   faultCount = f.faults.length;
@@ -446,8 +449,6 @@ function renderFaults(f: Flight): void {
 }
 
 // ---- the replay controls ------------------------------------------------------------------
-
-let seeking = false;
 
 function setupControls(): void {
   for (const s of SPEEDS) {
