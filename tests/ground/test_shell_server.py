@@ -191,8 +191,8 @@ def test_bad_commands_get_errors_and_the_replay_goes_on(
 
 
 def _refused(url: str, **kwargs: Any) -> tuple[int, dict[str, Any]]:
-    with pytest.raises(InvalidStatus) as caught:
-        connect(url, open_timeout=10, **kwargs)
+    with pytest.raises(InvalidStatus) as caught, connect(url, open_timeout=10, **kwargs):
+        pass
     response = caught.value.response
     return response.status_code, json.loads(response.body)
 

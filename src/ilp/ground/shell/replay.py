@@ -23,6 +23,7 @@ socket stays open: a seek replays again. The replay ends when the client closes 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import time
 from collections.abc import Sequence
@@ -64,6 +65,8 @@ END_OF_RECORD = json.dumps({"kind": "end_of_record"})
 
 #: Longest command text quoted back in an error.
 _QUOTE_CHARS = 60
+#: Commands received and not yet answered, at most.
+_INBOX_COMMANDS = 64
 
 
 def check_speed(name: str, value: Any) -> float:
@@ -293,7 +296,8 @@ async def serve_replay(
         Flight seconds per wall second, 1 to 100.
     """
     replay = Replay(index.entries, from_s=from_s, speed=speed, now_s=time.monotonic())
-    inbox: asyncio.Queue[Message | None] = asyncio.Queue()
+    # Bounded: a client that floods commands is read no faster than they are answered.
+    inbox: asyncio.Queue[Message | None] = asyncio.Queue(maxsize=_INBOX_COMMANDS)
 
     async def receive() -> None:
         try:
@@ -301,9 +305,12 @@ async def serve_replay(
                 message = await websocket.receive()
                 if message["type"] == "websocket.disconnect":
                     return
-                inbox.put_nowait(message)
+                await inbox.put(message)
         finally:
-            inbox.put_nowait(None)  # the client has gone
+            # The client has gone (or the replay ended); a full inbox is drained by the
+            # replay, whose next answer then meets the closed socket.
+            with contextlib.suppress(asyncio.QueueFull):
+                inbox.put_nowait(None)
 
     receiver = asyncio.create_task(receive())
     try:
