@@ -43,6 +43,7 @@ export interface Fix {
 export class Trajectory {
   readonly length: number;
   private readonly byName = new Map<string, number[]>();
+  private readonly texts = new Map<string, string[]>();
 
   constructor(table: TrajectoryTable) {
     this.length = table.rows.length;
@@ -51,11 +52,20 @@ export class Trajectory {
         name,
         table.rows.map((row) => toNumber(row[j])),
       );
+      this.texts.set(
+        name,
+        table.rows.map((row) => (row[j] === null || row[j] === undefined ? "" : String(row[j]))),
+      );
     });
   }
 
   has(name: string): boolean {
     return this.byName.has(name);
+  }
+
+  /** A text column (empty strings for empty cells, or without the column). */
+  text(name: string): string[] {
+    return this.texts.get(name) ?? new Array<string>(this.length).fill("");
   }
 
   /** A column as numbers; all NaN when the file has no such column. */
@@ -240,7 +250,8 @@ export class Flight {
     if (!this.hasRecord) return this.rows("est_x_m", "est_y_m");
     const out: TrackPoint[] = [];
     for (const m of this.relative) {
-      if (m.pose) out.push({ t_s: m.t_s, x_m: m.pose.p_cam_in_world_m[0], y_m: m.pose.p_cam_in_world_m[1] });
+      if (m.pose)
+        out.push({ t_s: m.t_s, x_m: m.pose.p_cam_in_world_m[0], y_m: m.pose.p_cam_in_world_m[1] });
     }
     return out;
   }
@@ -275,27 +286,28 @@ export class Flight {
         bounds_m: m.bounds_m,
       }));
     }
-    const tr = this.trajectory;
-    const t = tr.column("t_s");
-    const [frame, found, x, y] = ["fix_frame", "fix_found", "fix_x_m", "fix_y_m"].map((c) => tr.column(c));
-    const [xx, xy, yy] = ["fix_cov_xx_m2", "fix_cov_xy_m2", "fix_cov_yy_m2"].map((c) => tr.column(c));
+    // trajectory.csv: the fix tried on a row, for its fix_frame.
+    const col = (name: string): number[] => this.trajectory.column(name);
+    const [t, frame, found] = [col("t_s"), col("fix_frame"), col("fix_found")];
+    const [x, y] = [col("fix_x_m"), col("fix_y_m")];
+    const [xx, xy, yy] = [col("fix_cov_xx_m2"), col("fix_cov_xy_m2"), col("fix_cov_yy_m2")];
+    const why = this.trajectory.text("fix_reason");
     const out: Fix[] = [];
     for (let i = 0; i <= this.lastRow(); i++) {
-      if (Number.isNaN(frame![i]!)) continue;
-      const accepted = found![i] === 1 && Number.isFinite(x![i]!) && Number.isFinite(y![i]!);
+      if (Number.isNaN(frame[i]!)) continue;
+      const at: Vec2 = [x[i]!, y[i]!];
+      const accepted = found[i] === 1 && Number.isFinite(at[0]) && Number.isFinite(at[1]);
+      const cov: [Vec2, Vec2] = [
+        [xx[i]!, xy[i]!],
+        [xy[i]!, yy[i]!],
+      ];
       out.push({
         t_s: t[i]!,
-        frame: frame![i]!,
+        frame: frame[i]!,
         accepted,
-        reason: accepted ? null : "refused",
-        xy_m: accepted ? [x![i]!, y![i]!] : null,
-        covariance_xy_m2:
-          accepted && Number.isFinite(xx![i]!)
-            ? [
-                [xx![i]!, xy![i]!],
-                [xy![i]!, yy![i]!],
-              ]
-            : null,
+        reason: accepted ? null : why[i] || "refused",
+        xy_m: accepted ? at : null,
+        covariance_xy_m2: accepted && cov.flat().every(Number.isFinite) ? cov : null,
         bounds_m: null,
       });
     }
@@ -322,7 +334,8 @@ export class Flight {
     const out: TrackPoint[] = [];
     const last = this.lastRow();
     for (let i = 0; i <= last; i++) {
-      if (Number.isFinite(x[i]!) && Number.isFinite(y[i]!)) out.push({ t_s: t[i]!, x_m: x[i]!, y_m: y[i]! });
+      if (Number.isFinite(x[i]!) && Number.isFinite(y[i]!))
+        out.push({ t_s: t[i]!, x_m: x[i]!, y_m: y[i]! });
     }
     return out;
   }

@@ -78,7 +78,9 @@ window.addEventListener("unhandledrejection", (ev) => showError(errorText(ev.rea
 
 function fmtDistance(m: number | null | undefined): string {
   if (m === null || m === undefined || !Number.isFinite(m)) return "–";
-  return Math.abs(m) >= 1000 ? `${(m / 1000).toFixed(m >= 10_000 ? 1 : 2)} km` : `${m.toFixed(0)} m`;
+  return Math.abs(m) >= 1000
+    ? `${(m / 1000).toFixed(m >= 10_000 ? 1 : 2)} km`
+    : `${m.toFixed(0)} m`;
 }
 
 function fmtDuration(s: number | null | undefined): string {
@@ -269,7 +271,8 @@ async function openRun(id: string): Promise<void> {
     },
     error: (text) => showError(text),
     state: (state) => {
-      ui.play.textContent = state === "playing" ? "❚❚ Pause" : state === "paused" ? "▶ Resume" : "▶ Replay";
+      ui.play.textContent =
+        state === "playing" ? "❚❚ Pause" : state === "paused" ? "▶ Resume" : "▶ Replay";
       ui.play.dataset["state"] = state;
     },
   });
@@ -290,15 +293,20 @@ function showFacts(f: Flight): void {
   if (est?.available) {
     facts.push(["final nav. error", fmtDistance(est.horizontal_error_m?.final)]);
     const drift = est.drift_pct_of_distance_final;
-    if (drift !== null && drift !== undefined) facts.push(["drift", `${drift.toFixed(2)} % of distance`]);
+    if (drift !== null && drift !== undefined)
+      facts.push(["drift", `${drift.toFixed(2)} % of distance`]);
   }
   if (fused?.available) {
     facts.push(["fixes", `${fused.fixes_accepted ?? 0} of ${fused.fixes_attempted ?? 0} accepted`]);
   }
   if (s.downlink) {
-    facts.push(["downlink", `${s.downlink.passes} passes, ${s.downlink.frames_returned} of ${s.downlink.frames} frames`]);
+    facts.push([
+      "downlink",
+      `${s.downlink.passes} passes, ${s.downlink.frames_returned} of ${s.downlink.frames} frames`,
+    ]);
   }
-  ui.title.textContent = f.run.name && f.run.name !== f.run.id ? `${f.run.id} · ${f.run.name}` : f.run.id;
+  ui.title.textContent =
+    f.run.name && f.run.name !== f.run.id ? `${f.run.id} · ${f.run.name}` : f.run.id;
   ui.facts.replaceChildren(
     ...facts.flatMap(([k, v]) => {
       const dt = document.createElement("dt");
@@ -393,7 +401,8 @@ ui.thumbnail.addEventListener("load", () => {
 function renderFrame(f: Flight): void {
   const latest = f.latestFrame();
   const frame = pickedFrame ?? latest?.frame ?? null;
-  ui.frameTitle.textContent = pickedFrame === null ? "Latest frame" : `Frame ${pickedFrame} (picked on the map)`;
+  ui.frameTitle.textContent =
+    pickedFrame === null ? "Latest frame" : `Frame ${pickedFrame} (picked on the map)`;
   if (frame === null) {
     ui.thumbnail.hidden = true;
     ui.thumbNone.hidden = false;
@@ -417,7 +426,9 @@ function renderFrame(f: Flight): void {
   if (t !== undefined) parts.push(`t ${fmtClock(t)}`);
   if (message) {
     parts.push(
-      message.altimeter_range_m === null ? "altimeter drop-out" : `altimeter ${fmtDistance(message.altimeter_range_m)}`,
+      message.altimeter_range_m === null
+        ? "altimeter drop-out"
+        : `altimeter ${fmtDistance(message.altimeter_range_m)}`,
       `next frame in ${message.cycle_s.toFixed(1)} s`,
       `${message.image_cols}×${message.image_rows} px (thumbnail ${message.thumbnail.cols}×${message.thumbnail.rows})`,
     );

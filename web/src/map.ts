@@ -74,7 +74,9 @@ export class FlightMap {
       renderer: L.svg({ padding: 0.5 }),
     });
     this.map.setView([0, 0], -4);
-    L.control.scale({ metric: true, imperial: false, maxWidth: 160, position: "bottomleft" }).addTo(this.map);
+    L.control
+      .scale({ metric: true, imperial: false, maxWidth: 160, position: "bottomleft" })
+      .addTo(this.map);
     this.addCoordinates();
 
     this.footprints.addTo(this.map);
@@ -123,7 +125,9 @@ export class FlightMap {
     for (const f of flight.footprints) for (const [x, y] of f.polygon_xy_m) bounds.extend(ll(x, y));
     const x = flight.trajectory.column("true_x_m");
     const y = flight.trajectory.column("true_y_m");
-    x.forEach((xi, i) => Number.isFinite(xi) && Number.isFinite(y[i]!) && bounds.extend(ll(xi, y[i]!)));
+    x.forEach(
+      (xi, i) => Number.isFinite(xi) && Number.isFinite(y[i]!) && bounds.extend(ll(xi, y[i]!)),
+    );
     this.map.invalidateSize();
     if (bounds.isValid()) this.map.fitBounds(bounds, { padding: [16, 16], maxZoom: 2 });
     this.update(flight);
@@ -189,7 +193,10 @@ export class FlightMap {
         f.polygon_xy_m.map(([x, y]) => ll(x, y)),
         { color: COLOURS.footprint, weight: 1, opacity: 0.7, fillOpacity: 0.08 },
       );
-      const overlap = f.forward_overlap === null ? "" : `, forward overlap ${(100 * f.forward_overlap).toFixed(0)} %`;
+      const overlap =
+        f.forward_overlap === null
+          ? ""
+          : `, forward overlap ${(100 * f.forward_overlap).toFixed(0)} %`;
       polygon.bindTooltip(`frame ${f.frame}${overlap}`, { sticky: true });
       polygon.on("click", () => this.onFrame(f.frame));
       polygon.addTo(this.footprints);
@@ -240,9 +247,12 @@ export class FlightMap {
           dashArray: "4 4",
           fill: false,
         });
-        box.bindTooltip(`absolute fix of frame ${fix.frame} refused: ${fix.reason ?? "no reason given"}`, {
-          sticky: true,
-        });
+        box.bindTooltip(
+          `absolute fix of frame ${fix.frame} refused: ${fix.reason ?? "no reason given"}`,
+          {
+            sticky: true,
+          },
+        );
         box.addTo(this.fixes);
         box.getElement()?.setAttribute("data-testid", "fix-refused");
       }

@@ -76,33 +76,29 @@ class Plot {
       cursor: { drag: { x: false, y: false } },
       axes: [
         { label: spec.xLabel, labelSize: 18, size: 36 },
-        ...spec.axes.map(
-          (a): uPlot.Axis => ({
-            scale: a.scale,
-            label: a.label,
-            labelSize: 18,
-            side: a.side,
-            size: 58,
-            grid: { show: a.side === 3 },
-            ...(a.values ? { values: (_u: uPlot, splits: number[]) => splits.map(a.values!) } : {}),
-          }),
-        ),
+        ...spec.axes.map((a): uPlot.Axis => ({
+          scale: a.scale,
+          label: a.label,
+          labelSize: 18,
+          side: a.side,
+          size: 58,
+          grid: { show: a.side === 3 },
+          ...(a.values ? { values: (_u: uPlot, splits: number[]) => splits.map(a.values!) } : {}),
+        })),
       ],
       series: [
         { label: spec.xLabel },
-        ...spec.series.map(
-          (s): uPlot.Series => ({
-            label: s.label,
-            scale: s.scale,
-            stroke: s.stroke,
-            width: s.width ?? 1.5,
-            spanGaps: false,
-            ...(s.dash ? { dash: s.dash } : {}),
-            ...(s.fill ? { fill: s.fill } : {}),
-            ...(s.stepped && stepped ? { paths: stepped } : {}),
-            points: { show: s.points ?? false, size: 5, fill: s.stroke },
-          }),
-        ),
+        ...spec.series.map((s): uPlot.Series => ({
+          label: s.label,
+          scale: s.scale,
+          stroke: s.stroke,
+          width: s.width ?? 1.5,
+          spanGaps: false,
+          ...(s.dash ? { dash: s.dash } : {}),
+          ...(s.fill ? { fill: s.fill } : {}),
+          ...(s.stepped && stepped ? { paths: stepped } : {}),
+          points: { show: s.points ?? false, size: 5, fill: s.stroke },
+        })),
       ],
     };
     const empty: uPlot.AlignedData = [[], ...spec.series.map(() => [])];
@@ -146,7 +142,9 @@ export class Plots {
   private readonly store: Plot;
   private readonly passes: Plot;
 
-  constructor(containers: Record<"altitude" | "cycle" | "richness" | "store" | "passes", HTMLElement>) {
+  constructor(
+    containers: Record<"altitude" | "cycle" | "richness" | "store" | "passes", HTMLElement>,
+  ) {
     const time = "flight time (min)";
     this.altitude = new Plot(containers.altitude, {
       testid: "plot-altitude",
@@ -156,10 +154,22 @@ export class Plots {
         { scale: "agl", label: "above ground (m)", side: 1 },
       ],
       series: [
-        { label: "altitude above datum, true", scale: "alt", stroke: COLOURS.truth, width: 2, points: true },
+        {
+          label: "altitude above datum, true",
+          scale: "alt",
+          stroke: COLOURS.truth,
+          width: 2,
+          points: true,
+        },
         { label: "altitude, relative nav.", scale: "alt", stroke: COLOURS.relative, dash: [6, 4] },
         { label: "altitude, fused", scale: "alt", stroke: COLOURS.fused },
-        { label: "height above ground, true", scale: "agl", stroke: "#7b1fa2", width: 2, points: true },
+        {
+          label: "height above ground, true",
+          scale: "agl",
+          stroke: "#7b1fa2",
+          width: 2,
+          points: true,
+        },
         { label: "altimeter range", scale: "agl", stroke: "#ab47bc", dash: [2, 3], points: true },
       ],
     });
@@ -168,7 +178,13 @@ export class Plots {
       xLabel: time,
       axes: [{ scale: "s", label: "s (log scale)", side: 3, log: true }],
       series: [
-        { label: "cycle (time to next frame)", scale: "s", stroke: "#455a64", width: 2, stepped: true },
+        {
+          label: "cycle (time to next frame)",
+          scale: "s",
+          stroke: "#455a64",
+          width: 2,
+          stepped: true,
+        },
         { label: "on-board time of the step", scale: "s", stroke: "#ef6c00", points: true },
       ],
     });
@@ -176,7 +192,9 @@ export class Plots {
       testid: "plot-richness",
       xLabel: "distance along the track (km)",
       axes: [{ scale: "r", label: "richness", side: 3, range: [0, 1] }],
-      series: [{ label: "richness of the frame", scale: "r", stroke: "#00897b", width: 2, points: true }],
+      series: [
+        { label: "richness of the frame", scale: "r", stroke: "#00897b", width: 2, points: true },
+      ],
     });
     this.store = new Plot(containers.store, {
       testid: "plot-store",
@@ -186,7 +204,14 @@ export class Plots {
         { scale: "n", label: "products pending", side: 1 },
       ],
       series: [
-        { label: "stored bytes", scale: "b", stroke: "#5e35b1", width: 2, fill: "rgba(94,53,177,0.12)", stepped: true },
+        {
+          label: "stored bytes",
+          scale: "b",
+          stroke: "#5e35b1",
+          width: 2,
+          fill: "rgba(94,53,177,0.12)",
+          stepped: true,
+        },
         { label: "products pending", scale: "n", stroke: "#8d6e63", dash: [4, 3], stepped: true },
       ],
     });
@@ -195,8 +220,21 @@ export class Plots {
       xLabel: time,
       axes: [{ scale: "b", label: "bytes", side: 3, values: formatBytes }],
       series: [
-        { label: "planned for the pass", scale: "b", stroke: "#90a4ae", dash: [4, 3], stepped: true },
-        { label: "delivered (goodput)", scale: "b", stroke: "#2e7d32", width: 2, fill: "rgba(46,125,50,0.25)", stepped: true },
+        {
+          label: "planned for the pass",
+          scale: "b",
+          stroke: "#90a4ae",
+          dash: [4, 3],
+          stepped: true,
+        },
+        {
+          label: "delivered (goodput)",
+          scale: "b",
+          stroke: "#2e7d32",
+          width: 2,
+          fill: "rgba(46,125,50,0.25)",
+          stepped: true,
+        },
       ],
     });
   }
@@ -208,10 +246,17 @@ export class Plots {
     const runRange: [number, number] = [minutes(s0), minutes(s1)];
     const tr = flight.trajectory;
     const last = flight.lastRow();
-    const upTo = (c: string): Y => tr.column(c).slice(0, last + 1).map(finite);
+    const upTo = (c: string): Y =>
+      tr
+        .column(c)
+        .slice(0, last + 1)
+        .map(finite);
     const alt = flight.hasRecord ? this.recordAltitudes(flight) : null;
     this.altitude.set(
-      tr.column("t_s").slice(0, last + 1).map(minutes),
+      tr
+        .column("t_s")
+        .slice(0, last + 1)
+        .map(minutes),
       [
         upTo("true_alt_m"),
         alt ? alt.relative : upTo("est_alt_m"),
