@@ -302,7 +302,7 @@ function showFacts(f: Flight): void {
   if (s.downlink) {
     facts.push([
       "downlink",
-      `${s.downlink.passes} passes, ${s.downlink.frames_returned} of ${s.downlink.frames} frames`,
+      `${s.downlink.passes} pass${s.downlink.passes === 1 ? "" : "es"}, ${s.downlink.frames_returned} of ${s.downlink.frames} frames`,
     ]);
   }
   ui.title.textContent =
