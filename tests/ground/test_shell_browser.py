@@ -5,7 +5,8 @@ The module's runs folder holds the shell tests' 4-frame flight (``flown_run``) a
 of its own (seed 7); it starts ``ilp shell`` on them as a subprocess on a free port (bound to
 127.0.0.1, the default) and walks the page: the run list, a run's map, its
 thumbnail and plots, a replay at ×100, the other run; without the token the server's 401; a
-run that is not there, the error banner. Each step's screenshot is kept in
+run that is not there, the error banner; a run's evaluation view and two runs compared side by
+side. Each step's screenshot is kept in
 ``test-artifacts/shell-browser/`` (git-ignored) for a person to look at; nothing is compared
 pixel by pixel.
 
@@ -15,6 +16,7 @@ is missing; ``scripts/setup`` installs both.
 
 from __future__ import annotations
 
+import json
 import queue
 import re
 import secrets
@@ -25,6 +27,7 @@ import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -314,3 +317,128 @@ def test_an_api_error_shows_the_error_banner(shell: _Shell, page: Page) -> None:
     expect(banner).to_be_hidden()
     page.locator("[data-testid=run-item][data-run=a] button").click()
     expect(page.get_by_test_id("track-true")).to_have_attribute("data-points", "4")
+
+
+def _summary(runs: Path, run: str) -> dict[str, Any]:
+    summary: dict[str, Any] = json.loads((runs / run / "summary.json").read_text())
+    return summary
+
+
+def _fixed(value: float, digits: int) -> str:
+    """A figure as the evaluation table writes it: fixed decimals, a true minus sign."""
+    return f"{value:.{digits}f}".replace("-", "\N{MINUS SIGN}")
+
+
+def _figures(summary: dict[str, Any]) -> dict[str, str]:
+    """A few figures of ``summary`` as the page formats them, by their row's key."""
+    est = summary["estimate"]
+    return {
+        "run.frames": str(summary["frames"]),
+        "nav.error_final": _fixed(est["horizontal_error_m"]["final"], 2),
+        "nav.drift_final": _fixed(est["drift_pct_of_distance_final"], 3),
+        "fused.error_final": _fixed(est["fused"]["horizontal_error_m"]["final"], 2),
+        "fix.accepted": str(est["fused"]["fixes_accepted"]),
+        "dem.rmse": _fixed(summary["dem"]["mosaic"]["rmse_m"], 2),
+        "dem.rmse_coregistered": _fixed(summary["dem"]["mosaic"]["rmse_coregistered_m"], 2),
+        "sci.richness_mean": _fixed(summary["science"]["richness"]["mean"], 3),
+        "dl.frames_returned": str(summary["downlink"]["frames_returned"]),
+        "dl.latency_median": _fixed(summary["downlink"]["latency_s"]["median"] / 60, 1),
+    }
+
+
+def _watch(page: Page) -> list[str]:
+    """The console's errors and warnings and the page's errors, as they come."""
+    problems: list[str] = []
+
+    def note(message: ConsoleMessage) -> None:
+        if message.type in ("error", "warning"):
+            problems.append(f"{message.type}: {message.text}")
+
+    page.on("console", note)
+    page.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
+    return problems
+
+
+def test_a_run_s_evaluation_shows_its_summary_s_figures(
+    shell: _Shell, runs: Path, page: Page
+) -> None:
+    problems = _watch(page)
+    summary = _summary(runs, "a")
+    page.goto(f"{shell.base}/?token={shell.token}")
+    page.locator("[data-testid=run-item][data-run=a] button").click()
+    expect(page.get_by_test_id("run-view")).to_be_visible()
+
+    # The run's evaluation tab: its own address, the flight view hidden.
+    page.get_by_test_id("tab-evaluation").click()
+    view = page.get_by_test_id("view-evaluation")
+    expect(view).to_be_visible()
+    assert page.url.endswith("#run=a&view=evaluation")
+    expect(page.get_by_test_id("run-view")).to_be_hidden()
+    expect(page.get_by_test_id("eval-title")).to_contain_text("a")
+
+    table = page.get_by_test_id("eval-table")
+    for key, text in _figures(summary).items():
+        expect(table.locator(f"tr[data-key='{key}'] td.value")).to_have_text(text)
+    # The ranking against the truth is not in the run record: "–" and a note saying so.
+    assert not any("spearman" in k.lower() for k in summary["science"])
+    rank = table.locator("tr[data-key='sci.rank_truth']")
+    expect(rank.locator("td.value")).to_have_text("–")
+    expect(rank.locator("td.note")).to_contain_text("not in the run record")
+    # A null of the summary is "–" with its reason, not a number: 4 frames, none after the tenth.
+    assert summary["estimate"]["drift_pct_of_distance_after_frame_10"]["max"] is None
+    drift10 = table.locator("tr[data-key='nav.drift10_max']")
+    expect(drift10.locator("td.value")).to_have_text("–")
+    expect(drift10.locator("td.note")).to_contain_text("no frame after the tenth")
+
+    # The error plot: relative and fused, a point per frame each.
+    plot = page.get_by_test_id("eval-error-plot")
+    expect(plot.locator("canvas")).to_have_count(1)
+    expect(plot).to_have_attribute("data-series", "2")
+    expect(plot).to_have_attribute("data-points", str(2 * summary["frames"]))
+    expect(page.get_by_test_id("error-banner")).to_be_hidden()
+    _shot(page, "09-evaluation-a")
+
+    # Back to the flight: its map again.
+    page.get_by_test_id("tab-flight").click()
+    expect(page.get_by_test_id("run-view")).to_be_visible()
+    expect(view).to_be_hidden()
+    expect(page.get_by_test_id("track-true")).to_have_attribute("data-points", "4")
+    assert problems == []
+
+
+def test_two_runs_compared_side_by_side(shell: _Shell, runs: Path, page: Page) -> None:
+    problems = _watch(page)
+    page.goto(f"{shell.base}/?token={shell.token}")
+    expect(page.get_by_test_id("run-item")).to_have_count(2)
+    button = page.get_by_test_id("compare-open")
+    expect(button).to_be_disabled()
+    page.locator("[data-testid=compare-select][data-run=a]").check()
+    expect(button).to_be_disabled()
+    page.locator("[data-testid=compare-select][data-run=b]").check()
+    expect(button).to_be_enabled()
+    button.click()
+
+    expect(page.get_by_test_id("view-compare")).to_be_visible()
+    expect(page.get_by_test_id("view-evaluation")).to_be_hidden()
+    table = page.get_by_test_id("compare-table")
+    # A column per run, in the list's order (newest first).
+    expect(table.locator("th.run-col")).to_have_text(["b", "a"])
+    for run in ("a", "b"):
+        for key, text in _figures(_summary(runs, run)).items():
+            cell = table.locator(f"tr[data-key='{key}'] td.value[data-run='{run}']")
+            expect(cell).to_have_text(text)
+    # The figures neither run has: "–", numbered, the reasons listed under the table.
+    expect(table.locator("tr[data-key='sci.rank_truth'] td.value")).to_have_count(2)
+    for cell in table.locator("tr[data-key='sci.rank_truth'] td.value").all():
+        expect(cell).to_contain_text("–")
+    expect(page.get_by_test_id("compare-notes")).to_contain_text("not in the run record")
+
+    # One plot: each run's relative and fused errors.
+    plot = page.get_by_test_id("compare-error-plot")
+    expect(plot.locator("canvas")).to_have_count(1)
+    expect(plot).to_have_attribute("data-series", "4")
+    frames = sum(_summary(runs, r)["frames"] for r in ("a", "b"))
+    expect(plot).to_have_attribute("data-points", str(2 * frames))
+    expect(page.get_by_test_id("error-banner")).to_be_hidden()
+    _shot(page, "10-compare-a-b")
+    assert problems == []

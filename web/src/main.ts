@@ -14,6 +14,8 @@ import {
   listRuns,
   thumbnailUrl,
 } from "./api";
+import type { EvalRun } from "./evaluation";
+import { ErrorPlot, comparisonTable, errorCurve, evaluationTable } from "./evaluation";
 import { Flight } from "./flight";
 import { COLOURS, FlightMap } from "./map";
 import type { FrameAcquired } from "./messages";
@@ -49,6 +51,19 @@ const ui = {
   frameInfo: byId<HTMLParagraphElement>("frame-info"),
   faults: byId<HTMLUListElement>("faults"),
   passList: byId<HTMLUListElement>("pass-list"),
+  tabs: byId<HTMLElement>("run-tabs"),
+  tabFlight: byId<HTMLAnchorElement>("tab-flight"),
+  tabEvaluation: byId<HTMLAnchorElement>("tab-evaluation"),
+  evaluation: byId<HTMLElement>("evaluation"),
+  evalTitle: byId<HTMLHeadingElement>("eval-title"),
+  evalTable: byId<HTMLTableElement>("eval-table"),
+  evalPlotNote: byId<HTMLParagraphElement>("eval-plot-note"),
+  compare: byId<HTMLElement>("compare"),
+  compareTitle: byId<HTMLHeadingElement>("compare-title"),
+  compareTable: byId<HTMLTableElement>("compare-table"),
+  compareNotes: byId<HTMLOListElement>("compare-notes"),
+  compareOpen: byId<HTMLButtonElement>("compare-open"),
+  compareHint: byId<HTMLParagraphElement>("compare-hint"),
 };
 
 // ---- errors -------------------------------------------------------------------------------
@@ -146,13 +161,42 @@ async function loadRuns(): Promise<void> {
       button.addEventListener("click", () => {
         location.hash = `run=${encodeURIComponent(run.id)}`;
       });
-      li.append(button);
+      // A tick to put the run in a comparison.
+      const tick = document.createElement("label");
+      tick.className = "compare-tick";
+      tick.title = `compare run ${run.id} with others`;
+      const box = document.createElement("input");
+      box.type = "checkbox";
+      box.dataset["testid"] = "compare-select";
+      box.dataset["run"] = run.id;
+      box.setAttribute("aria-label", `compare run ${run.id}`);
+      box.disabled = Boolean(run.problem);
+      box.addEventListener("change", updateCompareButton);
+      tick.append(box);
+      li.append(tick, button);
       return li;
     }),
   );
   ui.runsStatus.textContent =
     runs.length === 0 ? "No run folder yet: fly one with `ilp fly SCENARIO --out RUNS/NAME`." : "";
   ui.runsStatus.hidden = runs.length > 0;
+}
+
+function compareBoxes(): HTMLInputElement[] {
+  return [...ui.runList.querySelectorAll<HTMLInputElement>("input[data-testid=compare-select]")];
+}
+
+function tickedRuns(): string[] {
+  return compareBoxes()
+    .filter((b) => b.checked)
+    .map((b) => b.dataset["run"]!);
+}
+
+function updateCompareButton(): void {
+  const n = tickedRuns().length;
+  ui.compareOpen.disabled = n < 2;
+  ui.compareHint.textContent =
+    n < 2 ? "Tick two or more runs to compare them." : `${n} runs ticked.`;
 }
 
 function markSelected(id: string | null): void {
@@ -195,9 +239,67 @@ function views(): { map: FlightMap; plots: Plots } {
   return { map, plots };
 }
 
-function runIdFromHash(): string | null {
-  const m = /^#run=(.+)$/.exec(location.hash);
-  return m ? decodeURIComponent(m[1]!) : null;
+/** What the address's fragment asks for: `#run=ID`, `#run=ID&view=evaluation`, or
+ * `#compare=ID,ID,...` (each id encoded, so a comma in one is no separator). */
+type Route =
+  | { kind: "none" }
+  | { kind: "run"; id: string; view: "flight" | "evaluation" }
+  | { kind: "compare"; ids: string[] };
+
+function routeFromHash(): Route {
+  const raw = new Map<string, string>();
+  for (const part of location.hash.replace(/^#/, "").split("&")) {
+    const eq = part.indexOf("=");
+    if (eq > 0) raw.set(part.slice(0, eq), part.slice(eq + 1));
+  }
+  const decode = (v: string): string | null => {
+    try {
+      return decodeURIComponent(v);
+    } catch {
+      return null;
+    }
+  };
+  const compare = raw.get("compare");
+  if (compare !== undefined) {
+    const ids = compare.split(",").map(decode);
+    if (ids.every((id): id is string => id !== null && id !== "")) return { kind: "compare", ids };
+  }
+  const run = raw.get("run");
+  const id = run === undefined ? null : decode(run);
+  if (id === null || id === "") return { kind: "none" };
+  return { kind: "run", id, view: raw.get("view") === "evaluation" ? "evaluation" : "flight" };
+}
+
+function runHash(id: string, view: "flight" | "evaluation"): string {
+  return `#run=${encodeURIComponent(id)}${view === "evaluation" ? "&view=evaluation" : ""}`;
+}
+
+/** Show one of the views (the others hidden); the tabs with a run's two views. */
+function showView(which: "placeholder" | "flight" | "evaluation" | "compare", id?: string): void {
+  ui.placeholder.hidden = which !== "placeholder";
+  ui.run.hidden = which !== "flight";
+  ui.evaluation.hidden = which !== "evaluation";
+  ui.compare.hidden = which !== "compare";
+  ui.tabs.hidden = id === undefined || (which !== "flight" && which !== "evaluation");
+  if (id !== undefined) {
+    ui.tabFlight.href = runHash(id, "flight");
+    ui.tabEvaluation.href = runHash(id, "evaluation");
+  }
+  for (const [tab, view] of [
+    [ui.tabFlight, "flight"],
+    [ui.tabEvaluation, "evaluation"],
+  ] as const) {
+    if (which === view) tab.setAttribute("aria-current", "page");
+    else tab.removeAttribute("aria-current");
+  }
+}
+
+/** Leave the flight view: its replay stopped, a run still loading dropped. */
+function closeFlight(): void {
+  opening++;
+  replay?.stop();
+  replay = null;
+  flight = null;
 }
 
 async function openRun(id: string): Promise<void> {
@@ -206,7 +308,7 @@ async function openRun(id: string): Promise<void> {
   replay = null;
   markSelected(id);
   ui.placeholder.textContent = "Loading the run…";
-  ui.placeholder.hidden = false;
+  showView("placeholder");
   try {
     const run = runs.find((r) => r.id === id);
     // The summary first: it says whether the server knows the run at all.
@@ -237,15 +339,14 @@ async function openRun(id: string): Promise<void> {
   } catch (err) {
     if (mine !== opening) return;
     flight = null;
-    ui.run.hidden = true;
+    showView("placeholder");
     ui.placeholder.textContent = `The run “${id}” could not be opened.`;
     showError(errorText(err));
     return;
   }
   pickedFrame = null;
   faultCount = -1;
-  ui.placeholder.hidden = true;
-  ui.run.hidden = false;
+  showView("flight", id);
   showFacts(flight);
   const [t0, t1] = flight.spanS;
   ui.seek.min = String(Math.floor(t0));
@@ -316,6 +417,84 @@ function showFacts(f: Flight): void {
       return [dt, dd];
     }),
   );
+}
+
+// ---- the evaluation and the comparison ----------------------------------------------------
+
+let evalPlot: ErrorPlot | null = null;
+let comparePlot: ErrorPlot | null = null;
+
+async function loadEvalRun(id: string): Promise<EvalRun> {
+  const [summary, trajectory] = await Promise.all([getSummary(id), getTrajectory(id)]);
+  return { id, summary, trajectory };
+}
+
+function runTitle(id: string, name: string | null | undefined): string {
+  return name && name !== id ? `${id} · ${name}` : id;
+}
+
+async function openEvaluation(id: string): Promise<void> {
+  closeFlight();
+  const mine = opening;
+  markSelected(id);
+  ui.placeholder.textContent = "Loading the run’s evaluation…";
+  showView("placeholder");
+  let run: EvalRun;
+  try {
+    run = await loadEvalRun(id);
+  } catch (err) {
+    if (mine !== opening) return;
+    ui.placeholder.textContent = `The run “${id}” could not be evaluated.`;
+    showError(errorText(err));
+    return;
+  }
+  if (mine !== opening) return;
+  showView("evaluation", id);
+  ui.evalTitle.textContent = `${runTitle(id, run.summary.scenario?.name)} · evaluation`;
+  evaluationTable(ui.evalTable, run);
+  evalPlot ??= new ErrorPlot(byId("eval-error-plot"), "eval-error-plot");
+  evalPlot.show([run]);
+  ui.evalPlotNote.textContent = curveNote(run);
+}
+
+/** What the error plot cannot show of a run, said plainly. */
+function curveNote(run: EvalRun): string {
+  const c = errorCurve(run.trajectory);
+  const notes: string[] = [];
+  const lost = c.relative.filter((v) => v === null).length;
+  if (lost > 0) notes.push(`${lost} frame(s) without a relative estimate: gaps in its curve`);
+  if (!c.fused) notes.push("trajectory.csv has no fused columns: no fused curve");
+  return notes.join("; ");
+}
+
+async function openComparison(ids: string[]): Promise<void> {
+  closeFlight();
+  const mine = opening;
+  markSelected(null);
+  for (const box of compareBoxes()) box.checked = ids.includes(box.dataset["run"]!);
+  updateCompareButton();
+  if (ids.length < 2) {
+    ui.placeholder.textContent = "A comparison needs two runs or more: tick them on the left.";
+    showView("placeholder");
+    return;
+  }
+  ui.placeholder.textContent = `Loading ${ids.length} runs…`;
+  showView("placeholder");
+  let loaded: EvalRun[];
+  try {
+    loaded = await Promise.all(ids.map(loadEvalRun));
+  } catch (err) {
+    if (mine !== opening) return;
+    ui.placeholder.textContent = "The runs could not be compared.";
+    showError(errorText(err));
+    return;
+  }
+  if (mine !== opening) return;
+  showView("compare");
+  ui.compareTitle.textContent = `Comparison of ${loaded.map((r) => r.id).join(", ")}`;
+  comparisonTable(ui.compareTable, loaded, ui.compareNotes);
+  comparePlot ??= new ErrorPlot(byId("compare-error-plot"), "compare-error-plot");
+  comparePlot.show(loaded);
 }
 
 let renderQueued = false;
@@ -535,9 +714,15 @@ async function start(): Promise<void> {
   dropToken();
   setupControls();
   await loadRuns();
+  ui.compareOpen.addEventListener("click", () => {
+    const ids = tickedRuns();
+    if (ids.length >= 2) location.hash = `compare=${ids.map(encodeURIComponent).join(",")}`;
+  });
   const route = async (): Promise<void> => {
-    const id = runIdFromHash();
-    if (id !== null) await openRun(id);
+    const r = routeFromHash();
+    if (r.kind === "compare") await openComparison(r.ids);
+    else if (r.kind === "run" && r.view === "evaluation") await openEvaluation(r.id);
+    else if (r.kind === "run") await openRun(r.id);
   };
   window.addEventListener("hashchange", () => void route());
   window.addEventListener("resize", () => map?.resize());
