@@ -434,3 +434,19 @@ def test_bad_recorder_settings_are_refused(tmp_path: Path) -> None:
         assert isinstance(rec, m.Publisher)
     with FlightRecord(path) as record:
         assert record.metadata["scenario"] == "mars-default"
+
+
+def test_a_flight_that_fails_leaves_its_record_incomplete_with_what_was_written(
+    tmp_path: Path,
+) -> None:
+    msgs = _frames(4)
+    path = tmp_path / "flight.mcap"
+    with pytest.raises(RuntimeError, match="the flight failed"):
+        with FlightRecorder(path, EPOCH) as rec:
+            for msg in msgs:
+                rec.publish(msg)
+            raise RuntimeError("the flight failed")
+    assert rec.closed
+    with FlightRecord(path) as record:
+        assert not record.complete
+        assert list(record.messages()) == msgs

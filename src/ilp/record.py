@@ -244,8 +244,20 @@ class FlightRecorder:
     def __enter__(self) -> Self:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abandon()
+
+    def abandon(self) -> None:
+        """Write the chunk in progress and close the file without the summary: the record of
+        a flight that stopped early (read back with ``complete`` false)."""
+        if self.closed:
+            return
+        self.flush()
+        self._file.close()
+        self.closed = True
 
     # ------------------------------------------------------------------ internals
 

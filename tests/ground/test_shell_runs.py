@@ -213,3 +213,22 @@ def test_pages_hold_every_message_once(times: list[float], limit: int) -> None:
         assert all(e.t_s < page.next_from_s for e in page.entries)
         from_s = page.next_from_s
     assert sorted(seen) == sorted(e.json for e in index.entries)
+
+
+def test_a_folder_this_user_cannot_enter_is_not_a_run_and_breaks_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    for name in ("a", "locked"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "summary.json").write_text("{}")
+    is_file = Path.is_file
+
+    def refused(path: Path) -> bool:
+        # What Path.is_file does in a folder without the search permission (EACCES): the
+        # tests run as root, for whom no permission is ever refused.
+        if path.parent.name == "locked":
+            raise PermissionError(13, "Permission denied", str(path))
+        return is_file(path)
+
+    monkeypatch.setattr(Path, "is_file", refused)
+    assert sorted(run_folders(tmp_path)) == ["a"]

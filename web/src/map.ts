@@ -247,12 +247,11 @@ export class FlightMap {
           dashArray: "4 4",
           fill: false,
         });
-        box.bindTooltip(
-          `absolute fix of frame ${fix.frame} refused: ${fix.reason ?? "no reason given"}`,
-          {
-            sticky: true,
-          },
-        );
+        // A node, not a string: Leaflet puts a string tooltip in as HTML, and the reason
+        // is text from the run's files.
+        const tip = document.createElement("span");
+        tip.textContent = `absolute fix of frame ${fix.frame} refused: ${fix.reason ?? "no reason given"}`;
+        box.bindTooltip(tip, { sticky: true });
         box.addTo(this.fixes);
         box.getElement()?.setAttribute("data-testid", "fix-refused");
       }

@@ -371,6 +371,11 @@ def create_app(runs_dir: Path, token: str, static_dir: Path | None) -> FastAPI:
         except RunDataError as exc:
             await send_error(websocket.scope, websocket.receive, websocket.send, 500, str(exc))
             return
+        except Exception as exc:  # a bug, or a record damaged in a way the reader does not name
+            _log.error("replay of run %r could not start", run_id, exc_info=exc)
+            message = f"the replay of run {run_id!r} could not start (see the shell's log)"
+            await send_error(websocket.scope, websocket.receive, websocket.send, 500, message)
+            return
         await websocket.accept()
         await serve_replay(websocket, index, from_s=0.0 if from_s is None else from_s, speed=speed)
 

@@ -146,7 +146,15 @@ def run_folders(runs_dir: Path) -> dict[str, Path]:
         children = list(runs_dir.iterdir())
     except OSError as exc:
         raise RunDataError(f"cannot list the runs folder {runs_dir}: {exc.strerror}") from None
-    return {p.name: p for p in children if p.is_dir() and (p / SUMMARY_FILE).is_file()}
+    return {p.name: p for p in children if _holds_summary(p)}
+
+
+def _holds_summary(path: Path) -> bool:
+    """Whether ``path`` is a folder with a summary (a folder this user cannot enter: no)."""
+    try:
+        return path.is_dir() and (path / SUMMARY_FILE).is_file()
+    except OSError:
+        return False
 
 
 def find_run(runs_dir: Path, run_id: str) -> Path:
@@ -421,6 +429,12 @@ def read_record_index(path: Path) -> RecordIndex:
             complete = record.complete
     except InputError as exc:  # RecordError, MessageError
         raise RunDataError(f"run {run!r}: {RECORD_FILE}: {exc}") from None
+    except OSError as exc:
+        raise RunDataError(f"run {run!r}: {RECORD_FILE}: cannot be read ({exc})") from None
+    except Exception as exc:  # e.g. zstandard's error on a damaged chunk the reader passes on
+        raise RunDataError(
+            f"run {run!r}: {RECORD_FILE}: damaged ({type(exc).__name__}: {exc})"
+        ) from None
     return RecordIndex(tuple(entries), complete)
 
 
