@@ -49,7 +49,7 @@ from ilp.onboard.nav.fusion import FusionConfig
 from ilp.onboard.nav.pose import Pose
 from ilp.onboard.pipeline import Pipeline, PipelineConfig
 from ilp.onboard.science.assess import Assessment, RichnessModel
-from ilp.onboard.telemetry import finish_telemetry, frame_telemetry, store_occupancy
+from ilp.onboard.telemetry import finish_telemetry, frame_telemetry
 from ilp.record import FlightRecorder
 from ilp.scenario import Scenario
 from ilp.sim.concurrent import SimulatorThread
@@ -556,8 +556,6 @@ def _fly(
                 downlink.add_frame(row.as_dict(), frame.image, bits, footprint_half_m)
                 for a in result.science:
                     downlink.set_richness(a, frame.t_s)
-            with Stopwatch(timings, "telemetry_s"):
-                gondola.publish(store_occupancy(downlink.store, t_s=frame.t_s, seq=gondola.seq))
         for a in result.science:
             if (assessed := by_frame.get(a.frame)) is not None:
                 assessed.record_assessment(a, frame.index)

@@ -307,7 +307,6 @@ class Relay:
                     seq=gondola.seq,
                 )
             )  # fmt: skip
-            gondola.publish(store_occupancy(downlink.store, t_s=self._t_s(los), seq=gondola.seq))
             on_ground = self.receiver.products()
             for pid in sorted(transmitted):
                 if pid in on_ground:
@@ -497,19 +496,23 @@ class FlightDownlink:
         return out
 
     def _log(self, t: datetime) -> None:
-        rows = self.store.summaries()
+        """The store's occupancy at ``t`` (a frame stored, a pass's LOS): a row of
+        ``downlink/occupancy.csv``, and the gondola's ``store_occupancy`` telemetry."""
+        gondola = None if self.feeds is None else self.feeds[0]
+        t_s = (t - self.epoch).total_seconds()
+        occupancy = store_occupancy(self.store, t_s=t_s, seq=0 if gondola is None else gondola.seq)
         self.occupancy.append(
             {
                 "utc": _iso(t),
-                "t_s": (t - self.epoch).total_seconds(),
-                "stored_bytes": self.store.usage(),
-                "capacity_bytes": self.store.capacity_bytes,
-                "raw_products": sum(r.state.value == "acquired" for r in rows),
-                "pending_products": sum(
-                    r.state.value != "deleted" and r.confirmed_bytes < r.size for r in rows
-                ),
+                "t_s": t_s,
+                "stored_bytes": occupancy.stored_bytes,
+                "capacity_bytes": occupancy.capacity_bytes,
+                "raw_products": occupancy.raw_products,
+                "pending_products": occupancy.pending_products,
             }
         )
+        if gondola is not None:
+            gondola.publish(occupancy)
 
     def add_frame(
         self,
