@@ -19,6 +19,7 @@ import { ErrorPlot, comparisonTable, errorCurve, evaluationTable } from "./evalu
 import { Flight } from "./flight";
 import { COLOURS, FlightMap } from "./map";
 import type { FrameAcquired } from "./messages";
+import { PAGES } from "./pages";
 import { Plots, formatBytes } from "./plots";
 import { Replay, SPEEDS } from "./replay";
 
@@ -243,6 +244,7 @@ function views(): { map: FlightMap; plots: Plots } {
  * `#compare=ID,ID,...` (each id encoded, so a comma in one is no separator). */
 type Route =
   | { kind: "none" }
+  | { kind: "page"; name: string; params: Map<string, string> }
   | { kind: "run"; id: string; view: "flight" | "evaluation" }
   | { kind: "compare"; ids: string[] };
 
@@ -259,6 +261,8 @@ function routeFromHash(): Route {
       return null;
     }
   };
+  const first = location.hash.replace(/^#/, "").split("&")[0] ?? "";
+  if (PAGES.has(first)) return { kind: "page", name: first, params: raw };
   const compare = raw.get("compare");
   if (compare !== undefined) {
     const ids = compare.split(",").map(decode);
@@ -276,6 +280,7 @@ function runHash(id: string, view: "flight" | "evaluation"): string {
 
 /** Show one of the views (the others hidden); the tabs with a run's two views. */
 function showView(which: "placeholder" | "flight" | "evaluation" | "compare", id?: string): void {
+  closePage();
   ui.placeholder.hidden = which !== "placeholder";
   ui.run.hidden = which !== "flight";
   ui.evaluation.hidden = which !== "evaluation";
@@ -291,6 +296,43 @@ function showView(which: "placeholder" | "flight" | "evaluation" | "compare", id
   ] as const) {
     if (which === view) tab.setAttribute("aria-current", "page");
     else tab.removeAttribute("aria-current");
+  }
+}
+
+/** The page shown (#flights, #library, ...), or null. */
+let page: string | null = null;
+
+function pageSection(name: string): HTMLElement {
+  return byId<HTMLElement>(`page-${name}`);
+}
+
+function closePage(): void {
+  if (page === null) return;
+  PAGES.get(page)?.close?.();
+  pageSection(page).hidden = true;
+  page = null;
+}
+
+/** Show a page in place of the run views. */
+async function openPage(name: string, params: Map<string, string>): Promise<void> {
+  const p = PAGES.get(name);
+  if (p === undefined) return;
+  closeFlight();
+  markSelected(null);
+  showView("placeholder");
+  ui.placeholder.hidden = true;
+  page = name;
+  for (const a of document.querySelectorAll<HTMLAnchorElement>(".topnav-link")) {
+    if (a.hash === `#${name}`) a.setAttribute("aria-current", "page");
+    else a.removeAttribute("aria-current");
+  }
+  const section = pageSection(name);
+  section.hidden = false;
+  document.title = `ILP shell: ${p.title}`;
+  try {
+    await p.open(section, params);
+  } catch (err) {
+    showError(`${p.title}: ${errorText(err)}`);
   }
 }
 
@@ -720,9 +762,23 @@ async function start(): Promise<void> {
   });
   const route = async (): Promise<void> => {
     const r = routeFromHash();
-    if (r.kind === "compare") await openComparison(r.ids);
+    if (r.kind !== "page") {
+      document.title = "ILP shell";
+      for (const a of document.querySelectorAll<HTMLAnchorElement>(".topnav-link")) {
+        if (a.hash === "#runs") a.setAttribute("aria-current", "page");
+        else a.removeAttribute("aria-current");
+      }
+    }
+    if (r.kind === "page") await openPage(r.name, r.params);
+    else if (r.kind === "compare") await openComparison(r.ids);
     else if (r.kind === "run" && r.view === "evaluation") await openEvaluation(r.id);
     else if (r.kind === "run") await openRun(r.id);
+    else {
+      closeFlight();
+      markSelected(null);
+      showView("placeholder");
+      ui.placeholder.textContent = "Pick a run on the left to see its flight.";
+    }
   };
   window.addEventListener("hashchange", () => void route());
   window.addEventListener("resize", () => map?.resize());
