@@ -30,19 +30,18 @@ import json
 import logging
 import mimetypes
 import re
-from collections.abc import Collection
 from pathlib import Path
 
 from fastapi import FastAPI, Request, WebSocket
 from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException
-from starlette.requests import HTTPConnection
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from ilp import __version__, _validate
 from ilp.errors import InputError
 from ilp.ground.shell.auth import SecurityHeaders, TokenAuth, check_token, send_error
+from ilp.ground.shell.params import strict_query as _query
 from ilp.ground.shell.replay import SPEED_DEFAULT, check_speed, serve_replay
 from ilp.ground.shell.runs import (
     MESSAGE_LIMIT_DEFAULT,
@@ -116,28 +115,6 @@ def parse_kinds(text: str) -> list[str]:
             shown = repr(kind) if len(kind) <= 60 else repr(kind[:57] + "...")
             raise InputError(f"kinds: unknown message kind {shown} (known: {known})")
     return kinds
-
-
-def _query(conn: HTTPConnection, allowed: Collection[str]) -> dict[str, str]:
-    """A request's query parameters, each at most once and each one the request takes
-    (``token`` is the access check's and left out).
-
-    Raises
-    ------
-    InputError
-        If one is unknown or repeated.
-    """
-    params: dict[str, str] = {}
-    for key, value in conn.query_params.multi_items():
-        if key == "token":
-            continue
-        if key not in allowed:
-            takes = ", ".join(sorted(allowed)) or "none"
-            raise InputError(f"unknown parameter {key[:60]!r} (this request takes: {takes})")
-        if key in params:
-            raise InputError(f"{key}: given more than once")
-        params[key] = value
-    return params
 
 
 def _float_param(params: dict[str, str], name: str) -> float | None:
