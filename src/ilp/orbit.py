@@ -77,6 +77,7 @@ from ilp.mars import (
     J2,
     MARS_EQUATORIAL_RADIUS_M,
     MARS_POLAR_RADIUS_M,
+    MARS_RADIUS_M,
     W0_DEG,
     W_RATE_DEG_PER_DAY,
     seconds_since_j2000_tt,
@@ -99,8 +100,10 @@ __all__ = [
     "Site",
     "SiteTrack",
     "comms_passes",
+    "drift_track",
     "elements_from_state",
     "elevation_deg",
+    "ellipsoid_height_m",
     "ephemeris",
     "find_passes",
     "load_antenna",
@@ -110,6 +113,7 @@ __all__ = [
     "parse_site",
     "propagate",
     "rotation_angle_rad",
+    "shipped_orbiter_name",
     "site_ecef",
     "state_from_elements",
     "tt_seconds",
@@ -459,6 +463,20 @@ _ORBITER_ALIASES = {
 }
 SHIPPED_ORBITERS: tuple[str, ...] = tuple(_SHIPPED_ORBITER_FILES)
 """Names of the orbiters shipped as package data (``ODYSSEY`` also names ODY)."""
+
+
+def shipped_orbiter_name(name: str) -> str | None:
+    """The shipped orbiter a name stands for (:data:`SHIPPED_ORBITERS`), or None.
+
+    The names :func:`load_orbiter` takes for the shipped orbiters, case-insensitive
+    (``Odyssey`` and ``Mars Odyssey`` name ``ODY``); anything else is not one of them.
+
+    Examples
+    --------
+    >>> shipped_orbiter_name("odyssey"), shipped_orbiter_name("Viking 1")
+    ('ODY', None)
+    """
+    return _ORBITER_ALIASES.get(str(name).strip().upper())
 
 
 def _data_path(*parts: str) -> Path:
@@ -822,6 +840,52 @@ SiteTrack = Callable[
 
 Site = tuple[float, float, float] | SiteTrack
 """A fixed site ``(lat_deg, lon_deg, alt_m)`` or a :data:`SiteTrack`."""
+
+
+def ellipsoid_height_m(lat_deg: float, alt_above_sphere_m: float) -> float:
+    """Height above the IAU 2015 ellipsoid of a point given above the IAU 2015 sphere.
+
+    The flight's altitudes are above the sphere (the datum of its DEMs); the pass geometry
+    wants them above the ellipsoid (this module). Along the radius, which is within 0.3° of
+    the ellipsoid's normal on Mars: a metre-level approximation, far below what a pass needs.
+    """
+    a, b = MARS_EQUATORIAL_RADIUS_M, MARS_POLAR_RADIUS_M
+    phi = math.radians(lat_deg)
+    r_ellipsoid = a * b / math.hypot(b * math.cos(phi), a * math.sin(phi))
+    return MARS_RADIUS_M + alt_above_sphere_m - r_ellipsoid
+
+
+def drift_track(
+    lat_deg: float, lon_deg: float, alt_m: float, t0: datetime, speed_mps: float, toward_deg: float
+) -> SiteTrack:
+    """A track drifting at constant speed on a sphere: the mission's forecast of its path.
+
+    The track a flight predicts its passes over (from its start, and again from each
+    position estimate), and the shell's comms timeline over a planned track.
+
+    Parameters
+    ----------
+    lat_deg, lon_deg, alt_m : float
+        Where the balloon is at ``t0`` (areocentric latitude, east longitude, height above
+        the IAU 2015 sphere); the track gives heights above the ellipsoid, as passes want.
+    t0 : datetime
+        The time of that position.
+    speed_mps, toward_deg : float
+        Drift speed and the direction it goes toward, degrees clockwise from north.
+    """
+    t0_tt = tt_seconds(t0)
+    north = speed_mps * math.cos(math.radians(toward_deg))
+    east = speed_mps * math.sin(math.radians(toward_deg))
+    coslat = max(math.cos(math.radians(lat_deg)), 1e-3)
+    height = ellipsoid_height_m(lat_deg, alt_m)
+
+    def track(t_tt_s: Any) -> tuple[Any, Any, Any]:
+        dt = np.asarray(t_tt_s, float) - t0_tt
+        lat = lat_deg + np.degrees(north * dt / MARS_RADIUS_M)
+        lon = lon_deg + np.degrees(east * dt / (MARS_RADIUS_M * coslat))
+        return np.clip(lat, -89.9, 89.9), (lon + 180.0) % 360.0 - 180.0, np.full_like(dt, height)
+
+    return track
 
 
 def parse_site(text: str, what: str = "site") -> tuple[float, float, float]:

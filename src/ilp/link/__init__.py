@@ -9,9 +9,10 @@ delete its copy.
 
 This package is the wire protocol both ends share, with no I/O: the frames and their payloads
 (:mod:`ilp.link.frames`), the byte-range sets the acknowledgements carry
-(:mod:`ilp.link.ranges`) and the session and sequence numbers of an endpoint
-(:mod:`ilp.link.endpoint`). The two endpoints, driven by simulated time (no sockets, threads or
-sleeping), live where they run:
+(:mod:`ilp.link.ranges`), the session and sequence numbers of an endpoint
+(:mod:`ilp.link.endpoint`) and the bytes a pass's planner may share (:mod:`ilp.link.budget`).
+The two endpoints, driven by simulated time (no sockets, threads or sleeping), live where
+they run:
 
 * ``ilp.onboard.downlink.sender.Sender``, on the gondola: given the planner's ordered work list
   for a pass, it hails, offers products, sends ``DATA`` frames and answers commands.
@@ -27,6 +28,7 @@ endpoint's ``rejected`` counter; the receive path never raises. ``docs/link.md``
 frame types, the rules of each step and the measured goodput.
 """
 
+from ilp.link.budget import plannable_bytes
 from ilp.link.frames import (
     HEADER_BYTES,
     PROTOCOL_VERSION,
@@ -57,4 +59,5 @@ __all__ = [
     "decode_frame",
     "encode_frame",
     "parse_listing",
+    "plannable_bytes",
 ]

@@ -69,6 +69,7 @@ __all__ = [
     "decode",
     "encode",
     "message_json_schema",
+    "validation_problems",
 ]
 
 Telemetry = Annotated[
@@ -260,6 +261,13 @@ def message_json_schema(kind: str) -> dict[str, Any]:
 def _quote(value: object) -> str:
     text = repr(value)
     return text if len(text) <= _QUOTE_CHARS else text[: _QUOTE_CHARS - 3] + "..."
+
+
+def validation_problems(exc: ValidationError) -> str:
+    """A pydantic validation error as :func:`decode` words it: ``field.path: what is wrong
+    (got value)``, the problems joined by ``;`` on one line (for other boundaries that check
+    the message models, such as the shell's)."""
+    return _problems(exc)
 
 
 def _problems(exc: ValidationError) -> str:

@@ -30,61 +30,28 @@ from ilp import orbit
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.ground.receiver import Receiver, ReceiverConfig
-from ilp.mars import MARS_EQUATORIAL_RADIUS_M, MARS_POLAR_RADIUS_M, MARS_RADIUS_M
 from ilp.messages import Feed
 from ilp.onboard.downlink.manager import Downlink
 from ilp.onboard.downlink.sender import Sender, SenderConfig, WorkItem
 from ilp.onboard.science.assess import Assessment, RichnessModel, assess
 from ilp.onboard.telemetry import pass_ended, pass_started, store_occupancy
+from ilp.orbit import drift_track, ellipsoid_height_m
 from ilp.scenario import Scenario
 from ilp.sim.channel import Channel, ChannelConfig
 from ilp.sim.link_pass import LinkChannel, PassReport, PassWindow, run_pass
 from ilp.streams import stream
 
-__all__ = ["FlightDownlink", "PassRecord", "Relay", "audit_run", "drift_track", "footprint_cells"]
-
-
-def ellipsoid_height_m(lat_deg: float, alt_above_sphere_m: float) -> float:
-    """Height above the IAU 2015 ellipsoid of a point given above the IAU 2015 sphere.
-
-    The flight's altitudes are above the sphere (the datum of its DEMs); the pass geometry
-    wants them above the ellipsoid (``ilp.orbit``). Along the radius, which is within 0.3° of
-    the ellipsoid's normal on Mars: a metre-level approximation, far below what a pass needs.
-    """
-    a, b = MARS_EQUATORIAL_RADIUS_M, MARS_POLAR_RADIUS_M
-    phi = math.radians(lat_deg)
-    r_ellipsoid = a * b / math.hypot(b * math.cos(phi), a * math.sin(phi))
-    return MARS_RADIUS_M + alt_above_sphere_m - r_ellipsoid
-
-
-def drift_track(
-    lat_deg: float, lon_deg: float, alt_m: float, t0: datetime, speed_mps: float, toward_deg: float
-) -> orbit.SiteTrack:
-    """A track drifting at constant speed on a sphere: the mission's forecast of its path.
-
-    Parameters
-    ----------
-    lat_deg, lon_deg, alt_m : float
-        Where the balloon is at ``t0`` (areocentric latitude, east longitude, height above
-        the IAU 2015 sphere); the track gives heights above the ellipsoid, as passes want.
-    t0 : datetime
-        The time of that position.
-    speed_mps, toward_deg : float
-        Drift speed and the direction it goes toward, degrees clockwise from north.
-    """
-    t0_tt = orbit.tt_seconds(t0)
-    north = speed_mps * math.cos(math.radians(toward_deg))
-    east = speed_mps * math.sin(math.radians(toward_deg))
-    coslat = max(math.cos(math.radians(lat_deg)), 1e-3)
-    height = ellipsoid_height_m(lat_deg, alt_m)
-
-    def track(t_tt_s: Any) -> tuple[Any, Any, Any]:
-        dt = np.asarray(t_tt_s, float) - t0_tt
-        lat = lat_deg + np.degrees(north * dt / MARS_RADIUS_M)
-        lon = lon_deg + np.degrees(east * dt / (MARS_RADIUS_M * coslat))
-        return np.clip(lat, -89.9, 89.9), (lon + 180.0) % 360.0 - 180.0, np.full_like(dt, height)
-
-    return track
+# drift_track and ellipsoid_height_m live in ilp.orbit (the shell's comms timeline uses them
+# too); they are named here as before.
+__all__ = [
+    "FlightDownlink",
+    "PassRecord",
+    "Relay",
+    "audit_run",
+    "drift_track",
+    "ellipsoid_height_m",
+    "footprint_cells",
+]
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 
 from ilp import _validate as check
 from ilp.errors import InputError
+from ilp.link.budget import plannable_bytes
 
 __all__ = [
     "ESSENTIAL_KINDS",
@@ -336,7 +337,7 @@ def plan_pass(
     if budget_bytes < 0:
         raise InputError(f"budget_bytes must be >= 0, got {budget_bytes}")
     cfg = config or PlanConfig()
-    budget = int(budget_bytes * (1.0 - cfg.margin))
+    budget = plannable_bytes(budget_bytes, cfg.margin)
     plan = Plan(budget_bytes=budget)
     if not candidates:
         return plan
