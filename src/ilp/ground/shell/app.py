@@ -15,15 +15,6 @@
 ``GET /api/library/{id}``                               one item
 ``GET /api/library/{id}/file``, ``.../preview.png``     its file, a terrain's hillshade
 ``DELETE /api/library/{id}``                            remove it
-``POST /api/comms/timeline``                            a rule's windows, bytes (:mod:`.comms`)
-``GET /api/comms/orbiters``                             the shipped orbiters
-``GET /api/comms/defaults``                             the default scenario's start, drift
-``GET /api/runs/{id}/layers``                           the map layers (:mod:`.products`)
-``GET /api/runs/{id}/layers/{layer}/{z}/{x}/{y}.png``   a layer's tile (``?format=values``)
-``GET /api/runs/{id}/received``                         the products the ground received
-``GET /api/runs/{id}/received/{key}/preview.png``       one decoded at ``?layers=N``
-``GET /api/runs/{id}/received/{key}/download``          its verified bytes, as a file
-``GET /api/runs/{id}/evaluation``                       latency, ranking against the truth
 ``GET /``, ``GET /assets/...``                          the front end, when it is built
 ======================================================  =======================================
 
@@ -40,12 +31,10 @@ build: no path from a client is joined to the file system.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import logging
 import mimetypes
 import re
-from collections.abc import AsyncIterator
 from pathlib import Path
 
 from fastapi import FastAPI, Request, WebSocket
@@ -57,11 +46,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from ilp import __version__, _validate
 from ilp.errors import InputError
 from ilp.ground.shell.auth import SecurityHeaders, TokenAuth, check_token, send_error
-from ilp.ground.shell.comms import comms_routes
-from ilp.ground.shell.flights import FlightManager, default_scenarios_dir, flight_routes
 from ilp.ground.shell.library import Library, library_routes
 from ilp.ground.shell.params import strict_query as _query
-from ilp.ground.shell.products import products_routes
 from ilp.ground.shell.replay import SPEED_DEFAULT, check_speed, serve_replay
 from ilp.ground.shell.runs import (
     MESSAGE_LIMIT_DEFAULT,
@@ -241,9 +227,7 @@ class _InternalErrors:
             )
 
 
-def create_app(
-    runs_dir: Path, token: str, static_dir: Path | None, scenarios_dir: Path | None = None
-) -> FastAPI:
+def create_app(runs_dir: Path, token: str, static_dir: Path | None) -> FastAPI:
     """The shell's web application.
 
     Parameters
@@ -257,9 +241,6 @@ def create_app(
         The front end's build output (``index.html`` and ``assets/``; normally
         :func:`default_static_dir`); while it holds no ``index.html`` (or with None), ``/``
         answers 503 saying the front end is not built.
-    scenarios_dir : Path, optional
-        The scenarios a flight may fly (:func:`~ilp.ground.shell.flights.default_scenarios_dir`
-        by default: the repository's ``scenarios/``).
 
     Returns
     -------
@@ -277,15 +258,7 @@ def create_app(
     check_token(token)
     records = RecordCache()
 
-    flights = FlightManager(runs_dir, runs_dir / ".shell", scenarios_dir or default_scenarios_dir())
-
-    @contextlib.asynccontextmanager
-    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        yield
-        await flights.close()  # the shell stops: its flights' processes and links too
-
     app = FastAPI(
-        lifespan=lifespan,
         title="ILP shell",
         version=__version__,
         docs_url=None,  # the documentation pages load their scripts from a CDN
@@ -390,10 +363,6 @@ def create_app(
         await serve_replay(websocket, index, from_s=0.0 if from_s is None else from_s, speed=speed)
 
     app.include_router(library_routes(Library(runs_dir / ".shell" / "library")))
-    app.include_router(flight_routes(flights))
-    app.include_router(comms_routes())
-    app.include_router(products_routes(runs_dir))
-    app.state.flights = flights
 
     @app.get("/", response_model=None)
     def index_page() -> Response:
