@@ -73,7 +73,7 @@ export interface Footprint {
   forward_overlap: number | null;
 }
 
-async function getJson<T>(path: string): Promise<T> {
+export async function getJson<T>(path: string): Promise<T> {
   let response: Response;
   try {
     response = await fetch(path, { headers: { Accept: "application/json" } });
@@ -90,7 +90,8 @@ async function getJson<T>(path: string): Promise<T> {
   }
 }
 
-async function errorText(response: Response): Promise<string> {
+/** The server's JSON error of a refused request and its status, or the status alone. */
+export async function errorText(response: Response): Promise<string> {
   const status = `${response.status} ${response.statusText}`.trim();
   try {
     const body: unknown = await response.json();
