@@ -6,14 +6,27 @@ when one runs.
 
 from __future__ import annotations
 
+import sys
+from collections.abc import Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import typer
 
 from ilp.cli.options import console, escape, print_rich, table
 
-__all__ = ["fly", "report"]
+if TYPE_CHECKING:
+    from ilp.onboard.control import FlightControl
+    from ilp.onboard.gondola_link import GondolaLink
+    from ilp.scenario import Scenario
+
+__all__ = ["LISTENING", "TOKEN_ENV", "fly", "report"]
+
+TOKEN_ENV = "ILP_GONDOLA_TOKEN"
+"""The environment variable ``ilp fly --serve`` takes the gondola link's token from."""
+LISTENING = "gondola link: listening on"
+"""What ``ilp fly --serve`` prints before the address it listens on (a ground reads it)."""
 
 _STAGES = {
     "setup": "setting up the world",
@@ -43,11 +56,23 @@ def fly(
         ),
     ] = "standard",
     report: Annotated[bool, typer.Option(help="Write report.html at the end.")] = True,
+    serve: Annotated[
+        str | None,
+        typer.Option(
+            "--serve",
+            metavar="HOST:PORT",
+            help="Serve the gondola link there (port 0: a free one) for a ground to watch "
+            "and command the flight; its token is $ILP_GONDOLA_TOKEN, or a new one printed.",
+        ),
+    ] = None,
+    hold: Annotated[
+        bool,
+        typer.Option("--hold", help="With --serve: wait for the ground's start command."),
+    ] = False,
 ) -> None:
     """Fly a scenario in the simulator and write the run folder with its report."""
+    from ilp.errors import InputError
     from ilp.scenario import load_scenario
-    from ilp.sim.flight import fly as run_flight
-    from ilp.sim.flight import prune_run_folder
 
     overrides = list(set_ or [])
     if seed is not None:
@@ -55,6 +80,46 @@ def fly(
     sc = load_scenario(scenario, overrides)
     if frames is not None:
         sc = sc.with_frames(frames)
+    if hold and serve is None:
+        raise InputError("--hold: only with --serve (a ground must be able to send the start)")
+    with ExitStack() as stack:
+        link = None if serve is None else stack.enter_context(_serve_link(serve, hold))
+        _fly(sc, scenario, out_dir, products, report, link)
+
+
+@contextmanager
+def _serve_link(address: str, hold: bool) -> Iterator[tuple[GondolaLink, FlightControl]]:
+    """The gondola link, listening at ``address``, and the flight's control; the address and
+    (unless it came from $ILP_GONDOLA_TOKEN) the token printed."""
+    import os
+    import secrets
+
+    from ilp.messages.stream import parse_address
+    from ilp.onboard.control import FlightControl
+    from ilp.onboard.gondola_link import GondolaLink
+
+    host, port = parse_address(address)
+    token = os.environ.get(TOKEN_ENV) or secrets.token_urlsafe(24)
+    control = FlightControl(hold=hold)
+    with GondolaLink(host, port, token, control) as link:
+        bound_host, bound_port = link.address
+        typer.echo(f"{LISTENING} {bound_host}:{bound_port}")
+        if not os.environ.get(TOKEN_ENV):
+            typer.echo(f"gondola link token: {token}")
+        if hold:
+            typer.echo("holding for the ground's start command")
+        sys.stdout.flush()
+        yield link, control
+
+
+def _fly(
+    sc: Scenario,
+    scenario: Path,
+    out_dir: Path,
+    products: Literal["minimal", "standard", "full"],
+    report: bool,
+    link: tuple[GondolaLink, FlightControl] | None,
+) -> None:
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -62,6 +127,9 @@ def fly(
         TextColumn,
         TimeRemainingColumn,
     )
+
+    from ilp.sim.flight import fly as run_flight
+    from ilp.sim.flight import prune_run_folder
 
     # One bar: the stage, its progress and the time left in it (rich's estimate from the
     # stage's own pace; a stage of unknown length shows none).
@@ -100,6 +168,8 @@ def fly(
             status=lambda text: bar.update(task, status=text),
             products=products,
             stage=stage,
+            publish=None if link is None else link[0],
+            control=None if link is None else link[1],
         )
         if report:
             from ilp.ground.report import write_report

@@ -29,6 +29,7 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from contextlib import ExitStack
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -43,6 +44,7 @@ from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import FlightFrame
 from ilp.messages import Broadcast, CameraPose, Feed, Publisher, TruthPose
+from ilp.onboard.control import FlightControl
 from ilp.onboard.mapping.builder import PairDem
 from ilp.onboard.nav.bundle import AltimeterModel
 from ilp.onboard.nav.fusion import FusionConfig
@@ -83,6 +85,7 @@ from ilp.sim.summary import (
 )
 from ilp.sim.terrain import make_terrain
 from ilp.sim.trajectory import TRAJECTORY_COLUMNS, TrajectoryRow
+from ilp.sim.uplinks import apply_uplink
 from ilp.sim.world import Drift, World
 from ilp.streams import stream
 from ilp.timing import Stopwatch, timed
@@ -334,6 +337,7 @@ def fly(
     products: ProductLevel = "standard",
     stage: Callable[[str, int, int | None], None] | None = None,
     publish: Publisher | None = None,
+    control: FlightControl | None = None,
 ) -> FlightResult:
     """Fly a scenario in the simulator and write its run folder.
 
@@ -371,6 +375,10 @@ def fly(
     publish : Publisher, optional
         Also takes every message of the flight as it is published (a live feed); the run
         folder's ``flight.mcap`` records them all the same (docs/messages.md).
+    control : FlightControl, optional
+        The commands from the ground (start, pause, stop, the uplinks), taken between two
+        frames (:func:`apply_uplink` applies the uplinks). In the simulator a pause holds
+        the simulation itself: its flight time does not move while held.
 
     Returns
     -------
@@ -380,7 +388,8 @@ def fly(
     with SimulatorThread(concurrent) as sim, ExitStack() as stack:
         check_products_level(products)
         news = _News(progress, status, stage)
-        return _fly(scenario, Path(out_dir), scenario_file, news, sim, products, (stack, publish))
+        outlet = (stack, publish, control)
+        return _fly(scenario, Path(out_dir), scenario_file, news, sim, products, outlet)
 
 
 @dataclass(frozen=True)
@@ -403,7 +412,7 @@ def _fly(
     news: _News,
     sim: SimulatorThread,
     products_level: ProductLevel,
-    outlet: tuple[ExitStack, Publisher | None],
+    outlet: tuple[ExitStack, Publisher | None, FlightControl | None],
 ) -> FlightResult:
     clock = Stopwatch().start()
     if out.exists() and not out.is_dir():
@@ -425,7 +434,7 @@ def _fly(
     world = World(scenario)
     # The flight's messages: the gondola's, the ground receiver's and the simulator's (truth),
     # each sender numbering its own, all into the flight record (and the live feed, if any).
-    stack, live = outlet
+    stack, live, control = outlet
     recorder = stack.enter_context(
         FlightRecorder(
             out / "flight.mcap",
@@ -508,7 +517,17 @@ def _fly(
     #: The frames' pyramids written by the simulator's thread (their times, for io_s).
     write_jobs: list[Future[tuple[None, float]]] = []
     polygons: list[NDArray[np.float64]] = []
+    stopped = False
     while pending is not None:
+        if control is not None:
+            t_now = rows[-1].t_s if rows else 0.0
+            apply = partial(
+                apply_uplink, t_s=t_now, pipeline=pipeline, downlink=downlink, world=world
+            )
+            if not control.checkpoint(gondola, t_now, apply):
+                stopped = True
+                pending.result()  # the next frame, taken already: not flown
+                break
         with Stopwatch(timings, "wait_s"):
             shot = pending.result()
         pending = None
@@ -572,8 +591,13 @@ def _fly(
         if news.progress is not None:
             news.progress(len(rows), planned, row.as_dict())
 
+    if control is not None:
+        control.end(gondola, rows[-1].t_s if rows else 0.0)
     if not rows:
-        raise InputError("the flight produced no frame: check frames/duration_s")
+        raise InputError(
+            "the flight produced no frame: "
+            + ("it was stopped before its first" if stopped else "check frames/duration_s")
+        )
     last_pairs: list[PairDem] = []
     last_assessments: list[Assessment] = []
     with Stopwatch(timings, "onboard_s"):
@@ -631,6 +655,8 @@ def _fly(
             downlink_summary = downlink.summary()
             downlink.close()
     with Stopwatch(timings, "telemetry_s"):
+        if control is not None:
+            control.flush(gondola, rows[-1].t_s)
         recorder.close()
     news.at("products")
     with Stopwatch(timings, "references_s"):
@@ -648,6 +674,8 @@ def _fly(
     )
     summary["dem"] = dem
     summary["products_level"] = products_level
+    if stopped:
+        summary["stopped_by_command"] = {"frames": len(rows), "planned": planned}
     if products_level == "full":
         summary["products"]["pairs"] = "pairs/"
     summary["science"] = science_summary(assessments, steps, scenario.processor.slowdown)

@@ -439,6 +439,30 @@ class FlightDownlink:
             ]
             self._horizon = end
 
+    def replan(
+        self,
+        now: datetime,
+        comms: orbit.CommsConfig | None = None,
+        speed_mps: float | None = None,
+        toward_deg: float | None = None,
+    ) -> None:
+        """An uplink from the ground: a new comms window function, or a new drift forecast.
+
+        The passes not yet begun at ``now`` are dropped and predicted again from ``now``
+        (the passes that are over or under way stay); a new forecast starts its track at the
+        latest on-board position estimate.
+        """
+        if comms is not None:
+            self.relay.comms = comms
+        if speed_mps is not None:
+            self.speed_mps = speed_mps
+        if toward_deg is not None:
+            self.toward_deg = toward_deg
+        lat, lon, alt, when = self.estimate
+        self.track = drift_track(lat, lon, alt, when, self.speed_mps, self.toward_deg)
+        self.schedule = [p for p in self.schedule if p.aos <= now]
+        self._horizon = max(now, self.epoch)
+
     def passes_until(self, t: datetime) -> list[PassRecord]:
         """Fly every pass whose AOS is at or before ``t`` and that no run has flown yet."""
         self._extend(t + timedelta(hours=1))

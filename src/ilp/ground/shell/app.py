@@ -15,6 +15,9 @@
 ``GET /api/library/{id}``                               one item
 ``GET /api/library/{id}/file``, ``.../preview.png``     its file, a terrain's hillshade
 ``DELETE /api/library/{id}``                            remove it
+``POST /api/comms/timeline``                            a rule's windows, bytes (:mod:`.comms`)
+``GET /api/comms/orbiters``                             the shipped orbiters
+``GET /api/comms/defaults``                             the default scenario's start, drift
 ``GET /``, ``GET /assets/...``                          the front end, when it is built
 ======================================================  =======================================
 
@@ -46,6 +49,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from ilp import __version__, _validate
 from ilp.errors import InputError
 from ilp.ground.shell.auth import SecurityHeaders, TokenAuth, check_token, send_error
+from ilp.ground.shell.comms import comms_routes
 from ilp.ground.shell.library import Library, library_routes
 from ilp.ground.shell.params import strict_query as _query
 from ilp.ground.shell.replay import SPEED_DEFAULT, check_speed, serve_replay
@@ -363,6 +367,8 @@ def create_app(runs_dir: Path, token: str, static_dir: Path | None) -> FastAPI:
         await serve_replay(websocket, index, from_s=0.0 if from_s is None else from_s, speed=speed)
 
     app.include_router(library_routes(Library(runs_dir / ".shell" / "library")))
+
+    app.include_router(comms_routes())
 
     @app.get("/", response_model=None)
     def index_page() -> Response:
