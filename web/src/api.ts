@@ -104,6 +104,28 @@ export async function errorText(response: Response): Promise<string> {
   return status;
 }
 
+/** POST a JSON body; the answer's JSON, or an ApiError with the server's message. */
+export async function postJson<T>(path: string, body: unknown): Promise<T> {
+  let response: Response;
+  try {
+    response = await fetch(path, {
+      method: "POST",
+      headers: { Accept: "application/json", "Content-Type": "application/json" },
+      body: JSON.stringify(body),
+    });
+  } catch (err) {
+    throw new ApiError(`${path}: the shell server cannot be reached (${String(err)})`, 0);
+  }
+  if (!response.ok) {
+    throw new ApiError(`${path}: ${await errorText(response)}`, response.status);
+  }
+  try {
+    return (await response.json()) as T;
+  } catch {
+    throw new ApiError(`${path}: the server's answer is not JSON`, response.status);
+  }
+}
+
 function runPath(id: string): string {
   return `/api/runs/${encodeURIComponent(id)}`;
 }
