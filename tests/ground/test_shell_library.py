@@ -336,9 +336,11 @@ async def test_a_geographic_geotiff_says_where_it_lies_with_a_hillshade(
     assert image.size == (64, 48) and image.mode == "LA"
     grey = np.asarray(image)[:, :, 0].astype(float)
     # Lit from the north-west: the hill's north-west flank is brighter than its south-east.
-    assert grey[17, 25] > grey[24, 32] + 20  # the top, as lit as flat ground (255 cos 45°)
-    assert grey[24, 32] > grey[31, 39] + 20
-    assert grey[24, 32] == pytest.approx(255 * np.cos(np.radians(45)), abs=1)
+    assert grey[17, 25] > grey[24, 32] + 40  # the top, as lit as the floor
+    assert grey[24, 32] > grey[31, 39] + 40
+    assert abs(float(grey[24, 32]) - float(grey[2, 2])) < 10
+    # Stretched: the levels span (nearly) black to white.
+    assert grey.min() < 10 and grey.max() > 245
 
 
 async def test_a_large_terrain_s_preview_is_at_most_512_a_side(

@@ -17,6 +17,7 @@ import {
 import type { EvalRun } from "./evaluation";
 import { ErrorPlot, comparisonTable, errorCurve, evaluationTable } from "./evaluation";
 import { Flight } from "./flight";
+import "./library";
 import { COLOURS, FlightMap } from "./map";
 import type { FrameAcquired } from "./messages";
 import { PAGES } from "./pages";

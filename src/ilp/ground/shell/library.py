@@ -555,8 +555,9 @@ def _height_range(src: Any) -> tuple[float, float, float]:
 
 
 def _preview(src: Any, metres_per_unit: float, geographic: bool, lat_c: float) -> bytes:
-    """The hillshade PNG of band 1, downsampled (average) to at most PREVIEW_MAX_PX a side;
-    no-data cells transparent."""
+    """The hillshade PNG of band 1, downsampled (average) to at most PREVIEW_MAX_PX a side,
+    its grey levels stretched from the 1st to the 99th percentile; no-data cells
+    transparent."""
     from PIL import Image
     from rasterio.enums import Resampling
     from rasterio.transform import Affine
@@ -579,6 +580,11 @@ def _preview(src: Any, metres_per_unit: float, geographic: bool, lat_c: float) -
         cell_x_m *= max(math.cos(math.radians(lat_c)), 0.01)
     dem = Dem(heights, Affine(cell_x_m, 0.0, 0.0, 0.0, -cell_y_m, 0.0), None, math.nan)
     shade = hillshade(dem, SUN_AZIMUTH_DEG, SUN_ELEVATION_DEG)
+    # Stretched from its 1st to its 99th percentile: Mars' relief at a DEM's cell size is
+    # gentle, and its shading unstretched is a flat grey.
+    lo, hi = np.percentile(shade[np.isfinite(heights)], [1.0, 99.0])
+    if hi - lo > 1e-3:
+        shade = np.clip((shade - lo) / (hi - lo), 0.0, 1.0)
     grey = np.round(shade * 255.0).astype(np.uint8)
     alpha = np.where(np.isfinite(heights), 255, 0).astype(np.uint8)
     buf = io.BytesIO()
