@@ -18,6 +18,12 @@
 ``POST /api/comms/timeline``                            a rule's windows, bytes (:mod:`.comms`)
 ``GET /api/comms/orbiters``                             the shipped orbiters
 ``GET /api/comms/defaults``                             the default scenario's start, drift
+``GET /api/runs/{id}/layers``                           the map layers (:mod:`.products`)
+``GET /api/runs/{id}/layers/{layer}/{z}/{x}/{y}.png``   a layer's tile (``?format=values``)
+``GET /api/runs/{id}/received``                         the products the ground received
+``GET /api/runs/{id}/received/{key}/preview.png``       one decoded at ``?layers=N``
+``GET /api/runs/{id}/received/{key}/download``          its verified bytes, as a file
+``GET /api/runs/{id}/evaluation``                       latency, ranking against the truth
 ``GET /``, ``GET /assets/...``                          the front end, when it is built
 ======================================================  =======================================
 
@@ -52,6 +58,7 @@ from ilp.ground.shell.auth import SecurityHeaders, TokenAuth, check_token, send_
 from ilp.ground.shell.comms import comms_routes
 from ilp.ground.shell.library import Library, library_routes
 from ilp.ground.shell.params import strict_query as _query
+from ilp.ground.shell.products import products_routes
 from ilp.ground.shell.replay import SPEED_DEFAULT, check_speed, serve_replay
 from ilp.ground.shell.runs import (
     MESSAGE_LIMIT_DEFAULT,
@@ -369,6 +376,7 @@ def create_app(runs_dir: Path, token: str, static_dir: Path | None) -> FastAPI:
     app.include_router(library_routes(Library(runs_dir / ".shell" / "library")))
 
     app.include_router(comms_routes())
+    app.include_router(products_routes(runs_dir))
 
     @app.get("/", response_model=None)
     def index_page() -> Response:
