@@ -14,6 +14,7 @@ import {
   listRuns,
   thumbnailUrl,
 } from "./api";
+import "./comms";
 import type { EvalRun } from "./evaluation";
 import { ErrorPlot, comparisonTable, errorCurve, evaluationTable } from "./evaluation";
 import { Flight } from "./flight";

@@ -1,0 +1,301 @@
+"""The comms window page in a real browser (Debian's chromium, driven by Playwright) against a
+real ``ilp shell``: the editor pre-filled from the default scenario and its predicted passes
+drawn; a periodic rule defined and its timeline seen, bar by bar and in the table's totals; a
+bad rule's error shown inline; "send up" with no flight running said so. Screenshots go to
+``test-artifacts/shell-browser/`` (for a person to look at; nothing is compared pixel by
+pixel).
+
+Skipped only when ``/usr/bin/chromium`` or the front end's build (``web/dist/index.html``)
+is missing; ``scripts/setup`` installs both.
+"""
+
+from __future__ import annotations
+
+import queue
+import re
+import secrets
+import socket
+import subprocess
+import threading
+import time
+from collections.abc import Iterator
+from datetime import UTC, datetime, timedelta
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+CHROMIUM = Path("/usr/bin/chromium")
+INDEX = ROOT / "web" / "dist" / "index.html"
+ARTIFACTS = ROOT / "test-artifacts" / "shell-browser"
+
+if not CHROMIUM.is_file():
+    pytest.skip(
+        f"{CHROMIUM} is missing: scripts/setup installs Debian's chromium for these tests",
+        allow_module_level=True,
+    )
+if not INDEX.is_file():
+    pytest.skip(
+        f"{INDEX.relative_to(ROOT)} is missing: scripts/setup builds the front end "
+        "(npm ci && npm run build in web/)",
+        allow_module_level=True,
+    )
+
+from playwright.sync_api import Browser, ConsoleMessage, Page, expect, sync_playwright  # noqa: E402
+
+from ilp import orbit  # noqa: E402
+from ilp.link import plannable_bytes  # noqa: E402
+from ilp.scenario import load_scenario  # noqa: E402
+
+#: Seconds for the server to print its URL.
+START_TIMEOUT_S = 60.0
+#: Milliseconds a page step may take (the first predicted passes propagate the orbits).
+STEP_MS = 30_000
+SCENARIO = load_scenario(ROOT / "scenarios" / "mars-default.yaml")
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class _Shell:
+    """``ilp shell`` on a runs folder, as a subprocess on a free port."""
+
+    def __init__(self, runs: Path) -> None:
+        self.token = secrets.token_urlsafe(24)
+        self.port = _free_port()
+        self.base = f"http://127.0.0.1:{self.port}"
+        self.lines: list[str] = []
+        self.proc = subprocess.Popen(
+            [
+                str(ROOT / ".venv" / "bin" / "ilp"),
+                "shell",
+                "--runs",
+                str(runs),
+                "--port",
+                str(self.port),
+                "--token",
+                self.token,
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=ROOT,
+        )
+        self._printed: queue.Queue[str | None] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+            self._printed.put(line)
+        self._printed.put(None)
+
+    def wait_for_url(self) -> str:
+        want = re.compile(rf"http://127\.0\.0\.1:{self.port}/\?token=\S+")
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            try:
+                line = self._printed.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            if line is None:
+                break
+            found = want.search(line)
+            if found:
+                return found.group(0)
+        output = "\n".join(self.lines)
+        raise AssertionError(f"ilp shell printed no URL (exit {self.proc.poll()}):\n{output}")
+
+    def stop(self) -> None:
+        self.proc.terminate()
+        try:
+            self.proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=15)
+        self._reader.join(timeout=5)
+        assert self.proc.stdout is not None
+        self.proc.stdout.close()
+
+
+@pytest.fixture(scope="module")
+def shell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Shell]:
+    """``ilp shell`` on an empty runs folder (the comms page needs no run)."""
+    server = _Shell(tmp_path_factory.mktemp("comms-runs"))
+    try:
+        server.wait_for_url()
+        yield server
+    finally:
+        server.stop()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    with sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=str(CHROMIUM), headless=True)
+        try:
+            yield chromium
+        finally:
+            chromium.close()
+
+
+@pytest.fixture
+def page(browser: Browser) -> Iterator[Page]:
+    context = browser.new_context(viewport={"width": 1440, "height": 1300})
+    context.set_default_timeout(STEP_MS)
+    try:
+        yield context.new_page()
+    finally:
+        context.close()
+
+
+def _shot(page: Page, name: str) -> None:
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+
+
+def _utc(text: str) -> datetime:
+    return datetime.fromisoformat(text.replace("Z", "+00:00"))
+
+
+def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(shell: _Shell, page: Page) -> None:
+    problems: list[str] = []
+
+    def note(message: ConsoleMessage) -> None:
+        if message.type in ("error", "warning"):
+            problems.append(f"{message.type}: {message.text}")
+
+    page.on("console", note)
+    page.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
+
+    page.goto(f"{shell.base}/?token={shell.token}")
+    page.get_by_test_id("nav-comms").click()
+    expect(page.get_by_test_id("page-comms")).to_be_visible()
+    # Pre-filled from the default scenario: its start, place, wind and orbiters.
+    start = SCENARIO.start_time
+    expect(page.get_by_test_id("comms-start")).to_have_value(start.strftime("%Y-%m-%dT%H:%M:%SZ"))
+    expect(page.get_by_test_id("comms-lat")).to_have_value(f"{SCENARIO.location.lat_deg:g}")
+    expect(page.get_by_test_id("comms-speed")).to_have_value(f"{SCENARIO.wind.speed_mps:g}")
+    expect(page.get_by_test_id("comms-rule-predicted")).to_be_checked()
+    expect(page.get_by_test_id("comms-orbiter")).to_have_count(len(orbit.SHIPPED_ORBITERS))
+
+    # The scenario's own rule first: the passes of its orbiters over the planned track.
+    page.get_by_test_id("comms-show").click()
+    alt_m = SCENARIO.terrain.mean_height_m + SCENARIO.balloon.float_height_m
+    track = orbit.drift_track(
+        SCENARIO.location.lat_deg,
+        SCENARIO.location.lon_deg,
+        alt_m,
+        start,
+        SCENARIO.wind.speed_mps,
+        SCENARIO.wind.toward_deg,
+    )
+    want = orbit.comms_passes(SCENARIO.comms, track, start, start + timedelta(hours=24))
+    bars = page.get_by_test_id("comms-window")
+    expect(bars).to_have_count(len(want))
+    assert [b.get_attribute("data-bytes") for b in bars.all()] == [str(p.bytes) for p in want]
+    assert {b.get_attribute("data-source") for b in bars.all()} == {p.orbiter for p in want}
+    _shot(page, "comms-01-predicted-passes")
+
+    # A periodic rule: every 90 minutes from 16:00 for 15 minutes at 256 kbit/s.
+    page.get_by_test_id("comms-rule-periodic").check()
+    expect(page.get_by_test_id("comms-periodic")).to_be_visible()
+    expect(page.get_by_test_id("comms-predicted")).to_be_hidden()
+    page.get_by_test_id("comms-periodic-first-aos").fill("2027-03-01T16:00:00Z")
+    page.get_by_test_id("comms-periodic-period").fill("5400")
+    page.get_by_test_id("comms-periodic-duration").fill("900")
+    page.get_by_test_id("comms-periodic-rate").fill("256")
+    page.get_by_test_id("comms-show").click()
+
+    # 16:00 + k × 1.5 h before 15:25 the next day: k = 0 to 15, 16 windows, each
+    # 900 s × 256 kbit/s = 28.8 MB predicted, 85 % of it planned.
+    first = datetime(2027, 3, 1, 16, tzinfo=UTC)
+    timeline = page.get_by_test_id("comms-timeline")
+    expect(timeline).to_have_attribute("data-windows", "16")
+    expect(bars).to_have_count(16)
+    for k, bar in enumerate(bars.all()):
+        aos = _utc(bar.get_attribute("data-aos") or "")
+        los = _utc(bar.get_attribute("data-los") or "")
+        assert aos == first + timedelta(seconds=5400 * k)
+        assert los - aos == timedelta(seconds=900)
+        assert bar.get_attribute("data-bytes") == str(900 * 256_000 // 8)
+        assert bar.get_attribute("data-source") == "periodic"
+    assert "29 MB predicted (28800000 bytes)" in (bars.first.locator("title").text_content() or "")
+    totals = page.get_by_test_id("comms-totals")
+    planned = plannable_bytes(28_800_000, SCENARIO.downlink.margin)
+    expect(totals).to_have_attribute("data-predicted", str(16 * 28_800_000))
+    expect(totals).to_have_attribute("data-plannable", str(16 * planned))
+    expect(totals).to_contain_text("16 windows")
+    expect(totals).to_contain_text("461 MB")  # 460.8 MB predicted
+    expect(page.get_by_test_id("comms-row")).to_have_count(16)
+    expect(page.get_by_test_id("comms-error")).to_be_hidden()
+    _shot(page, "comms-02-periodic-timeline")
+
+    # A bad rule: windows longer than their period. The server's error, beside the field.
+    page.get_by_test_id("comms-periodic-duration").fill("6000")
+    page.get_by_test_id("comms-show").click()
+    error = page.get_by_test_id("comms-error")
+    expect(error).to_be_visible()
+    expect(error).to_contain_text("function.periodic.duration_s: must not exceed period_s")
+    inline = page.get_by_test_id("comms-periodic").get_by_test_id("comms-field-error")
+    expect(inline).to_have_count(1)
+    expect(inline).to_contain_text("must not exceed period_s")
+    assert "Traceback" not in (error.text_content() or "")
+    _shot(page, "comms-03-bad-rule")
+
+    # Mended, and sent up: no flight is running, which the page says.
+    page.get_by_test_id("comms-periodic-duration").fill("900")
+    page.get_by_test_id("comms-show").click()
+    expect(error).to_be_hidden()
+    expect(inline).to_have_count(0)
+    page.get_by_test_id("comms-send").click()
+    expect(page.get_by_test_id("comms-send-status")).to_contain_text("No flight is running")
+    _shot(page, "comms-04-no-flight-running")
+    # The browser logs the one refused request (the bad rule's 400), and nothing else.
+    refused = "Failed to load resource: the server responded with a status of 400"
+    assert [p for p in problems if refused not in p] == []
+    assert len(problems) == 1, problems
+
+
+def test_fixed_windows_rows_and_an_orbiter_not_ticked(shell: _Shell, page: Page) -> None:
+    page.goto(f"{shell.base}/?token={shell.token}#comms")
+    page.get_by_test_id("comms-rule-fixed").check()
+    rows = page.get_by_test_id("comms-fixed-row")
+    expect(rows).to_have_count(1)
+    page.get_by_test_id("comms-fixed-add").click()
+    expect(rows).to_have_count(2)
+    second = rows.nth(1)
+    second.get_by_test_id("comms-fixed-aos").fill("2027-03-01T20:00:00Z")
+    second.get_by_test_id("comms-fixed-los").fill("2027-03-01T19:00:00Z")
+    second.get_by_test_id("comms-fixed-rate").fill("32")
+    page.get_by_test_id("comms-show").click()
+    # LOS before AOS in the second row: the error beside that row's LOS.
+    expect(page.get_by_test_id("comms-error")).to_contain_text(
+        "function.fixed.windows.1.los_utc: must be after aos_utc"
+    )
+    expect(second.get_by_test_id("comms-field-error")).to_have_count(1)
+    _shot(page, "comms-05-fixed-bad-row")
+    second.get_by_test_id("comms-fixed-los").fill("2027-03-01T20:10:00Z")
+    page.get_by_test_id("comms-show").click()
+    bars = page.get_by_test_id("comms-window")
+    expect(bars).to_have_count(2)
+    # 600 s at 32 kbit/s: 2 400 000 bytes; the first row's default: 600 s at 64 kbit/s.
+    assert sorted(b.get_attribute("data-bytes") for b in bars.all()) == ["2400000", "4800000"]
+    rows.nth(0).get_by_test_id("comms-fixed-remove").click()
+    expect(rows).to_have_count(1)
+    page.get_by_test_id("comms-show").click()
+    expect(bars).to_have_count(1)
+    expect(bars.first).to_have_attribute("data-bytes", "2400000")
+    _shot(page, "comms-06-fixed-windows")
+
+    # Predicted passes with no orbiter ticked: the server's error names the field.
+    page.get_by_test_id("comms-rule-predicted").check()
+    for box in page.get_by_test_id("comms-orbiter").all():
+        box.uncheck()
+    page.get_by_test_id("comms-show").click()
+    expect(page.get_by_test_id("comms-error")).to_contain_text("function.predicted.orbiters")
