@@ -931,7 +931,7 @@ class Library:
             "size_bytes": part.stat().st_size,
             "sha256": digest.hexdigest(),
             "uploaded_utc": datetime.now(UTC)
-            .isoformat(timespec="milliseconds")
+            .isoformat(timespec="microseconds")
             .replace("+00:00", "Z"),
             "summary": summary,
         }
