@@ -530,6 +530,7 @@ def test_a_label_is_the_last_part_of_a_name_cleaned_and_short() -> None:
     [
         ("camera", "cam.txt", b"x: 1\n", 415, "'cam.txt': a camera file must end in .yaml, .yml"),
         ("camera", "cam", b"x: 1\n", 415, "'cam': a camera file must end in .yaml, .yml"),
+        ("antenna", "a.txt", b"x: 1\n", 415, "'a.txt': an antenna file must end in .yaml"),
         ("camera", "C:\\x", b"x: 1\n", 415, "it has no suffix"),
         ("orbiter", "o.yaml", b"name: \xff\xfe\n", 415, "o.yaml: not UTF-8 text (byte 6"),
         ("antenna", "a.yaml", b"name: a\x00\n", 415, "a.yaml: not a text file"),

@@ -274,6 +274,11 @@ def upload_label(name: str) -> str:
     return clean
 
 
+def _a(kind: str) -> str:
+    """The kind with its article: "a camera", "an antenna"."""
+    return f"an {kind}" if kind[:1] in "aeiou" else f"a {kind}"
+
+
 def _suffix(kind: str, label: str) -> str:
     """The stored suffix of an upload of ``kind`` called ``label``.
 
@@ -291,7 +296,7 @@ def _suffix(kind: str, label: str) -> str:
     if kind == "terrain" and suffix in _REFUSED_TERRAIN:
         raise UploadRefused(415, f"{shown}: {_REFUSED_TERRAIN[suffix]}; {_ONE_FILE}")
     got = f"its suffix is {suffix!r}" if suffix else "it has no suffix"
-    raise UploadRefused(415, f"{shown}: a {kind} file must end in {takes}; {got}")
+    raise UploadRefused(415, f"{shown}: {_a(kind)} file must end in {takes}; {got}")
 
 
 def _sniff(kind: str, suffix: str, head: bytes, label: str) -> None:
@@ -816,7 +821,7 @@ class Library:
         """
         item = self.get(item_id)
         if item.kind != check_kind(kind):
-            raise InputError(f"library item {item_id!r} is a {item.kind}, not a {kind}")
+            raise InputError(f"library item {item_id!r} is {_a(item.kind)}, not {_a(kind)}")
         return item.path
 
     def text_of(self, item_id: str) -> str:
@@ -977,7 +982,7 @@ class Library:
 def _too_large(kind: str) -> str:
     limit = MAX_BYTES[kind]
     shown = f"{limit // 1024**2} MiB" if limit >= 1024**2 else f"{limit // 1024} KiB"
-    return f"a {kind} upload may be at most {shown} ({limit} bytes)"
+    return f"{_a(kind)} upload may be at most {shown} ({limit} bytes)"
 
 
 # ---------------------------------------------------------------------- for the flights
@@ -1027,7 +1032,7 @@ def scenario_overrides(item: LibraryItem, role: str | None = None) -> list[str]:
     takes = roles[item.kind]
     if role is not None and role not in takes:
         what = ", ".join(repr(r) for r in takes) if takes else "none"
-        raise InputError(f"a {item.kind} item takes the roles {what}, got {role!r}")
+        raise InputError(f"{_a(item.kind)} item takes the roles {what}, got {role!r}")
     if item.kind == "camera":
         return [f"camera.calibration_file={path}"]
     if item.kind == "orbiter":
