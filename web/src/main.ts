@@ -10,19 +10,22 @@ import {
   getFootprints,
   getMessages,
   getSummary,
+  getEvaluation,
   getTrajectory,
   listRuns,
   thumbnailUrl,
 } from "./api";
 import "./comms";
 import type { EvalRun } from "./evaluation";
-import { ErrorPlot, comparisonTable, errorCurve, evaluationTable } from "./evaluation";
+import { ErrorPlot, comparisonTable, errorCurve, evaluationTable, serverTable } from "./evaluation";
 import { Flight } from "./flight";
 import "./library";
 import { COLOURS, FlightMap } from "./map";
 import type { FrameAcquired } from "./messages";
+import "./flights";
 import { PAGES } from "./pages";
 import { Plots, formatBytes } from "./plots";
+import { ReceivedPanel } from "./received";
 import { Replay, SPEEDS } from "./replay";
 
 function byId<T extends HTMLElement>(id: string): T {
@@ -61,6 +64,7 @@ const ui = {
   evalTitle: byId<HTMLHeadingElement>("eval-title"),
   evalTable: byId<HTMLTableElement>("eval-table"),
   evalPlotNote: byId<HTMLParagraphElement>("eval-plot-note"),
+  evalServerTable: byId<HTMLTableElement>("eval-server-table"),
   compare: byId<HTMLElement>("compare"),
   compareTitle: byId<HTMLHeadingElement>("compare-title"),
   compareTable: byId<HTMLTableElement>("compare-table"),
@@ -215,6 +219,8 @@ let map: FlightMap | null = null;
 let plots: Plots | null = null;
 let flight: Flight | null = null;
 let replay: Replay | null = null;
+/** The run's "Received on the ground" panel (received.ts). */
+let received: ReceivedPanel | null = null;
 /** The frame picked on the map, shown until the replay brings a newer one. */
 let pickedFrame: number | null = null;
 let opening = 0;
@@ -404,11 +410,15 @@ async function openRun(id: string): Promise<void> {
   ui.play.dataset["state"] = "idle";
   const v = views();
   v.map.show(flight);
+  received ??= new ReceivedPanel(byId("received-panel"));
+  void received.show(id);
   replay = new Replay(id, Number(ui.speed.value), {
     message: (m) => {
       if (!flight) return;
       flight.add(m);
       if (m.kind === "frame_acquired") pickedFrame = null;
+      // A pair went into the mosaic: the map's layers look again at the run's dem.tif.
+      if (m.kind === "dem_tile_updated") v.map.layers.refresh();
       scheduleRender();
     },
     end: () => {
@@ -496,6 +506,12 @@ async function openEvaluation(id: string): Promise<void> {
   showView("evaluation", id);
   ui.evalTitle.textContent = `${runTitle(id, run.summary.scenario?.name)} · evaluation`;
   evaluationTable(ui.evalTable, run);
+  ui.evalServerTable.replaceChildren();
+  getEvaluation(id)
+    .then((ev) => {
+      if (mine === opening) serverTable(ui.evalServerTable, ev);
+    })
+    .catch((err: unknown) => showError(errorText(err)));
   evalPlot ??= new ErrorPlot(byId("eval-error-plot"), "eval-error-plot");
   evalPlot.show([run]);
   ui.evalPlotNote.textContent = curveNote(run);

@@ -40,10 +40,12 @@ build: no path from a client is joined to the file system.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import mimetypes
 import re
+from collections.abc import AsyncIterator
 from pathlib import Path
 
 from fastapi import FastAPI, Request, WebSocket
@@ -56,6 +58,7 @@ from ilp import __version__, _validate
 from ilp.errors import InputError
 from ilp.ground.shell.auth import SecurityHeaders, TokenAuth, check_token, send_error
 from ilp.ground.shell.comms import comms_routes
+from ilp.ground.shell.flights import FlightManager, default_scenarios_dir, flight_routes
 from ilp.ground.shell.library import Library, library_routes
 from ilp.ground.shell.params import strict_query as _query
 from ilp.ground.shell.products import products_routes
@@ -238,7 +241,9 @@ class _InternalErrors:
             )
 
 
-def create_app(runs_dir: Path, token: str, static_dir: Path | None) -> FastAPI:
+def create_app(
+    runs_dir: Path, token: str, static_dir: Path | None, scenarios_dir: Path | None = None
+) -> FastAPI:
     """The shell's web application.
 
     Parameters
@@ -252,6 +257,9 @@ def create_app(runs_dir: Path, token: str, static_dir: Path | None) -> FastAPI:
         The front end's build output (``index.html`` and ``assets/``; normally
         :func:`default_static_dir`); while it holds no ``index.html`` (or with None), ``/``
         answers 503 saying the front end is not built.
+    scenarios_dir : Path, optional
+        The scenarios a flight may fly (:func:`~ilp.ground.shell.flights.default_scenarios_dir`
+        by default: the repository's ``scenarios/``).
 
     Returns
     -------
@@ -269,7 +277,18 @@ def create_app(runs_dir: Path, token: str, static_dir: Path | None) -> FastAPI:
     check_token(token)
     records = RecordCache()
 
+    library = Library(runs_dir / ".shell" / "library")
+    flights = FlightManager(
+        runs_dir, runs_dir / ".shell", scenarios_dir or default_scenarios_dir(), library
+    )
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        yield
+        await flights.close()  # the shell stops: its flights' processes and links too
+
     app = FastAPI(
+        lifespan=lifespan,
         title="ILP shell",
         version=__version__,
         docs_url=None,  # the documentation pages load their scripts from a CDN
@@ -373,10 +392,11 @@ def create_app(runs_dir: Path, token: str, static_dir: Path | None) -> FastAPI:
         await websocket.accept()
         await serve_replay(websocket, index, from_s=0.0 if from_s is None else from_s, speed=speed)
 
-    app.include_router(library_routes(Library(runs_dir / ".shell" / "library")))
-
+    app.include_router(library_routes(library))
+    app.include_router(flight_routes(flights))
     app.include_router(comms_routes())
     app.include_router(products_routes(runs_dir))
+    app.state.flights = flights
 
     @app.get("/", response_model=None)
     def index_page() -> Response:

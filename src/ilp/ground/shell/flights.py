@@ -40,13 +40,14 @@ from typing import Any, Literal
 
 import yaml
 from fastapi import APIRouter, Request, WebSocket
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from starlette.websockets import WebSocketDisconnect
 
 from ilp.errors import InputError, ScenarioError
 from ilp.ground.shell.auth import send_error
 from ilp.ground.shell.gondola_client import GondolaConnection, connect
+from ilp.ground.shell.library import Library, scenario_overrides
 from ilp.ground.shell.params import strict_query
 from ilp.ground.shell.runs import NotFoundError
 from ilp.messages import (
@@ -58,6 +59,7 @@ from ilp.messages import (
     PauseCommand,
     StartCommand,
     StopCommand,
+    Thumbnail,
     decode,
 )
 from ilp.messages.stream import parse_address
@@ -70,6 +72,7 @@ __all__ = [
     "FlightManager",
     "FlightRequest",
     "HardwareRequest",
+    "ModelChoice",
     "default_scenarios_dir",
     "flight_routes",
 ]
@@ -116,6 +119,16 @@ def default_scenarios_dir() -> Path:
     return Path(__file__).resolve().parents[4] / "scenarios"
 
 
+class ModelChoice(BaseModel):
+    """A model of the library to fly with: its id, and for terrain or an antenna its role
+    (:func:`ilp.ground.shell.library.scenario_overrides`)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    id: str = Field(min_length=1, max_length=100)
+    role: str | None = Field(default=None, max_length=20)
+
+
 class FlightRequest(BaseModel):
     """A simulated flight to queue (the body of ``POST /api/flights``)."""
 
@@ -126,6 +139,8 @@ class FlightRequest(BaseModel):
     frames: int | None = Field(default=None, ge=1, le=100000)
     #: ``key.sub -> value``; a value is given as JSON (a number, a string, a list).
     overrides: dict[str, Any] = Field(default_factory=dict, max_length=64)
+    #: Models of the library to fly with (their overrides come after ``overrides``).
+    models: list[ModelChoice] = Field(default_factory=list, max_length=8)
 
 
 class HardwareRequest(BaseModel):
@@ -158,6 +173,8 @@ class Flight:
     #: Every telemetry message received, as its JSON line.
     lines: list[str] = field(default_factory=list)
     frames: int = 0
+    #: Each frame's thumbnail, by frame number.
+    thumbnails: dict[int, Thumbnail] = field(default_factory=dict)
     last_t_s: float = 0.0
     #: Each command sent: its kind, and once acked whether it was accepted and why not.
     commands: dict[int, dict[str, Any]] = field(default_factory=dict)
@@ -197,6 +214,7 @@ class Flight:
         self.last_t_s = max(self.last_t_s, float(message.t_s))
         if isinstance(message, FrameAcquired):
             self.frames += 1
+            self.thumbnails[message.frame] = message.thumbnail
             if self.frames_planned is not None and self.frames >= self.frames_planned:
                 if self.state in ("running", "paused"):
                     self.state = "finishing"
@@ -259,6 +277,8 @@ class FlightManager:
         The shell's own files (each flight's scenario and log, under ``flights/``).
     scenarios_dir : Path
         The scenarios a request may name (their files' stems).
+    library : Library
+        The model library a request's ``models`` and an uplink's ``library_id`` name.
     python : str
         The interpreter that flies (this one by default).
     """
@@ -268,8 +288,10 @@ class FlightManager:
         runs_dir: Path,
         state_dir: Path,
         scenarios_dir: Path,
+        library: Library,
         python: str = sys.executable,
     ) -> None:
+        self.library = library
         self.runs_dir = runs_dir
         self.flights_dir = state_dir / "flights"
         self.scenarios_dir = scenarios_dir
@@ -326,6 +348,8 @@ class FlightManager:
         overrides = _scenario_overrides(request.overrides)
         if request.seed is not None:
             overrides.append(f"seed={request.seed}")
+        for choice in request.models:
+            overrides += scenario_overrides(self.library.get(choice.id), choice.role)
         sc = load_scenario(path, overrides)
         if request.frames is not None:
             sc = sc.with_frames(request.frames)
@@ -549,6 +573,8 @@ class FlightManager:
             uplinks = sorted(set(COMMAND_KINDS) - {"start", "pause", "stop"})
             raise InputError(f"kind: {str(kind)[:40]!r} is no uplink (uplinks: {uplinks})")
 
+        body = self._from_library(body)
+
         def build(cid: int) -> Command:
             data = {**body, "version": 1, "seq": 0, "t_s": 0.0, "command_id": cid}
             message = decode(json.dumps(data))
@@ -556,6 +582,27 @@ class FlightManager:
 
         build(0)  # its fields checked before an id is spent
         return await self._send(flight, build)
+
+    def _from_library(self, body: dict[str, Any]) -> dict[str, Any]:
+        """An uplink naming a library item (``library_id``) with the item's fields: a camera
+        model's text, a terrain reference's file name, digest and size."""
+        if "library_id" not in body:
+            return body
+        rest = {k: v for k, v in body.items() if k != "library_id"}
+        item_id = str(body["library_id"])
+        if body.get("kind") == "camera_model":
+            item = self.library.get(item_id)
+            if item.kind != "camera":
+                raise InputError(f"library_id: {item_id!r} is a {item.kind}, not a camera model")
+            fmt = item.summary.get("format")
+            return rest | {"format": fmt, "yaml_text": self.library.text_of(item_id)}
+        if body.get("kind") == "terrain_reference":
+            item = self.library.get(item_id)
+            if item.kind != "terrain":
+                raise InputError(f"library_id: {item_id!r} is a {item.kind}, not terrain")
+            fields = {"file_name": item.file_name, "sha256": item.sha256}
+            return rest | fields | {"size_bytes": item.size_bytes}
+        raise InputError("library_id: only a camera_model or terrain_reference uplink takes one")
 
     async def _send(self, flight: Flight, build: Any) -> int:
         conn = flight.connection
@@ -653,6 +700,7 @@ def flight_routes(manager: FlightManager) -> APIRouter:
     ``POST /api/flights/validate``                  check a request, queue nothing
     ``POST /api/flights/connect``                   connect to a gondola (HardwareRequest)
     ``GET /api/flights/{id}``                       one flight
+    ``GET /api/flights/{id}/frames/{n}/thumbnail``  a frame's thumbnail, as it came down
     ``POST /api/flights/{id}/pause|resume|stop``    the frame loop's commands
     ``POST /api/flights/{id}/uplink``               an uplink (its fields, ``kind`` first)
     ``WS /api/flights/{id}/live``                   the flight's messages, from its start
@@ -713,6 +761,18 @@ def flight_routes(manager: FlightManager) -> APIRouter:
     def get_flight(request: Request, flight_id: str) -> JSONResponse:
         strict_query(request, ())
         return JSONResponse(manager.get(flight_id).info())
+
+    @router.get("/api/flights/{flight_id}/frames/{frame}/thumbnail")
+    def get_thumbnail(request: Request, flight_id: str, frame: str) -> Response:
+        strict_query(request, ())
+        flight = manager.get(flight_id)
+        number = int(frame) if re.fullmatch(r"[0-9]{1,9}", frame) else None
+        if number is None:
+            raise InputError(f"frame must be a frame number (0, 1, 2, ...), got {frame[:60]!r}")
+        thumb = flight.thumbnails.get(number)
+        if thumb is None:
+            raise NotFoundError(f"flight {flight.id} has no frame {number} yet")
+        return Response(thumb.data, media_type=f"image/{thumb.format}")
 
     @router.post("/api/flights/{flight_id}/{action}")
     async def post_action(request: Request, flight_id: str, action: str) -> JSONResponse:
