@@ -190,7 +190,7 @@ def test_wrong_or_missing_token_is_refused_and_gets_nothing(link: Any) -> None:
 
 
 def test_a_line_that_is_no_command_is_refused_on_that_connection_only(link: Any) -> None:
-    gl, control, connect = link
+    _, control, connect = link
     ground = connect()
     ground.line()  # the greeting
     ground.sock.sendall(b'{"kind": "start", "version": 1}\n')

@@ -86,8 +86,6 @@ def apply_uplink(
             pipeline.config, nominal_speed_mps=command.nominal_speed_mps
         )
         if downlink is not None:
-            downlink.replan(
-                now, speed_mps=command.nominal_speed_mps, toward_deg=command.toward_deg
-            )
+            downlink.replan(now, speed_mps=command.nominal_speed_mps, toward_deg=command.toward_deg)
         return None
     return REFUSALS.get(command.kind, f"the simulated gondola takes no {command.kind} uplink")
