@@ -885,18 +885,20 @@ export async function sendUp(
   if (rule === null) return "There is no rule to send: open the comms page first.";
   const id = flightId ?? (await runningFlight());
   if (id === null) return "No flight is running: start one on the Flights page, then send.";
+  let answer: { command_id?: number };
   try {
-    await postJson(`/api/flights/${encodeURIComponent(id)}/uplink`, {
-      kind: "comms_windows",
-      function: rule,
-    });
+    answer = await postJson<{ command_id?: number }>(
+      `/api/flights/${encodeURIComponent(id)}/uplink`,
+      { kind: "comms_windows", function: rule },
+    );
   } catch (err) {
     if (err instanceof ApiError && err.status === 404) {
       return `No flight running as '${id}': ${err.message}`;
     }
     throw err;
   }
-  return `Sent to flight '${id}' as a comms_windows uplink.`;
+  const command = answer.command_id === undefined ? "" : ` (command ${answer.command_id})`;
+  return `Sent to flight '${id}' as a comms_windows uplink${command}; its acknowledgement comes on the flight's feed.`;
 }
 
 async function sendFromButton(): Promise<void> {
