@@ -379,8 +379,12 @@ async def test_received_lists_the_ground_folder(
             data = doc["data"].read_bytes()[: doc["verified_bytes"]]
             assert p["layers_total"] == _cod_layers(data)
             assert p["layers_received"] == p["layers_total"]  # the short flight got all
+            # The last layer's codestream is the whole of it, with its EOC marker.
+            assert len(p["layer_bytes"]) == p["layers_total"]
+            assert p["layer_bytes"][-1] == doc["total_size"] + 2
+            assert p["layer_bytes"] == sorted(p["layer_bytes"])
         else:
-            assert (p["layers_received"], p["layers_total"]) == (1, 1)
+            assert (p["layers_received"], p["layers_total"], p["layer_bytes"]) == (1, 1, [])
         if p["kind"] == "dem_tile":
             assert p["frame"] is None
         else:
@@ -497,6 +501,7 @@ async def test_a_product_half_received(
         assert 1 <= p["layers_received"] < total
         assert p["complete"] is False and p["verified_bytes"] == cut
         got = p["layers_received"]
+        assert len(p["layer_bytes"]) == got and p["layer_bytes"][-1] <= cut + 2
         url = "/api/runs/h/received/frame-00001.image/preview.png"
         want = codec.decode(full + EOC, layers=got)
         assert np.array_equal(_png(await c.get(url, headers=auth)), want)

@@ -174,3 +174,100 @@ export function replayUrl(id: string, fromS: number, speed: number): string {
   const query = new URLSearchParams({ from_s: String(fromS), speed: String(speed) });
   return `${scheme}//${location.host}${runPath(id)}/replay?${query}`;
 }
+
+// ---- a run's products (src/ilp/ground/shell/products.py) ----------------------------------
+
+/** A map layer of a run (`GET /layers`): its raster's grid, and how its tiles are drawn. */
+export interface LayerInfo {
+  name: "dem" | "ortho" | "features";
+  title: string;
+  file: string;
+  /** Changes when the file does: part of the tiles' URL. */
+  version: string;
+  /** [x_min, y_min, x_max, y_max], flight-plane metres. */
+  bounds_m: [number, number, number, number];
+  shape: [number, number];
+  cell_m: number;
+  zoom: [number, number];
+  unit?: string;
+  /** The legend's range: the DEM's heights, the ortho-mosaic's grey stretch. */
+  range?: [number, number] | null;
+  ramp?: [number, string][];
+  classes?: { code: number; name: string; colour: string }[];
+  block_cells?: number;
+}
+
+export interface LayerList {
+  layers: LayerInfo[];
+  missing: { name: string; reason: string }[];
+}
+
+/** A product the ground received (`GET /received`). */
+export interface ReceivedProduct {
+  key: string;
+  product_id: string;
+  kind: "image" | "pose" | "metadata" | "dem_tile" | "other";
+  frame: number | null;
+  layers_received: number;
+  layers_total: number | null;
+  /** Bytes of the codestream holding layers 1..k, for each whole layer held. */
+  layer_bytes?: number[];
+  total_bytes: number;
+  received_bytes: number;
+  verified_bytes: number;
+  complete: boolean;
+  first_s: number | null;
+  complete_s: number | null;
+  last_s: number | null;
+}
+
+export interface LatencyStats {
+  count: number;
+  median: number | null;
+  p90: number | null;
+  max: number | null;
+}
+
+export interface KindLatency {
+  products: number | null;
+  received: number;
+  complete: number;
+  never_received: number | null;
+  never_complete: number | null;
+  first_s: LatencyStats;
+  complete_s: LatencyStats;
+}
+
+/** The evaluation figures the server computes (`GET /evaluation`). */
+export interface ServerEvaluation {
+  latency:
+    | { available: true; source: string; frames: number; kinds: Record<string, KindLatency> }
+    | { available: false; reason: string };
+  richness_ranking:
+    | { available: true; spearman_rho: number; kendall_tau: number; frames: number }
+    | { available: false; reason: string };
+}
+
+export function getLayers(id: string): Promise<LayerList> {
+  return getJson<LayerList>(`${runPath(id)}/layers`);
+}
+
+export function layerTileUrl(id: string, layer: LayerInfo): string {
+  return `${runPath(id)}/layers/${layer.name}/{z}/{x}/{y}.png?v=${encodeURIComponent(layer.version)}`;
+}
+
+export async function getReceived(id: string): Promise<ReceivedProduct[]> {
+  return (await getJson<{ products: ReceivedProduct[] }>(`${runPath(id)}/received`)).products;
+}
+
+export function previewUrl(id: string, key: string, layers: number): string {
+  return `${runPath(id)}/received/${encodeURIComponent(key)}/preview.png?layers=${layers}`;
+}
+
+export function downloadUrl(id: string, key: string): string {
+  return `${runPath(id)}/received/${encodeURIComponent(key)}/download`;
+}
+
+export function getEvaluation(id: string): Promise<ServerEvaluation> {
+  return getJson<ServerEvaluation>(`${runPath(id)}/evaluation`);
+}

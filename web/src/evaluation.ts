@@ -7,7 +7,7 @@
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
 
-import type { RunSummary, TrajectoryTable } from "./api";
+import type { KindLatency, RunSummary, ServerEvaluation, TrajectoryTable } from "./api";
 import { Trajectory } from "./flight";
 import { COLOURS } from "./map";
 
@@ -673,4 +673,87 @@ export class ErrorPlot {
     this.container.dataset["points"] = String(points);
     this.container.dataset["series"] = String(series.length - 1);
   }
+}
+
+// ---- the figures the server computes (GET /api/runs/{id}/evaluation) ----------------------
+
+const LATENCY_KINDS: [string, string][] = [
+  ["image", "frames (image)"],
+  ["pose", "poses"],
+  ["metadata", "metadata"],
+  ["dem_tile", "DEM tiles"],
+];
+
+function minutes(s: number | null): string {
+  return s === null ? "–" : formatFigure(s / 60, 1);
+}
+
+/** The downlink latency per product kind and the ranking of richness against the truth, as
+ * the server computed them from the flight record; a missing one says why. */
+export function serverTable(table: HTMLTableElement, ev: ServerEvaluation): void {
+  const head = document.createElement("thead");
+  const hr = document.createElement("tr");
+  for (const h of ["products", "received / all", "complete", "first bytes", "complete receipt"])
+    hr.append(cell("th", h));
+  head.append(hr);
+  const body = document.createElement("tbody");
+  const group = (title: string): void => {
+    const tr = document.createElement("tr");
+    tr.className = "group";
+    const th = cell("th", title);
+    th.colSpan = 5;
+    tr.append(th);
+    body.append(tr);
+  };
+  const note = (key: string, text: string): void => {
+    const tr = document.createElement("tr");
+    tr.dataset["key"] = key;
+    const td = cell("td", `–  ${text}`, "note");
+    td.colSpan = 5;
+    tr.append(td);
+    body.append(tr);
+  };
+  group("Downlink latency from acquisition, minutes: median / 90th percentile / max");
+  if (ev.latency.available) {
+    for (const [kind, label] of LATENCY_KINDS) {
+      const k = ev.latency.kinds[kind];
+      if (!k) continue;
+      const tr = document.createElement("tr");
+      tr.dataset["key"] = `latency.${kind}`;
+      const all = k.products === null ? "?" : String(k.products);
+      const stats = (s: KindLatency["first_s"]): string =>
+        s.count === 0 ? "–" : `${minutes(s.median)} / ${minutes(s.p90)} / ${minutes(s.max)}`;
+      const received = cell("td", `${k.received} / ${all}`, "value");
+      if (k.never_received === null)
+        received.title = "the record names only the tiles the ground received";
+      else received.title = `${k.never_received} never received`;
+      tr.append(
+        cell("td", label, "label"),
+        received,
+        cell("td", String(k.complete), "value"),
+        cell("td", stats(k.first_s), "value"),
+        cell("td", stats(k.complete_s), "value"),
+      );
+      body.append(tr);
+    }
+  } else {
+    note("latency", ev.latency.reason);
+  }
+  group("Richness ranked against the truth score");
+  const r = ev.richness_ranking;
+  if (r.available) {
+    const tr = document.createElement("tr");
+    tr.dataset["key"] = "ranking";
+    const td = cell(
+      "td",
+      `Spearman ρ ${formatFigure(r.spearman_rho, 3)}, Kendall τ ${formatFigure(r.kendall_tau, 3)} over ${r.frames} frames`,
+      "value",
+    );
+    td.colSpan = 5;
+    tr.append(td);
+    body.append(tr);
+  } else {
+    note("ranking", r.reason);
+  }
+  table.replaceChildren(head, body);
 }

@@ -5,6 +5,7 @@ import * as L from "leaflet";
 import "leaflet/dist/leaflet.css";
 
 import type { Fix, Flight, TrackPoint } from "./flight";
+import { MapLayers } from "./layers";
 import type { Vec2 } from "./messages";
 
 /** The flight plane (docs/architecture.md): x east, y north, metres; y grows up the screen. */
@@ -61,6 +62,8 @@ export class FlightMap {
   /** The true track's frames, one dot each (click: that frame's thumbnail). */
   private truthDots: L.CircleMarker[] = [];
   private readonly onFrame: (frame: number) => void;
+  /** The run's DEM, ortho-mosaic and feature-class tiles, and their control (layers.ts). */
+  readonly layers: MapLayers;
 
   constructor(container: HTMLElement, onFrame: (frame: number) => void) {
     this.onFrame = onFrame;
@@ -78,6 +81,7 @@ export class FlightMap {
       .scale({ metric: true, imperial: false, maxWidth: 160, position: "bottomleft" })
       .addTo(this.map);
     this.addCoordinates();
+    this.layers = new MapLayers(this.map);
 
     this.footprints.addTo(this.map);
     const line = (colour: string, weight: number, opacity: number, dash?: string): L.Polyline =>
@@ -130,6 +134,7 @@ export class FlightMap {
     );
     this.map.invalidateSize();
     if (bounds.isValid()) this.map.fitBounds(bounds, { padding: [16, 16], maxZoom: 2 });
+    void this.layers.show(flight.run.id);
     this.update(flight);
   }
 

@@ -147,7 +147,18 @@ export interface Fault extends Envelope {
 }
 
 /** The messages the page shows. */
+/** A stereo pair's DEM tile went into the mosaic, or was skipped (the map's layers look again
+ * at the run's dem.tif). */
+export interface DemTileUpdated extends Envelope {
+  kind: "dem_tile_updated";
+  frame: number;
+  reference_frame: number;
+  added: boolean;
+  bounds_m: Bounds | null;
+}
+
 export type Shown =
+  | DemTileUpdated
   | FrameAcquired
   | PoseRelative
   | PoseFused
@@ -173,6 +184,7 @@ export const SHOWN_KINDS: readonly ShownKind[] = [
   "pass_start",
   "pass_end",
   "fault",
+  "dem_tile_updated",
 ];
 
 const SHOWN = new Set<string>(SHOWN_KINDS);

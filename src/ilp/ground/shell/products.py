@@ -861,7 +861,9 @@ def received_products(
 
     Each: ``key`` (its name in URLs), ``product_id``, ``kind``, ``frame`` (None for a DEM
     tile), ``layers_received``, ``layers_total`` (a pose or metadata is one layer; None for a
-    codestream of which nothing is verified), ``total_bytes`` (as offered),
+    codestream of which nothing is verified), ``layer_bytes`` (a codestream's: the size of
+    the decodable codestream of its first k layers, EOC marker included, for each whole layer
+    held; empty for the others), ``total_bytes`` (as offered),
     ``received_bytes``, ``verified_bytes``, ``complete``, and from the record (None without
     one): ``first_s`` (flight time of its first verified bytes), ``complete_s`` and
     ``last_s`` (its last report).
@@ -878,9 +880,11 @@ def received_products(
     for key, r in held.items():
         kind, frame = _kind(r.product_id)
         complete = r.verified_bytes == r.total_size
+        ends: list[int] = []
         if kind in _LAYERED:
             layers = ground.layers(receiver, r)
             got, total = (0, None) if layers is None else (layers.received, layers.total)
+            ends = [] if layers is None else [end + len(_EOC) for end in layers.ends]
         else:
             got, total = int(complete), 1
         t = times.get(r.product_id, {})
@@ -891,6 +895,7 @@ def received_products(
             "frame": frame,
             "layers_received": got,
             "layers_total": total,
+            "layer_bytes": ends,
             "total_bytes": r.total_size,
             "received_bytes": sum(b - a for a, b in r.held),
             "verified_bytes": r.verified_bytes,
