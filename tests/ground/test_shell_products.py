@@ -352,6 +352,7 @@ async def test_received_lists_the_ground_folder(
 ) -> None:
     r = await client.get("/api/runs/a/received", headers=auth)
     assert r.status_code == 200
+    assert r.json()["reason"] is None
     products = r.json()["products"]
     index = _ground_index(runs_dir / "a")
     assert {p["product_id"] for p in products} == set(index)
@@ -465,10 +466,23 @@ async def test_received_errors(client: httpx.AsyncClient, auth: dict[str, str]) 
         ("/api/runs/a/received/frame-00001.meta/preview.png", 404, "is a metadata"),
         ("/api/runs/a/received/..%2F..%2Fsummary.json/download", 404, "no such path"),
         ("/api/runs/a/received/frame-00001.image/download?x=1", 400, "unknown parameter"),
-        ("/api/runs/b/received", 404, "run 'b' has no ground/ folder"),
+        ("/api/runs/b/received/frame-00000.image/download", 404, "run 'b' has no ground/"),
         ("/api/runs/nope/received", 404, "no run 'nope'"),
     ]:
         assert says in _error(await client.get(path, headers=auth), status), path
+
+
+async def test_a_run_without_a_ground_folder_received_nothing(
+    client: httpx.AsyncClient, auth: dict[str, str], runs_dir: Path
+) -> None:
+    r = await client.get("/api/runs/b/received", headers=auth)
+    assert r.status_code == 200
+    assert r.json() == {
+        "run": "b",
+        "products": [],
+        "reason": "run 'b' has no ground/ folder: nothing received",
+    }
+    assert not (runs_dir / "b" / "ground").exists()  # the receiver was not made to create it
 
 
 async def test_a_product_half_received(

@@ -256,8 +256,11 @@ export function layerTileUrl(id: string, layer: LayerInfo): string {
   return `${runPath(id)}/layers/${layer.name}/{z}/{x}/{y}.png?v=${encodeURIComponent(layer.version)}`;
 }
 
-export async function getReceived(id: string): Promise<ReceivedProduct[]> {
-  return (await getJson<{ products: ReceivedProduct[] }>(`${runPath(id)}/received`)).products;
+/** The products the ground holds, and why there are none when the run has no ground folder. */
+export function getReceived(
+  id: string,
+): Promise<{ products: ReceivedProduct[]; reason: string | null }> {
+  return getJson(`${runPath(id)}/received`);
 }
 
 export function previewUrl(id: string, key: string, layers: number): string {

@@ -5,7 +5,7 @@
 // held), and each product's verified bytes as a download.
 
 import type { ReceivedProduct } from "./api";
-import { ApiError, downloadUrl, getReceived, previewUrl } from "./api";
+import { downloadUrl, getReceived, previewUrl } from "./api";
 import { formatBytes } from "./plots";
 
 type Filter = "image" | "dem_tile" | "pose" | "metadata" | "all";
@@ -116,18 +116,21 @@ export class ReceivedPanel {
     this.table.replaceChildren();
     this.status.textContent = "Loading what the ground received…";
     let products: ReceivedProduct[];
+    let reason: string | null;
     try {
-      products = await getReceived(run);
+      ({ products, reason } = await getReceived(run));
     } catch (err) {
       if (this.run !== run) return;
-      this.status.textContent =
-        err instanceof ApiError && err.status === 404
-          ? `Nothing received: ${err.message.replace(/ \(404.*$/, "")}`
-          : `The received products could not be listed: ${err instanceof Error ? err.message : String(err)}`;
+      this.status.textContent = `The received products could not be listed: ${err instanceof Error ? err.message : String(err)}`;
       return;
     }
     if (this.run !== run) return;
     this.products = products;
+    if (reason !== null) {
+      this.status.textContent = `Nothing received: ${reason}.`;
+      this.drawTable();
+      return;
+    }
     const complete = products.filter((p) => p.complete).length;
     const bytes = products.reduce((a, p) => a + p.verified_bytes, 0);
     this.status.textContent = `${products.length} products on the ground, ${complete} complete, ${formatBytes(bytes)} verified.`;

@@ -1144,8 +1144,12 @@ def products_routes(runs_dir: Path) -> APIRouter:
     def get_received(request: Request, run_id: str) -> JSONResponse:
         _query(request, ())
         run_dir = find_run(runs_dir, run_id)
+        if not (run_dir / GROUND_DIR).is_dir():
+            # Nothing received is a state of the run, not an error: said, with an empty list.
+            reason = f"run {run_id!r} has no {GROUND_DIR}/ folder: nothing received"
+            return JSONResponse({"run": run_id, "products": [], "reason": reason})
         products = received_products(ground, run_dir, _record_or_none(records, run_dir))
-        return JSONResponse({"run": run_id, "products": products})
+        return JSONResponse({"run": run_id, "products": products, "reason": None})
 
     @router.get("/api/runs/{run_id}/received/{key}/preview.png")
     def get_preview(request: Request, run_id: str, key: str) -> Response:
