@@ -119,6 +119,8 @@ FEATURE_PARAMETERS: dict[str, float] = {
 
 #: The cells a side of the coarse science level's grid holds (ilp.onboard.science.assess).
 _COARSE_MAX_CELLS = 256
+#: Rows read at once when a raster is scanned whole.
+_STRIP_ROWS = 512
 #: The largest pyramid level read from the file for a tile (levels above are kept in memory).
 _FILE_LEVELS = 1
 #: A tile's coordinates in its path: an integer (the zoom's sign is checked by its range).
@@ -258,65 +260,94 @@ class _Raster:
         return (t.c, t.f + rows * t.e, t.c + cols * t.a, t.f)
 
 
-def _read_full(path: Path) -> tuple[NDArray[np.float32], Affine]:
-    """A raster's first band as float32 (NaN for nodata) and its transform.
+@dataclass(frozen=True)
+class _Scan:
+    """What one pass over a raster's rows gives: its grid, the sum and count of the valid
+    cells of each ``k × k`` block, the range of its values and every fourth row and column's
+    valid values (for percentiles)."""
+
+    transform: Affine
+    shape: tuple[int, int]
+    total: NDArray[np.float64]
+    count: NDArray[np.int64]
+    value_range: tuple[float, float] | None
+    sample: NDArray[np.float32]
+
+
+def _scan(path: Path, k: int) -> _Scan:
+    """Read a raster's first band in strips of rows (NaN for nodata), never whole: a long
+    flight's mosaic is hundreds of megabytes.
 
     Raises
     ------
     ProductBusyError
-        If rasterio cannot read it (being written).
+        If rasterio cannot read it, or it has no georeference yet (being written).
     RunDataError
-        If it is not a north-up raster of square cells.
+        If it is not a north-up grid of square cells.
     """
+    totals, counts, samples = [], [], []
+    low, high = math.inf, -math.inf
     try:
         with warnings.catch_warnings():
             # A file cut short may open without its georeference: told below, not warned.
             warnings.simplefilter("ignore", NotGeoreferencedWarning)
             with rasterio.open(path) as src:
-                band = src.read(1)
-                transform = src.transform
-                nodata = src.nodatavals[0]
+                transform, nodata = src.transform, src.nodatavals[0]
+                rows, cols = src.height, src.width
+                if transform.is_identity:
+                    raise _busy(path, "it has no georeference yet")
+                if not (
+                    transform.b == 0
+                    and transform.d == 0
+                    and transform.a > 0
+                    and math.isclose(transform.a, -transform.e, rel_tol=1e-9)
+                ):
+                    raise RunDataError(
+                        f"run {path.parent.name!r}: {path.name} is not a north-up grid of "
+                        f"square cells (transform {tuple(transform)[:6]})"
+                    )
+                # Strips of a multiple of 4 k rows: whole blocks, and the sample's rows.
+                step = 4 * k * max(1, _STRIP_ROWS // (4 * k))
+                for r0 in range(0, rows, step):
+                    band = src.read(1, window=Window(0, r0, cols, min(step, rows - r0)))
+                    z = band.astype(np.float32, copy=False)
+                    if nodata is not None and not math.isnan(nodata):
+                        z = np.where(band == nodata, np.float32(np.nan), z)
+                    finite = z[np.isfinite(z)]
+                    if finite.size:
+                        low, high = min(low, float(finite.min())), max(high, float(finite.max()))
+                    sample = z[::4, ::4]
+                    samples.append(sample[np.isfinite(sample)])
+                    total, count = _sums(z, k)
+                    totals.append(total)
+                    counts.append(count)
     except RasterioError as exc:
         raise _busy(path, str(exc)) from None
-    if transform.is_identity:
-        raise _busy(path, "it has no georeference yet")
-    if not (
-        transform.b == 0
-        and transform.d == 0
-        and transform.a > 0
-        and math.isclose(transform.a, -transform.e, rel_tol=1e-9)
-    ):
-        raise RunDataError(
-            f"run {path.parent.name!r}: {path.name} is not a north-up grid of square cells "
-            f"(transform {tuple(transform)[:6]})"
-        )
-    z = band.astype(np.float32, copy=False)
-    if nodata is not None and not math.isnan(nodata):
-        z = np.where(band == nodata, np.float32(np.nan), z)
-    return z, transform
+    return _Scan(
+        transform,
+        (int(rows), int(cols)),
+        np.concatenate(totals) if totals else np.zeros((0, 0)),
+        np.concatenate(counts) if counts else np.zeros((0, 0), np.int64),
+        (low, high) if low <= high else None,
+        np.concatenate(samples) if samples else np.zeros(0, np.float32),
+    )
 
 
 def _load(path: Path, stamp: _Stamp) -> _Raster:
-    """Read a raster whole once: its range, display range and pyramid levels >= 2."""
-    z, transform = _read_full(path)
-    finite = z[np.isfinite(z)]
-    value_range = (float(finite.min()), float(finite.max())) if finite.size else None
-    sample = z[::4, ::4]
-    sample = sample[np.isfinite(sample)]
+    """Read a raster once: its range, display range and pyramid levels >= 2."""
+    scan = _scan(path, 2 ** (_FILE_LEVELS + 1))
     display = None
-    if sample.size:
-        lo, hi = np.percentile(sample, [0.5, 99.5])
+    if scan.sample.size:
+        lo, hi = np.percentile(scan.sample, [0.5, 99.5])
         display = (float(lo), float(hi))
-    top = max(0, math.ceil(math.log2(max(z.shape))))
+    top = max(0, math.ceil(math.log2(max(max(scan.shape), 1))))
     levels: dict[int, NDArray[np.float32]] = {}
-    if top > _FILE_LEVELS:
-        total, count = _sums(z, 2 ** (_FILE_LEVELS + 1))
-        for level in range(_FILE_LEVELS + 1, top + 1):
-            if level > _FILE_LEVELS + 1:
-                total, count = _coarser(total, count)
-            levels[level] = _mean(total, count)
-    shape_rc = (int(z.shape[0]), int(z.shape[1]))
-    return _Raster(path, stamp, transform, shape_rc, value_range, display, levels, top)
+    total, count = scan.total, scan.count
+    for level in range(_FILE_LEVELS + 1, top + 1):
+        if level > _FILE_LEVELS + 1:
+            total, count = _coarser(total, count)
+        levels[level] = _mean(total, count)
+    return _Raster(path, stamp, scan.transform, scan.shape, scan.value_range, display, levels, top)
 
 
 class LayerCache:
@@ -392,12 +423,11 @@ def _features(raster: _Raster, block: int) -> tuple[NDArray[np.uint8], int]:
     with raster.lock:
         if raster.features is not None and raster.features[1] == block:
             return raster.features
-        z, transform = _read_full(raster.path)
+        scan = _scan(raster.path, block)
         if _stamp(raster.path) != raster.stamp:
             raise _busy(raster.path, "it changed while it was read")
-        small = _block_mean(z, block) if block > 1 else z
-        del z
-        dem = Dem(small.astype(np.float64), transform @ Affine.scale(block))
+        small = _mean(scan.total, scan.count)
+        dem = Dem(small.astype(np.float64), scan.transform @ Affine.scale(block))
         classes = morphometry.features(
             dem,
             size=int(FEATURE_PARAMETERS["size"]),
