@@ -133,8 +133,13 @@ function fmtClock(t_s: number): string {
 // ---- the run list -------------------------------------------------------------------------
 
 let runs: RunInfo[] = [];
+/** How often the run list is read again, milliseconds. */
+const RUNS_REFRESH_MS = 10_000;
 
+/** (Re)load the run list: the runs ticked for a comparison and the run picked stay so. */
 async function loadRuns(): Promise<void> {
+  const ticked = new Set(tickedRuns());
+  const picked = ui.runList.querySelector<HTMLLIElement>("li.selected")?.dataset["run"] ?? null;
   try {
     runs = await listRuns();
   } catch (err) {
@@ -178,6 +183,7 @@ async function loadRuns(): Promise<void> {
       box.dataset["run"] = run.id;
       box.setAttribute("aria-label", `compare run ${run.id}`);
       box.disabled = Boolean(run.problem);
+      box.checked = !box.disabled && ticked.has(run.id);
       box.addEventListener("change", updateCompareButton);
       tick.append(box);
       li.append(tick, button);
@@ -187,6 +193,8 @@ async function loadRuns(): Promise<void> {
   ui.runsStatus.textContent =
     runs.length === 0 ? "No run folder yet: fly one with `ilp fly SCENARIO --out RUNS/NAME`." : "";
   ui.runsStatus.hidden = runs.length > 0;
+  markSelected(picked);
+  updateCompareButton();
 }
 
 function compareBoxes(): HTMLInputElement[] {
@@ -798,7 +806,11 @@ async function start(): Promise<void> {
       ui.placeholder.textContent = "Pick a run on the left to see its flight.";
     }
   };
-  window.addEventListener("hashchange", () => void route());
+  // New runs (a flight the shell flew, one written by `ilp fly`) appear as they are written.
+  window.addEventListener("hashchange", () => void loadRuns().then(route));
+  window.setInterval(() => {
+    if (document.visibilityState === "visible") void loadRuns();
+  }, RUNS_REFRESH_MS);
   window.addEventListener("resize", () => map?.resize());
   await route();
 }
