@@ -207,7 +207,8 @@ def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(shell: _Shell, pag
     )
     want = orbit.comms_passes(SCENARIO.comms, track, start, start + timedelta(hours=24))
     bars = page.get_by_test_id("comms-window")
-    expect(bars).to_have_count(len(want))
+    # (The server's first prediction propagates the orbits from their epoch: seconds.)
+    expect(bars).to_have_count(len(want), timeout=STEP_MS)
     assert [b.get_attribute("data-bytes") for b in bars.all()] == [str(p.bytes) for p in want]
     assert {b.get_attribute("data-source") for b in bars.all()} == {p.orbiter for p in want}
     _shot(page, "comms-01-predicted-passes")
