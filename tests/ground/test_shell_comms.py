@@ -119,7 +119,7 @@ def _check_totals(answer: dict[str, Any]) -> None:
 async def test_a_fixed_window_is_its_rate_times_its_duration(client: httpx.AsyncClient) -> None:
     # 600 s at 64 kbit/s: 38.4 Mbit, 4 800 000 bytes; 10 s at 8.1 kbit/s: 10 125 bytes; a
     # window across the span's start is clipped to it: 300 s of 9.6 kbit/s, 360 000 bytes.
-    windows = [
+    windows: list[dict[str, Any]] = [
         {"aos_utc": "2027-03-01T16:00:00Z", "los_utc": "2027-03-01T16:10:00Z", "rate_kbps": 64},
         {"aos_utc": "2027-03-01T18:00:00Z", "los_utc": "2027-03-01T18:00:10Z", "rate_kbps": 8.1},
         {"aos_utc": "2027-03-01T15:20:00Z", "los_utc": "2027-03-01T15:30:00Z", "rate_kbps": 9.6},
@@ -445,6 +445,19 @@ async def test_not_json_and_too_many_windows(client: httpx.AsyncClient) -> None:
     assert "Invalid JSON" in r.json()["error"]
     r = await client.post("/api/comms/timeline", content=b"[1, 2]")
     assert r.status_code == 400
+    # Too large a body, with its length and streamed without one: refused before it is read.
+    big = b'{"x": "' + b"a" * 4_000_001 + b'"}'
+    r = await client.post("/api/comms/timeline", content=big)
+    assert r.status_code == 400
+    assert "more than 4000000" in r.json()["error"]
+
+    async def chunks() -> AsyncIterator[bytes]:
+        for _ in range(5):
+            yield b" " * 1_000_000
+
+    r = await client.post("/api/comms/timeline", content=chunks())
+    assert r.status_code == 400
+    assert "more than 4000000" in r.json()["error"]
     # A periodic rule of just MAX_WINDOWS windows over the span is answered.
     span = 7 * 86400.0
     rule = {

@@ -610,8 +610,14 @@ def comms_routes(scenario_path: Path | None = None) -> APIRouter:
         declared = request.headers.get("content-length")
         if declared is not None and declared.isdigit() and int(declared) > MAX_BODY_BYTES:
             raise InputError(f"the body is {declared} bytes, more than {MAX_BODY_BYTES}")
-        body = await request.body()
-        parsed = _parse_body(body)
+        chunks: list[bytes] = []
+        size = 0
+        async for chunk in request.stream():  # a body without a length is cut off too
+            size += len(chunk)
+            if size > MAX_BODY_BYTES:
+                raise InputError(f"the body is more than {MAX_BODY_BYTES} bytes")
+            chunks.append(chunk)
+        parsed = _parse_body(b"".join(chunks))
         result = await run_in_threadpool(lambda: timeline(parsed, margin_default()))
         return JSONResponse(result)
 
