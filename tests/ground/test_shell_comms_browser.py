@@ -296,7 +296,7 @@ def test_fixed_windows_rows_and_an_orbiter_not_ticked(shell: _Shell, page: Page)
     bars = page.get_by_test_id("comms-window")
     expect(bars).to_have_count(2)
     # 600 s at 32 kbit/s: 2 400 000 bytes; the first row's default: 600 s at 64 kbit/s.
-    assert sorted(b.get_attribute("data-bytes") for b in bars.all()) == ["2400000", "4800000"]
+    assert sorted(b.get_attribute("data-bytes") or "" for b in bars.all()) == ["2400000", "4800000"]
     rows.nth(0).get_by_test_id("comms-fixed-remove").click()
     expect(rows).to_have_count(1)
     page.get_by_test_id("comms-show").click()
