@@ -95,9 +95,6 @@ export class Flight {
   /** The messages in the lists by kind below. */
   private readonly filed = new Set<string>();
 
-  /** A live flight's true positions (truth_pose), in time order. */
-  private readonly truth: TrackPoint[] = [];
-
   /** The view's flight time: what happened after it is not shown. */
   nowS = Number.POSITIVE_INFINITY;
 
@@ -243,19 +240,9 @@ export class Flight {
     return { frame: this.trajectory.column("frame")[i]!, t_s: this.trajectory.column("t_s")[i]! };
   }
 
-  /** The true track up to nowS (trajectory.csv's true_x_m, true_y_m; a live flight, which
-   * has no trajectory.csv yet, the simulator's truth_pose messages). */
+  /** The true track up to nowS (trajectory.csv's true_x_m, true_y_m). */
   trueTrack(): TrackPoint[] {
-    if (this.trajectory.column("t_s").length === 0) {
-      return this.truth.filter((p) => p.t_s <= this.nowS);
-    }
     return this.rows("true_x_m", "true_y_m");
-  }
-
-  /** A true position of a live flight (a truth_pose message). */
-  addTruth(tS: number, xM: number, yM: number): void {
-    this.truth.push({ t_s: tS, x_m: xM, y_m: yM });
-    this.nowS = Number.isFinite(this.nowS) ? Math.max(this.nowS, tS) : tS;
   }
 
   /** The relative navigator's track: the record's pose_relative, else trajectory's est_*. */

@@ -13,6 +13,7 @@ import { FlightMap } from "./map";
 import type { Envelope, FrameAcquired, Shown } from "./messages";
 import { isShown } from "./messages";
 import { PAGES } from "./pages";
+import { Plots } from "./plots";
 
 interface ScenarioInfo {
   name: string;
@@ -72,16 +73,40 @@ function field(label: string, input: HTMLElement, hint?: string): HTMLLabelEleme
   return l;
 }
 
-/** A flight watched live: its messages over the live socket into a Flight the map draws. */
+/** The columns of a live flight's trajectory, as the page builds it from the messages (a
+ * finished run's trajectory.csv has these and more). */
+const LIVE_COLUMNS = [
+  "frame",
+  "t_s",
+  "true_x_m",
+  "true_y_m",
+  "true_alt_m",
+  "altimeter_range_m",
+  "cycle_s",
+] as const;
+
+type LiveRow = (number | null)[];
+
+/** A flight watched live: its messages over the live socket, drawn as a run's are (the
+ * tracks on the map, the latest frame, the plots) from a trajectory the page builds as the
+ * frames and the simulator's truth arrive. */
 class LiveView {
   private socket: WebSocket | null = null;
+  private run: RunInfo | null = null;
+  private history: Shown[] = [];
+  private rows = new Map<number, LiveRow>();
   private flight: Flight | null = null;
   private map: FlightMap | null = null;
+  private plots: Plots | null = null;
   private fitted = false;
   private readonly root: HTMLElement;
   private readonly title: HTMLElement;
   private readonly status: HTMLElement;
   private readonly mapBox: HTMLElement;
+  private readonly plotBoxes: Record<
+    "altitude" | "cycle" | "richness" | "store" | "passes",
+    HTMLElement
+  >;
   private readonly thumb: HTMLImageElement;
   private readonly frameInfo: HTMLElement;
   private readonly acks: HTMLUListElement;
@@ -101,7 +126,22 @@ class LiveView {
     this.acks = el("ul", { class: "acks", "data-testid": "live-acks" });
     side.append(this.thumb, this.frameInfo, el("h4", {}, "Commands and their acks"), this.acks);
     body.append(this.mapBox, side);
-    this.root.append(this.title, this.status, body);
+    const plots = el("div", { class: "live-plots" });
+    const box = (title: string): HTMLElement => {
+      const panel = el("section", { class: "panel plot-panel" });
+      const plot = el("div", { class: "plot" });
+      panel.append(el("h4", {}, title), plot);
+      plots.append(panel);
+      return plot;
+    };
+    this.plotBoxes = {
+      altitude: box("Altitude and the altimeter's range"),
+      cycle: box("Cycle time and the on-board time budget"),
+      richness: box("Richness along the track"),
+      store: box("Store occupancy"),
+      passes: box("Relay passes and what each delivered"),
+    };
+    this.root.append(this.title, this.status, body, plots);
     parent.append(this.root);
   }
 
@@ -115,7 +155,7 @@ class LiveView {
     this.acks.replaceChildren();
     this.thumb.hidden = true;
     this.frameInfo.textContent = "No frame yet.";
-    const run: RunInfo = {
+    this.run = {
       id: info.id,
       name: info.label,
       environment: null,
@@ -127,11 +167,13 @@ class LiveView {
       has_record: true,
       products_level: null,
     };
-    const summary = { frames: info.frames_planned ?? 0, duration_s: 0 } as RunSummary;
-    this.flight = new Flight(run, summary, { columns: [], rows: [] }, [], []);
+    this.history = [];
+    this.rows = new Map();
     this.map ??= new FlightMap(this.mapBox, () => undefined);
+    this.plots ??= new Plots(this.plotBoxes);
     this.fitted = false;
-    this.map.show(this.flight);
+    this.rebuild();
+    if (this.flight) this.map.show(this.flight);
     const url = new URL(`api/flights/${encodeURIComponent(info.id)}/live`, location.href);
     url.protocol = url.protocol === "https:" ? "wss:" : "ws:";
     const socket = new WebSocket(url);
@@ -142,8 +184,19 @@ class LiveView {
     };
   }
 
+  /** A frame's row, made when its first message comes. */
+  private row(frame: number): LiveRow {
+    let r = this.rows.get(frame);
+    if (r === undefined) {
+      r = LIVE_COLUMNS.map(() => null);
+      r[0] = frame;
+      this.rows.set(frame, r);
+    }
+    return r;
+  }
+
   private receive(id: string, data: string): void {
-    if (this.watching !== id || this.flight === null) return;
+    if (this.watching !== id) return;
     const m = JSON.parse(data) as Envelope & Record<string, unknown>;
     if (m.kind === "end_of_flight") {
       const error = typeof m["error"] === "string" ? `: ${m["error"]}` : "";
@@ -151,8 +204,9 @@ class LiveView {
       return;
     }
     if (m.kind === "truth_pose") {
-      const pose = m["pose"] as { p_cam_in_world_m: [number, number, number] };
-      this.flight.addTruth(m.t_s, pose.p_cam_in_world_m[0], pose.p_cam_in_world_m[1]);
+      const p = (m["pose"] as { p_cam_in_world_m: [number, number, number] }).p_cam_in_world_m;
+      const r = this.row(Number(m["frame"]));
+      [r[1], r[2], r[3], r[4]] = [m.t_s, p[0], p[1], p[2]];
     } else if (m.kind === "ack") {
       const li = el("li", { "data-testid": "live-ack" });
       const ok = m["accepted"] === true;
@@ -162,11 +216,33 @@ class LiveView {
       li.classList.add(ok ? "ack-ok" : "ack-refused");
       this.acks.prepend(li);
     } else if (isShown(m as Envelope)) {
-      this.flight.add(m as unknown as Shown);
-      if (m.kind === "frame_acquired") this.showFrame(id, m as unknown as FrameAcquired);
+      this.history.push(m as unknown as Shown);
+      if (m.kind === "frame_acquired") {
+        const f = m as unknown as FrameAcquired;
+        const r = this.row(f.frame);
+        [r[1], r[5], r[6]] = [f.t_s, f.altimeter_range_m, f.cycle_s];
+        this.showFrame(id, f);
+      }
     }
-    this.status.textContent = `Flight time ${m.t_s.toFixed(0)} s · ${this.flight.frames.length} frames`;
+    const frames = this.rows.size;
+    this.status.textContent = `Flight time ${m.t_s.toFixed(0)} s · ${frames} frames`;
     this.draw();
+  }
+
+  /** The Flight the views draw: the messages so far, and the trajectory of the frames whose
+   * time is known. */
+  private rebuild(): void {
+    if (this.run === null) return;
+    const rows = [...this.rows.values()]
+      .filter((r) => r[1] !== null && r[2] !== null)
+      .sort((a, b) => (a[0] as number) - (b[0] as number));
+    const table = { columns: [...LIVE_COLUMNS], rows };
+    const last = rows[rows.length - 1];
+    const summary = {
+      frames: rows.length,
+      duration_s: last ? (last[1] as number) : 0,
+    } as RunSummary;
+    this.flight = new Flight(this.run, summary, table, [], this.history);
   }
 
   private drawQueued = false;
@@ -176,12 +252,15 @@ class LiveView {
     this.drawQueued = true;
     requestAnimationFrame(() => {
       this.drawQueued = false;
-      if (this.flight === null || this.map === null) return;
-      this.map.update(this.flight);
+      this.rebuild();
+      if (this.flight === null || this.map === null || this.plots === null) return;
       if (!this.fitted && this.flight.trueTrack().length >= 2) {
         this.fitted = true;
         this.map.show(this.flight);
+      } else {
+        this.map.update(this.flight);
       }
+      this.plots.update(this.flight);
     });
   }
 
