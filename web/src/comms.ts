@@ -841,7 +841,10 @@ async function showTimeline(): Promise<void> {
       `plan after the ${(t.margin * 100).toFixed(0)} % margin.`;
   } catch (err) {
     if (mine !== generation) return;
-    u.status.textContent = "";
+    u.status.textContent =
+      u.timeline.childElementCount > 0
+        ? "The timeline below is still the last rule shown, not the one in the editor."
+        : "";
     const message = err instanceof Error ? err.message : String(err);
     showErrors(u, message, err instanceof ApiError && err.status === 400);
   } finally {
