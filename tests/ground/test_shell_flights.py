@@ -18,6 +18,7 @@ import httpx
 import pytest
 from websockets.sync.client import connect
 
+from ilp.camera import CameraModel, write_ros_camera_info
 from ilp.ground.shell import Server, create_app, listen
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -272,3 +273,40 @@ def test_hardware_mode_connects_to_the_gondola_standin(
     ended = wait_for(lambda: over(client, f["id"]))
     assert ended["state"] == "disconnected" and ended["frames"] == 3
     assert proc.wait(timeout=120) == 0
+
+
+def test_library_models_fly_and_go_up_as_uplinks(shell: dict[str, Any], tmp_path: Path) -> None:
+    client = shell["client"]
+    camera = CameraModel(width=176, height=144, fx=130.0, fy=130.0, cx=87.5, cy=71.5)
+    path = write_ros_camera_info(tmp_path / "small.yaml", camera)
+    item = client.post("/api/library/camera?name=small.yaml", content=path.read_bytes()).json()
+    unknown = client.post("/api/flights", json={"scenario": "lab-ptb", "models": [{"id": "nope"}]})
+    assert unknown.status_code == 404
+    wrong_role = client.post(
+        "/api/flights/validate",
+        json={"scenario": "lab-ptb", "models": [{"id": item["id"], "role": "mola"}]},
+    )
+    assert wrong_role.status_code == 400 and "role" in wrong_role.json()["error"]
+    f = client.post(
+        "/api/flights", json={"scenario": "lab-ptb", "frames": 30, "models": [{"id": item["id"]}]}
+    ).json()
+    wait_for(lambda: flight(client, f["id"])["frames"] >= 1)
+    sent = client.post(
+        f"/api/flights/{f['id']}/uplink", json={"kind": "camera_model", "library_id": item["id"]}
+    ).json()
+
+    def ack() -> dict[str, Any] | None:
+        c = {c["command_id"]: c for c in flight(client, f["id"])["commands"]}[sent["command_id"]]
+        return c if c["accepted"] is not None else None
+
+    answer = wait_for(ack)
+    assert answer["accepted"] is False and "camera model during a flight" in answer["reason"]
+    not_terrain = client.post(
+        f"/api/flights/{f['id']}/uplink",
+        json={"kind": "terrain_reference", "library_id": item["id"]},
+    )
+    assert not_terrain.status_code == 400 and "not terrain" in not_terrain.json()["error"]
+    client.post(f"/api/flights/{f['id']}/stop")
+    assert wait_for(lambda: over(client, f["id"]))["state"] == "done"
+    summary = json.loads((shell["runs"] / f["id"] / "summary.json").read_text())
+    assert (summary["camera"]["width"], summary["camera"]["height"]) == (176, 144)

@@ -7,7 +7,7 @@
 import type { RunInfo, RunSummary } from "./api";
 import { ApiError, getJson, postJson } from "./api";
 import { Flight } from "./flight";
-import type { LibraryItem } from "./library";
+import type { LibraryItem, LibraryKind } from "./library";
 import { listLibrary } from "./library";
 import { FlightMap } from "./map";
 import type { Envelope, FrameAcquired, Shown } from "./messages";
@@ -288,8 +288,8 @@ class FlightsPage {
   private seed!: HTMLInputElement;
   private frames!: HTMLInputElement;
   private overrides!: HTMLTextAreaElement;
-  private camera!: HTMLSelectElement;
-  private terrain!: HTMLSelectElement;
+  /** The library's models to fly with, one picker each. */
+  private pickers: { kind: LibraryKind; role: string | null; select: HTMLSelectElement }[] = [];
   private live!: LiveView;
   private timer: number | null = null;
   private flights: FlightInfo[] = [];
@@ -340,8 +340,11 @@ class FlightsPage {
       placeholder: "camera.width=256\nwind.speed_mps=12",
       "data-testid": "flight-overrides",
     });
-    this.camera = el("select", { "data-testid": "flight-camera" });
-    this.terrain = el("select", { "data-testid": "flight-terrain" });
+    const pick = (kind: LibraryKind, role: string | null, testid: string): HTMLSelectElement => {
+      const select = el("select", { "data-testid": testid });
+      this.pickers.push({ kind, role, select });
+      return select;
+    };
     this.errors = el("ul", { class: "form-errors", "data-testid": "flight-errors" });
     const submit = el("button", { type: "submit", "data-testid": "flight-queue" }, "Queue flight");
     sim.append(
@@ -349,8 +352,23 @@ class FlightsPage {
       field("Seed", this.seed),
       field("Frames", this.frames),
       field("Overrides", this.overrides, "One key.sub=value a line (values as YAML)."),
-      field("Camera model", this.camera, "From the model library."),
-      field("Terrain", this.terrain, "From the model library: the world flown over."),
+      field("Camera model", pick("camera", null, "flight-camera"), "From the model library."),
+      field(
+        "Terrain",
+        pick("terrain", "terrain", "flight-terrain"),
+        "From the model library: the world flown over.",
+      ),
+      field(
+        "Orbital reference DEM",
+        pick("terrain", "mola", "flight-reference"),
+        "From the model library: the MOLA-like DEM the absolute fixes match.",
+      ),
+      field("Balloon antenna", pick("antenna", "site", "flight-antenna"), "Its gain table."),
+      field(
+        "Orbiter",
+        pick("orbiter", null, "flight-orbiter"),
+        "Its elements: the relay passes are predicted for it alone.",
+      ),
       submit,
       this.errors,
     );
@@ -430,9 +448,14 @@ class FlightsPage {
       for (const item of items) select.append(el("option", { value: item.id }, item.label));
       if (items.some((i) => i.id === chosen)) select.value = chosen;
     };
-    const [cameras, terrains] = await Promise.all([listLibrary("camera"), listLibrary("terrain")]);
-    fill(this.camera, cameras, "the scenario's camera");
-    fill(this.terrain, terrains, "the scenario's terrain");
+    const items = await listLibrary();
+    for (const p of this.pickers) {
+      fill(
+        p.select,
+        items.filter((i) => i.kind === p.kind),
+        "the scenario's",
+      );
+    }
   }
 
   private request(): Record<string, unknown> | null {
@@ -458,9 +481,10 @@ class FlightsPage {
     const body: Record<string, unknown> = { scenario: this.scenario.value, overrides };
     if (this.seed.value !== "") body["seed"] = Number(this.seed.value);
     if (this.frames.value !== "") body["frames"] = Number(this.frames.value);
-    const models: { id: string }[] = [];
-    if (this.camera.value) models.push({ id: this.camera.value });
-    if (this.terrain.value) models.push({ id: this.terrain.value });
+    const models: { id: string; role?: string }[] = [];
+    for (const p of this.pickers) {
+      if (p.select.value) models.push({ id: p.select.value, ...(p.role ? { role: p.role } : {}) });
+    }
     if (models.length) body["models"] = models;
     return body;
   }

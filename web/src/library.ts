@@ -7,6 +7,7 @@
 import { ApiError, errorText, getJson } from "./api";
 import { PAGES } from "./pages";
 import { formatBytes } from "./plots";
+import { runningFlight, sendUplink, uplinkText } from "./uplink";
 
 export type LibraryKind = "camera" | "antenna" | "terrain" | "orbiter";
 
@@ -453,8 +454,44 @@ class LibraryPage {
         });
     });
     actions.append(download, remove);
+    if (item.kind === "camera" || item.kind === "terrain") actions.append(this.sendUpButton(item));
     tr.append(actions);
     return tr;
+  }
+
+  /** Send a camera model (camera_model) or a terrain (terrain_reference) up to the running
+   * flight, and show the gondola's ack beside the button. */
+  private sendUpButton(item: LibraryItem): HTMLElement {
+    const box = el("div", { class: "library-send" });
+    const button = el(
+      "button",
+      { type: "button", "data-testid": "library-send-up" },
+      "Send up to the running flight",
+    );
+    const status = el("p", { class: "hint", "data-testid": "library-send-status" });
+    button.addEventListener("click", () => {
+      button.disabled = true;
+      status.textContent = "Sending…";
+      const kind = item.kind === "camera" ? "camera_model" : "terrain_reference";
+      runningFlight(new URLSearchParams(location.hash.slice(1)).get("flight"))
+        .then(async (flightId) => {
+          if (flightId === null) {
+            status.textContent = "No flight is running: start one on the Flights page.";
+            return;
+          }
+          status.textContent = uplinkText(
+            await sendUplink({ kind, library_id: item.id }, flightId),
+          );
+        })
+        .catch((err: unknown) => {
+          status.textContent = err instanceof Error ? err.message : String(err);
+        })
+        .finally(() => {
+          button.disabled = false;
+        });
+    });
+    box.append(button, status);
+    return box;
   }
 }
 
