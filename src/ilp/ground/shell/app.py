@@ -24,6 +24,13 @@
 ``GET /api/runs/{id}/received/{key}/preview.png``       one decoded at ``?layers=N``
 ``GET /api/runs/{id}/received/{key}/download``          its verified bytes, as a file
 ``GET /api/runs/{id}/evaluation``                       latency, ranking against the truth
+``GET /api/scenarios``                                  the scenarios a flight may fly
+``GET|POST /api/flights``, ``POST .../validate``        the flights; queue one (:mod:`.flights`)
+``POST /api/flights/connect``                           connect to a gondola (hardware mode)
+``GET /api/flights/{id}``                               one flight, its commands and acks
+``POST /api/flights/{id}/pause|resume|stop|uplink``     the gondola's commands
+``GET /api/flights/{id}/frames/{n}/thumbnail``          a live frame's thumbnail
+``WS /api/flights/{id}/live``                           the flight's messages, from its start
 ``GET /``, ``GET /assets/...``                          the front end, when it is built
 ======================================================  =======================================
 
