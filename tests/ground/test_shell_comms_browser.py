@@ -158,9 +158,13 @@ def browser() -> Iterator[Browser]:
 def page(browser: Browser) -> Iterator[Page]:
     context = browser.new_context(viewport={"width": 1440, "height": 1300})
     context.set_default_timeout(STEP_MS)
+    # The assertions wait as long as the steps (a machine shared with other tests is slow);
+    # Playwright's own 5 s again after the test.
+    expect.set_options(timeout=STEP_MS)
     try:
         yield context.new_page()
     finally:
+        expect.set_options(timeout=None)
         context.close()
 
 
@@ -208,7 +212,7 @@ def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(shell: _Shell, pag
     want = orbit.comms_passes(SCENARIO.comms, track, start, start + timedelta(hours=24))
     bars = page.get_by_test_id("comms-window")
     # (The server's first prediction propagates the orbits from their epoch: seconds.)
-    expect(bars).to_have_count(len(want), timeout=STEP_MS)
+    expect(bars).to_have_count(len(want))
     assert [b.get_attribute("data-bytes") for b in bars.all()] == [str(p.bytes) for p in want]
     assert {b.get_attribute("data-source") for b in bars.all()} == {p.orbiter for p in want}
     _shot(page, "comms-01-predicted-passes")
