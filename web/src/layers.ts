@@ -84,6 +84,7 @@ export class MapLayers {
   private run: string | null = null;
   private last = 0;
   private timer: number | null = null;
+  private control: L.Control | null = null;
 
   constructor(map: L.Map) {
     this.map = map;
@@ -99,12 +100,15 @@ export class MapLayers {
     this.box.append(title, this.list, this.legend);
     L.DomEvent.disableClickPropagation(this.box);
     L.DomEvent.disableScrollPropagation(this.box);
-    const Control = L.Control.extend({ onAdd: () => this.box });
-    new Control({ position: "topright" }).addTo(map);
   }
 
-  /** A new run: its layers listed (none shown until ticked; the ticks are kept). */
+  /** A new run: its layers listed (none shown until ticked; the ticks are kept). The control
+   * appears on the map with the first run. */
   async show(run: string): Promise<void> {
+    if (!this.control) {
+      const Control = L.Control.extend({ onAdd: () => this.box });
+      this.control = new Control({ position: "topright" }).addTo(this.map);
+    }
     this.run = run;
     for (const layer of this.tiles.values()) layer.remove();
     this.tiles.clear();

@@ -418,6 +418,7 @@ async function openRun(id: string): Promise<void> {
   ui.play.dataset["state"] = "idle";
   const v = views();
   v.map.show(flight);
+  void v.map.layers.show(id);
   received ??= new ReceivedPanel(byId("received-panel"));
   void received.show(id);
   replay = new Replay(id, Number(ui.speed.value), {

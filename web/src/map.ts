@@ -62,7 +62,8 @@ export class FlightMap {
   /** The true track's frames, one dot each (click: that frame's thumbnail). */
   private truthDots: L.CircleMarker[] = [];
   private readonly onFrame: (frame: number) => void;
-  /** The run's DEM, ortho-mosaic and feature-class tiles, and their control (layers.ts). */
+  /** The run's DEM, ortho-mosaic and feature-class tiles, and their control (layers.ts):
+   * shown once `layers.show(run)` is called (a finished run's; a live flight has no run yet). */
   readonly layers: MapLayers;
 
   constructor(container: HTMLElement, onFrame: (frame: number) => void) {
@@ -134,7 +135,6 @@ export class FlightMap {
     );
     this.map.invalidateSize();
     if (bounds.isValid()) this.map.fitBounds(bounds, { padding: [16, 16], maxZoom: 2 });
-    void this.layers.show(flight.run.id);
     this.update(flight);
   }
 
