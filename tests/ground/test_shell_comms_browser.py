@@ -11,7 +11,6 @@ is missing; ``scripts/setup`` installs both.
 
 from __future__ import annotations
 
-import json
 import queue
 import re
 import secrets
@@ -22,8 +21,8 @@ import time
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
-from typing import Any
 
+import httpx
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -47,14 +46,12 @@ from playwright.sync_api import (  # noqa: E402
     Browser,
     ConsoleMessage,
     Page,
-    Route,
     expect,
     sync_playwright,
 )
 
 from ilp import orbit  # noqa: E402
 from ilp.link import plannable_bytes  # noqa: E402
-from ilp.messages import CommsWindowsUplink  # noqa: E402
 from ilp.scenario import load_scenario  # noqa: E402
 
 #: Seconds for the server to print its URL.
@@ -316,58 +313,46 @@ def test_fixed_windows_rows_and_an_orbiter_not_ticked(shell: _Shell, page: Page)
     expect(page.get_by_test_id("comms-error")).to_contain_text("function.predicted.orbiters")
 
 
-def test_send_up_posts_the_rule_to_the_running_flight(shell: _Shell, page: Page) -> None:
-    # The flights endpoints stood in for by the browser's routing (this shell runs no
-    # flight): the one running flight listed, and the uplink it is sent, captured.
-    sent: list[Any] = []
-
-    def flights(route: Route) -> None:
-        body = {"flights": [{"id": "old", "state": "finished"}, {"id": "f 1", "state": "running"}]}
-        route.fulfill(status=200, content_type="application/json", body=json.dumps(body))
-
-    def uplink(route: Route) -> None:
-        sent.append((route.request.url, route.request.method, route.request.post_data_json))
-        route.fulfill(status=202, content_type="application/json", body='{"command_id": 42}')
-
-    page.route(re.compile(r".*/api/flights$"), flights)
-    page.route(re.compile(r".*/api/flights/[^/]+/uplink$"), uplink)
+def test_send_up_goes_to_the_running_flight_and_its_gondola_acks(shell: _Shell, page: Page) -> None:
+    # No flight yet: the page says so, nothing is sent.
     page.goto(f"{shell.base}/?token={shell.token}#comms")
     page.get_by_test_id("comms-rule-periodic").check()
+    page.get_by_test_id("comms-send").click()
+    status = page.get_by_test_id("comms-send-status")
+    expect(status).to_contain_text("No flight is running")
+
+    # A real simulated flight, flown by the shell: the rule goes up, the gondola applies it.
+    api = httpx.Client(
+        base_url=shell.base, headers={"Authorization": f"Bearer {shell.token}"}, timeout=30
+    )
+    body = {"scenario": "lab-ptb", "frames": 40, "overrides": {"camera.width": 160}}
+    body["overrides"]["camera.height"] = 160
+    fid = api.post("/api/flights", json=body).json()["id"]
+    deadline = time.monotonic() + 240
+    while api.get(f"/api/flights/{fid}").json()["frames"] < 1:
+        assert time.monotonic() < deadline, "the flight did not start"
+        time.sleep(0.2)
     page.get_by_test_id("comms-periodic-first-aos").fill("2027-03-01T16:00:00Z")
     page.get_by_test_id("comms-periodic-period").fill("5400")
     page.get_by_test_id("comms-periodic-duration").fill("900")
     page.get_by_test_id("comms-periodic-rate").fill("256")
     page.get_by_test_id("comms-send").click()
-    status = page.get_by_test_id("comms-send-status")
-    expect(status).to_contain_text("Sent to flight 'f 1'")
-    expect(status).to_contain_text("command 42")
-    assert len(sent) == 1
-    url, method, body = sent[0]
-    assert url.endswith("/api/flights/f%201/uplink") and method == "POST"
-    assert body == {
-        "kind": "comms_windows",
-        "function": {
-            "rule": "periodic",
-            "first_aos_utc": "2027-03-01T16:00:00Z",
-            "period_s": 5400,
-            "duration_s": 900,
-            "rate_kbps": 256,
-        },
-    }
-    # What went up is a comms_windows command as the gondola decodes it.
-    command = CommsWindowsUplink.model_validate({"seq": 0, "t_s": 0.0, "command_id": 42, **body})
-    assert command.function.rule == "periodic"
+    expect(status).to_contain_text(f"Sent to flight {fid}", timeout=60_000)
+    expect(status).to_contain_text("the gondola accepted it", timeout=60_000)
+    commands = api.get(f"/api/flights/{fid}").json()["commands"]
+    assert [(c["kind"], c["accepted"]) for c in commands] == [
+        ("start", True),
+        ("comms_windows", True),
+    ]
+    _shot(page, "comms-07-sent-up")
+    api.post(f"/api/flights/{fid}/stop")
+    while api.get(f"/api/flights/{fid}").json()["state"] not in ("done", "failed"):
+        assert time.monotonic() < deadline + 240, "the flight did not end"
+        time.sleep(0.2)
+    api.close()
 
     # A flight named in the address that is not there: said so.
-    page.unroute(re.compile(r".*/api/flights/[^/]+/uplink$"))
-    page.route(
-        re.compile(r".*/api/flights/gone/uplink$"),
-        lambda route: route.fulfill(
-            status=404, content_type="application/json", body='{"error": "no flight \'gone\'"}'
-        ),
-    )
     page.goto(f"{shell.base}/#comms&flight=gone")
     page.reload()
     page.get_by_test_id("comms-send").click()
     expect(status).to_contain_text("No flight running as 'gone'")
-    _shot(page, "comms-07-sent-up")

@@ -6,6 +6,7 @@
 
 import { ApiError, getJson, postJson } from "./api";
 import { PAGES } from "./pages";
+import { runningFlight, sendUplink, uplinkText } from "./uplink";
 import { formatBytes } from "./plots";
 
 /** A rule as the comms_windows uplink's `function` (ilp.messages.commands). */
@@ -854,54 +855,30 @@ async function showTimeline(): Promise<void> {
 
 // ---- sending it up ----------------------------------------------------------------------------
 
-interface FlightInfo {
-  id: string;
-  state: string;
-}
-
-/** The running flight: the fragment's `flight=<id>`, else the one /api/flights lists as
- * running; null when there is none. */
-async function runningFlight(): Promise<string | null> {
-  const given = params.get("flight");
-  if (given !== undefined && given !== "") {
-    try {
-      return decodeURIComponent(given);
-    } catch {
-      return given;
-    }
-  }
-  try {
-    const { flights } = await getJson<{ flights: FlightInfo[] }>("/api/flights");
-    return flights.find((f) => f.state === "running")?.id ?? null;
-  } catch (err) {
-    if (err instanceof ApiError && err.status === 404) return null;
-    throw err;
-  }
-}
-
 /** Send a rule up to a flight as a comms_windows uplink (the flights page's hook): to
- * `flightId`, or to the running flight. Returns what happened, in words. */
+ * `flightId`, or to the fragment's `flight=<id>`, or to the running flight; waits for the
+ * gondola's ack. Returns what happened, in words. */
 export async function sendUp(
   rule: CommsRule | null = currentRule(),
   flightId?: string,
 ): Promise<string> {
   if (rule === null) return "There is no rule to send: open the comms page first.";
-  const id = flightId ?? (await runningFlight());
-  if (id === null) return "No flight is running: start one on the Flights page, then send.";
-  let answer: { command_id?: number };
+  let given = flightId ?? params.get("flight") ?? null;
   try {
-    answer = await postJson<{ command_id?: number }>(
-      `/api/flights/${encodeURIComponent(id)}/uplink`,
-      { kind: "comms_windows", function: rule },
-    );
+    given = given === null ? null : decodeURIComponent(given);
+  } catch {
+    // Not encoded: the id as it is.
+  }
+  const id = await runningFlight(given);
+  if (id === null) return "No flight is running: start one on the Flights page, then send.";
+  try {
+    return uplinkText(await sendUplink({ kind: "comms_windows", function: rule }, id));
   } catch (err) {
     if (err instanceof ApiError && err.status === 404) {
       return `No flight running as '${id}': ${err.message}`;
     }
     throw err;
   }
-  const command = answer.command_id === undefined ? "" : ` (command ${answer.command_id})`;
-  return `Sent to flight '${id}' as a comms_windows uplink${command}; its acknowledgement comes on the flight's feed.`;
 }
 
 async function sendFromButton(): Promise<void> {
