@@ -310,3 +310,18 @@ def test_library_models_fly_and_go_up_as_uplinks(shell: dict[str, Any], tmp_path
     assert wait_for(lambda: over(client, f["id"]))["state"] == "done"
     summary = json.loads((shell["runs"] / f["id"] / "summary.json").read_text())
     assert (summary["camera"]["width"], summary["camera"]["height"]) == (176, 144)
+
+
+def test_a_flight_that_fails_says_why_and_the_queue_goes_on(shell: dict[str, Any]) -> None:
+    client = shell["client"]
+    # Valid as a scenario (a path is a path), but no DEM: the flight's process fails.
+    broken = {"terrain.source": "file", "terrain.path": "/etc/hostname", **SMALL}
+    bad = client.post("/api/flights", json={"scenario": "lab-ptb", "overrides": broken}).json()
+    good = client.post(
+        "/api/flights", json={"scenario": "lab-ptb", "frames": 2, "overrides": SMALL}
+    ).json()
+    failed = wait_for(lambda: over(client, bad["id"]))
+    assert failed["state"] == "failed"
+    assert "ilp fly ended with exit status" in failed["error"] and "hostname" in failed["error"]
+    assert "Traceback" not in failed["error"]
+    assert wait_for(lambda: over(client, good["id"]))["state"] == "done"

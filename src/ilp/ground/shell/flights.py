@@ -168,7 +168,6 @@ class Flight:
     frames_planned: int | None = None
     request: dict[str, Any] = field(default_factory=dict)
     address: tuple[str, int] | None = None
-    token: str | None = None
     error: str | None = None
     #: Every telemetry message received, as its JSON line.
     lines: list[str] = field(default_factory=list)
@@ -457,6 +456,9 @@ class FlightManager:
             drain = asyncio.create_task(_drain(proc.stdout))
             try:
                 await self._watch(flight, address, token, start=True)
+            except BaseException:
+                proc.kill()  # a held flight no ground can start would wait for ever
+                raise
             finally:
                 code = await proc.wait()
                 await drain
