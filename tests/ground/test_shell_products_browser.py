@@ -22,7 +22,9 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
+import rasterio
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -131,6 +133,16 @@ def _loaded_tiles(page: Page, layer: str) -> int:
     )
 
 
+def _tile_srcs(page: Page, layer: str) -> list[str]:
+    return list(
+        page.evaluate(
+            "(layer) => [...document.querySelectorAll(`.layer-tiles-${layer} img`)]"
+            ".map((i) => i.getAttribute('src'))",
+            layer,
+        )
+    )
+
+
 def test_a_user_looks_at_the_run_products(shell: dict[str, str], page: Page) -> None:
     problems: list[str] = []
 
@@ -179,6 +191,44 @@ def test_a_user_looks_at_the_run_products(shell: dict[str, str], page: Page) -> 
     expect(page.get_by_test_id("legend-dem")).to_have_count(0)
     assert page.locator(".layer-tiles-dem").count() == 0
 
+    # Served while it grows: the mosaic is rewritten (100 m higher), and the replay's
+    # dem_tile_updated messages make the page look again and draw the new tiles.
+    control.get_by_test_id("layer-features").uncheck()
+    control.get_by_test_id("layer-dem").check()
+    page.wait_for_function(
+        "() => document.querySelectorAll('.layer-tiles-dem img.leaflet-tile-loaded').length > 0"
+    )
+    old = f"v={dem['version']}"
+    assert all(old in (src or "") for src in _tile_srcs(page, "dem"))
+    path = Path(shell["runs"]) / "a" / "dem.tif"
+    with rasterio.open(path) as src:
+        profile, band = src.profile, src.read(1)
+    with rasterio.open(path, "w", **profile) as dst:
+        dst.write(band + np.float32(100.0), 1)
+    new_dem = next(
+        layer
+        for layer in page.request.get(f"{shell['base']}/api/runs/a/layers").json()["layers"]
+        if layer["name"] == "dem"
+    )
+    assert new_dem["version"] != dem["version"]
+    time.sleep(0.5)
+    assert all(old in (src or "") for src in _tile_srcs(page, "dem"))  # nothing asked yet
+    page.get_by_test_id("replay-speed").select_option("100")
+    page.get_by_test_id("replay-play").click()
+    page.wait_for_function(
+        "(v) => [...document.querySelectorAll('.layer-tiles-dem img.leaflet-tile-loaded')]"
+        ".some((i) => i.src.endsWith(v) && i.naturalWidth === 256)",
+        arg=f"v={new_dem['version']}",
+    )
+    expect(page.get_by_test_id("legend-dem")).to_contain_text(
+        f"{new_dem['range'][1]:.0f}".replace("-", "−") + " m"
+    )
+    # (The pass after the flight is hours of flight time away: the replay is paused.)
+    page.get_by_test_id("replay-play").click()
+    expect(page.get_by_test_id("replay-play")).to_have_attribute("data-state", "paused")
+    _shot(page, "products-03-dem-rewritten")
+    control.get_by_test_id("layer-dem").uncheck()
+
     # What the ground received: the frames first, then everything.
     panel = page.get_by_test_id("received-panel")
     panel.scroll_into_view_if_needed()
@@ -200,7 +250,7 @@ def test_a_user_looks_at_the_run_products(shell: dict[str, str], page: Page) -> 
         "() => { const i = document.querySelector('[data-testid=received-preview]');"
         " return i.complete && i.naturalWidth === 256; }"
     )
-    _shot(page, "products-03-received-all-layers")
+    _shot(page, "products-04-received-all-layers")
     # The slider down to the base layer: the picture is decoded again from one layer.
     slider.fill("1")
     expect(preview).to_have_attribute("src", re.compile(r"layers=1$"))
@@ -209,7 +259,7 @@ def test_a_user_looks_at_the_run_products(shell: dict[str, str], page: Page) -> 
         "() => { const i = document.querySelector('[data-testid=received-preview]');"
         " return i.complete && i.naturalWidth === 256 && i.src.endsWith('layers=1'); }"
     )
-    _shot(page, "products-04-received-one-layer")
+    _shot(page, "products-05-received-one-layer")
     # The download link gives the bytes the ground holds.
     href = panel.get_by_test_id("received-download").get_attribute("href")
     assert href == "/api/runs/a/received/frame-00002.image/download"
@@ -237,6 +287,6 @@ def test_a_user_looks_at_the_run_products(shell: dict[str, str], page: Page) -> 
     )
     expect(table.locator("tr[data-key='latency.image']")).to_contain_text("4 / 4")
     expect(table.locator("tr[data-key='ranking']")).to_contain_text("not in the run record")
-    _shot(page, "products-05-evaluation")
+    _shot(page, "products-06-evaluation")
     expect(page.get_by_test_id("error-banner")).to_be_hidden()
     assert problems == [], problems

@@ -188,11 +188,15 @@ export class MapLayers {
     for (const layer of list.layers) {
       const old = this.info.get(layer.name);
       this.info.set(layer.name, layer);
-      if (old && old.version !== layer.version) {
-        this.tiles.get(layer.name)?.setUrl(layerTileUrl(run, layer));
+      const shown = this.tiles.get(layer.name);
+      if (old && old.version !== layer.version && shown) {
+        // A new layer, not setUrl: Leaflet 1.9's redraw asks for tiles at the map's
+        // fractional zoom (-3.75), which is no tile zoom.
+        shown.remove();
+        this.tiles.delete(layer.name);
       }
     }
-    this.drawLegend();
+    this.draw();
   }
 
   private draw(): void {
