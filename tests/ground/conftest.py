@@ -1,13 +1,16 @@
-"""Fixtures of the shell's tests: a real short flight's run folder, flown once, and a runs
-folder around a copy of it."""
+"""Fixtures of the shell's tests: a real short flight's run folder, flown once, a runs folder
+around a copy of it, and Debian's chromium for the browser tests."""
 
 from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from playwright.sync_api import Browser, sync_playwright
+from shell_process import CHROMIUM
 
 from ilp.scenario import load_scenario
 from ilp.sim.flight import fly
@@ -53,3 +56,15 @@ def runs_dir(tmp_path_factory: pytest.TempPathFactory, flown_run: Path) -> Path:
 def token() -> str:
     """The shell's access token in the tests."""
     return "test-token_0123456789"
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    """Debian's chromium, headless, for a browser test module (which skips itself when it is
+    missing: ``shell_process.skip_without_browser``)."""
+    with sync_playwright() as p:
+        chromium = p.chromium.launch(executable_path=str(CHROMIUM), headless=True)
+        try:
+            yield chromium
+        finally:
+            chromium.close()

@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from playwright.sync_api import ConsoleMessage, Page
+from playwright.sync_api import Browser, ConsoleMessage, Page, expect
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -73,7 +73,8 @@ class ShellProcess:
             self._printed.put(line)
         self._printed.put(None)
 
-    def wait_for_url(self) -> None:
+    def wait_for_url(self) -> str:
+        """The URL with the token the shell printed, once it did."""
         want = re.compile(rf"http://127\.0\.0\.1:{self.port}/\?token=\S+")
         deadline = time.monotonic() + START_TIMEOUT_S
         while time.monotonic() < deadline:
@@ -83,8 +84,9 @@ class ShellProcess:
                 continue
             if line is None:
                 break
-            if want.search(line):
-                return
+            found = want.search(line)
+            if found:
+                return found.group(0)
         output = "\n".join(self.lines)
         raise AssertionError(f"ilp shell printed no URL (exit {self.proc.poll()}):\n{output}")
 
@@ -108,6 +110,24 @@ def running_shell(runs: Path) -> Iterator[ShellProcess]:
         yield server
     finally:
         server.stop()
+
+
+def open_page(
+    browser: Browser, height: int, step_ms: int = STEP_MS, *, expect_waits: bool = False
+) -> Iterator[Page]:
+    """A fresh page (a context and cookies of its own) 1440 px wide and ``height`` tall, its
+    steps given ``step_ms``, for a fixture to yield; with ``expect_waits`` Playwright's
+    assertions wait as long (their default again after). Closed after."""
+    context = browser.new_context(viewport={"width": 1440, "height": height})
+    context.set_default_timeout(step_ms)
+    if expect_waits:
+        expect.set_options(timeout=step_ms)
+    try:
+        yield context.new_page()
+    finally:
+        if expect_waits:
+            expect.set_options(timeout=None)
+        context.close()
 
 
 def shot(page: Page, name: str) -> None:

@@ -17,117 +17,32 @@ is missing; ``scripts/setup`` installs both.
 from __future__ import annotations
 
 import json
-import queue
 import re
-import secrets
 import shutil
-import socket
-import subprocess
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from shell_process import (
+    ROOT,
+    STEP_MS,
+    ShellProcess,
+    open_page,
+    shot,
+    skip_without_browser,
+    watch_console,
+)
 
-ROOT = Path(__file__).resolve().parents[2]
-CHROMIUM = Path("/usr/bin/chromium")
-INDEX = ROOT / "web" / "dist" / "index.html"
-ARTIFACTS = ROOT / "test-artifacts" / "shell-browser"
+skip_without_browser()
 
-if not CHROMIUM.is_file():
-    pytest.skip(
-        f"{CHROMIUM} is missing: scripts/setup installs Debian's chromium for these tests",
-        allow_module_level=True,
-    )
-if not INDEX.is_file():
-    pytest.skip(
-        f"{INDEX.relative_to(ROOT)} is missing: scripts/setup builds the front end "
-        "(npm ci && npm run build in web/)",
-        allow_module_level=True,
-    )
-
-from playwright.sync_api import Browser, ConsoleMessage, Page, expect, sync_playwright  # noqa: E402
+from playwright.sync_api import Browser, Page, expect  # noqa: E402
 
 from ilp.scenario import load_scenario  # noqa: E402
 from ilp.sim.flight import fly  # noqa: E402
 
 SMALL = ["camera.width=256", "camera.height=256"]
-#: Seconds for the server to print its URL (it imports FastAPI and the package first).
-START_TIMEOUT_S = 60.0
-#: Milliseconds a page step may take.
-STEP_MS = 20_000
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class _Shell:
-    """``ilp shell`` running as a subprocess, and what it printed."""
-
-    def __init__(self, runs: Path) -> None:
-        self.token = secrets.token_urlsafe(24)
-        self.port = _free_port()
-        self.base = f"http://127.0.0.1:{self.port}"
-        self.lines: list[str] = []
-        self.proc = subprocess.Popen(
-            [
-                str(ROOT / ".venv" / "bin" / "ilp"),
-                "shell",
-                "--runs",
-                str(runs),
-                "--port",
-                str(self.port),
-                "--token",
-                self.token,
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=ROOT,
-        )
-        self._printed: queue.Queue[str | None] = queue.Queue()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-            self._printed.put(line)
-        self._printed.put(None)
-
-    def wait_for_url(self) -> str:
-        """The URL with the token the shell printed, once it did."""
-        want = re.compile(rf"http://127\.0\.0\.1:{self.port}/\?token=\S+")
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            try:
-                line = self._printed.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if line is None:
-                break
-            found = want.search(line)
-            if found:
-                return found.group(0)
-        output = "\n".join(self.lines)
-        raise AssertionError(f"ilp shell printed no URL (exit {self.proc.poll()}):\n{output}")
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=15)
-        self._reader.join(timeout=5)
-        assert self.proc.stdout is not None
-        self.proc.stdout.close()
 
 
 @pytest.fixture(scope="module")
@@ -142,9 +57,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory, flown_run: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def shell(runs: Path) -> Iterator[_Shell]:
+def shell(runs: Path) -> Iterator[ShellProcess]:
     """``ilp shell`` serving ``runs``; its printed URL checked."""
-    server = _Shell(runs)
+    server = ShellProcess(runs)
     try:
         url = server.wait_for_url()
         assert url == f"{server.base}/?token={server.token}"
@@ -153,34 +68,10 @@ def shell(runs: Path) -> Iterator[_Shell]:
         server.stop()
 
 
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    """Debian's chromium, headless."""
-    with sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path=str(CHROMIUM), headless=True)
-        try:
-            yield chromium
-        finally:
-            chromium.close()
-
-
 @pytest.fixture
 def page(browser: Browser) -> Iterator[Page]:
     """A fresh page (its own cookies) the size of a ground-station screen."""
-    context = browser.new_context(viewport={"width": 1440, "height": 1300})
-    context.set_default_timeout(STEP_MS)
-    try:
-        yield context.new_page()
-    finally:
-        context.close()
-
-
-def _shot(page: Page, name: str) -> Path:
-    """Keep a screenshot of the page as a test artefact."""
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    path = ARTIFACTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=True)
-    return path
+    yield from open_page(browser, 1300)
 
 
 def _points(page: Page, testid: str) -> int:
@@ -195,15 +86,8 @@ def _frame(page: Page) -> int | None:
     return int(text) if text else None
 
 
-def test_a_user_opens_a_run_and_replays_it(shell: _Shell, page: Page) -> None:
-    problems: list[str] = []
-
-    def note(message: ConsoleMessage) -> None:
-        if message.type in ("error", "warning"):
-            problems.append(f"{message.type}: {message.text}")
-
-    page.on("console", note)
-    page.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
+def test_a_user_opens_a_run_and_replays_it(shell: ShellProcess, page: Page) -> None:
+    problems = watch_console(page)
 
     # The URL the shell printed: the run list, newest first, and the token out of the
     # address bar.
@@ -215,7 +99,7 @@ def test_a_user_opens_a_run_and_replays_it(shell: _Shell, page: Page) -> None:
     expect(items.nth(1)).to_have_attribute("data-run", "a")
     expect(items.nth(1)).to_contain_text("4 frames")
     assert "token" not in page.url
-    _shot(page, "01-run-list")
+    shot(page, "01-run-list")
 
     # Open run a: its map, thumbnail, plots and facts.
     page.locator("[data-testid=run-item][data-run=a] button").click()
@@ -241,7 +125,7 @@ def test_a_user_opens_a_run_and_replays_it(shell: _Shell, page: Page) -> None:
     expect(page.get_by_test_id("plot-altitude")).to_have_attribute("data-points", "4")
     expect(page.get_by_test_id("pass-list")).to_contain_text("delivered")
     expect(page.get_by_test_id("error-banner")).to_be_hidden()
-    _shot(page, "02-run-a")
+    shot(page, "02-run-a")
 
     # Replay it at ×100: the track starts over and grows to the last frame.
     page.get_by_test_id("replay-speed").select_option("100")
@@ -253,7 +137,7 @@ def test_a_user_opens_a_run_and_replays_it(shell: _Shell, page: Page) -> None:
     while time.monotonic() < deadline:
         seen.append(_points(page, "track-true"))
         if not shot_mid and 1 < seen[-1] < 4:
-            _shot(page, "03-replay-under-way")
+            shot(page, "03-replay-under-way")
             shot_mid = True
         if _frame(page) == 3 and seen[-1] == 4:
             break
@@ -263,7 +147,7 @@ def test_a_user_opens_a_run_and_replays_it(shell: _Shell, page: Page) -> None:
     assert sorted(seen) == seen, f"the track shrank during the replay: {seen}"
     assert len(set(seen)) >= 3, f"the track did not grow frame by frame: {seen}"
     expect(page.get_by_test_id("frame-counter")).to_have_text("frame 3 / 3")
-    _shot(page, "04-replay-last-frame")
+    shot(page, "04-replay-last-frame")
 
     # Pause, then seek back to the second frame's time: the view goes back with it.
     page.get_by_test_id("replay-play").click()
@@ -275,7 +159,7 @@ def test_a_user_opens_a_run_and_replays_it(shell: _Shell, page: Page) -> None:
     expect(track).to_have_attribute("data-points", "2")
     expect(page.get_by_test_id("frame-counter")).to_have_text("frame 1 / 3")
     expect(page.get_by_test_id("replay-clock")).to_contain_text("t 0:02:30")
-    _shot(page, "05-replay-paused-after-seek")
+    shot(page, "05-replay-paused-after-seek")
 
     # The other run: its own track replaces the first's.
     page.locator("[data-testid=run-item][data-run=b] button").click()
@@ -283,18 +167,20 @@ def test_a_user_opens_a_run_and_replays_it(shell: _Shell, page: Page) -> None:
     expect(track).to_have_attribute("data-points", "3")
     expect(page.get_by_test_id("frame-counter")).to_have_text("frame 2 / 2")
     expect(page.get_by_test_id("replay-play")).to_have_attribute("data-state", "idle")
-    _shot(page, "06-run-b")
+    shot(page, "06-run-b")
 
     assert problems == []
 
 
-def test_without_the_token_the_server_answers_401_not_the_app(shell: _Shell, page: Page) -> None:
+def test_without_the_token_the_server_answers_401_not_the_app(
+    shell: ShellProcess, page: Page
+) -> None:
     response = page.goto(f"{shell.base}/")
     assert response is not None
     assert response.status == 401
     expect(page.locator("body")).to_contain_text("access token")
     expect(page.get_by_test_id("run-list")).to_have_count(0)
-    _shot(page, "07-no-token-401")
+    shot(page, "07-no-token-401")
 
     response = page.goto(f"{shell.base}/?token=not-{shell.token}")
     assert response is not None
@@ -302,7 +188,7 @@ def test_without_the_token_the_server_answers_401_not_the_app(shell: _Shell, pag
     expect(page.locator("body")).to_contain_text("wrong access token")
 
 
-def test_an_api_error_shows_the_error_banner(shell: _Shell, page: Page) -> None:
+def test_an_api_error_shows_the_error_banner(shell: ShellProcess, page: Page) -> None:
     # A bookmark of a run that is no longer there: the server's 404, in the banner.
     page.goto(f"{shell.base}/?token={shell.token}#run=no-such-run")
     banner = page.get_by_test_id("error-banner")
@@ -312,7 +198,7 @@ def test_an_api_error_shows_the_error_banner(shell: _Shell, page: Page) -> None:
     # The page is still there: the run list works and another run opens.
     expect(page.get_by_test_id("run-item")).to_have_count(2)
     expect(page.get_by_test_id("run-view")).to_be_hidden()
-    _shot(page, "08-error-banner")
+    shot(page, "08-error-banner")
     page.get_by_role("button", name="Dismiss").click()
     expect(banner).to_be_hidden()
     page.locator("[data-testid=run-item][data-run=a] button").click()
@@ -346,23 +232,10 @@ def _figures(summary: dict[str, Any]) -> dict[str, str]:
     }
 
 
-def _watch(page: Page) -> list[str]:
-    """The console's errors and warnings and the page's errors, as they come."""
-    problems: list[str] = []
-
-    def note(message: ConsoleMessage) -> None:
-        if message.type in ("error", "warning"):
-            problems.append(f"{message.type}: {message.text}")
-
-    page.on("console", note)
-    page.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
-    return problems
-
-
 def test_a_run_s_evaluation_shows_its_summary_s_figures(
-    shell: _Shell, runs: Path, page: Page
+    shell: ShellProcess, runs: Path, page: Page
 ) -> None:
-    problems = _watch(page)
+    problems = watch_console(page)
     summary = _summary(runs, "a")
     page.goto(f"{shell.base}/?token={shell.token}")
     page.locator("[data-testid=run-item][data-run=a] button").click()
@@ -396,7 +269,7 @@ def test_a_run_s_evaluation_shows_its_summary_s_figures(
     expect(plot).to_have_attribute("data-series", "2")
     expect(plot).to_have_attribute("data-points", str(2 * summary["frames"]))
     expect(page.get_by_test_id("error-banner")).to_be_hidden()
-    _shot(page, "09-evaluation-a")
+    shot(page, "09-evaluation-a")
 
     # Back to the flight: its map again.
     page.get_by_test_id("tab-flight").click()
@@ -406,8 +279,8 @@ def test_a_run_s_evaluation_shows_its_summary_s_figures(
     assert problems == []
 
 
-def test_two_runs_compared_side_by_side(shell: _Shell, runs: Path, page: Page) -> None:
-    problems = _watch(page)
+def test_two_runs_compared_side_by_side(shell: ShellProcess, runs: Path, page: Page) -> None:
+    problems = watch_console(page)
     page.goto(f"{shell.base}/?token={shell.token}")
     expect(page.get_by_test_id("run-item")).to_have_count(2)
     button = page.get_by_test_id("compare-open")
@@ -440,5 +313,5 @@ def test_two_runs_compared_side_by_side(shell: _Shell, runs: Path, page: Page) -
     frames = sum(_summary(runs, r)["frames"] for r in ("a", "b"))
     expect(plot).to_have_attribute("data-points", str(2 * frames))
     expect(page.get_by_test_id("error-banner")).to_be_hidden()
-    _shot(page, "10-compare-a-b")
+    shot(page, "10-compare-a-b")
     assert problems == []

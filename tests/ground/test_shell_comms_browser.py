@@ -11,178 +11,56 @@ is missing; ``scripts/setup`` installs both.
 
 from __future__ import annotations
 
-import queue
-import re
-import secrets
-import socket
-import subprocess
-import threading
 import time
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
-from pathlib import Path
 
 import httpx
 import pytest
-
-ROOT = Path(__file__).resolve().parents[2]
-CHROMIUM = Path("/usr/bin/chromium")
-INDEX = ROOT / "web" / "dist" / "index.html"
-ARTIFACTS = ROOT / "test-artifacts" / "shell-browser"
-
-if not CHROMIUM.is_file():
-    pytest.skip(
-        f"{CHROMIUM} is missing: scripts/setup installs Debian's chromium for these tests",
-        allow_module_level=True,
-    )
-if not INDEX.is_file():
-    pytest.skip(
-        f"{INDEX.relative_to(ROOT)} is missing: scripts/setup builds the front end "
-        "(npm ci && npm run build in web/)",
-        allow_module_level=True,
-    )
-
-from playwright.sync_api import (  # noqa: E402
-    Browser,
-    ConsoleMessage,
-    Page,
-    expect,
-    sync_playwright,
+from shell_process import (
+    ROOT,
+    ShellProcess,
+    open_page,
+    running_shell,
+    shot,
+    skip_without_browser,
+    watch_console,
 )
+
+skip_without_browser()
+
+from playwright.sync_api import Browser, Page, expect  # noqa: E402
 
 from ilp import orbit  # noqa: E402
 from ilp.link import plannable_bytes  # noqa: E402
 from ilp.scenario import load_scenario  # noqa: E402
 
-#: Seconds for the server to print its URL.
-START_TIMEOUT_S = 60.0
 #: Milliseconds a page step may take (the first predicted passes propagate the orbits).
 STEP_MS = 30_000
 SCENARIO = load_scenario(ROOT / "scenarios" / "mars-default.yaml")
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class _Shell:
-    """``ilp shell`` on a runs folder, as a subprocess on a free port."""
-
-    def __init__(self, runs: Path) -> None:
-        self.token = secrets.token_urlsafe(24)
-        self.port = _free_port()
-        self.base = f"http://127.0.0.1:{self.port}"
-        self.lines: list[str] = []
-        self.proc = subprocess.Popen(
-            [
-                str(ROOT / ".venv" / "bin" / "ilp"),
-                "shell",
-                "--runs",
-                str(runs),
-                "--port",
-                str(self.port),
-                "--token",
-                self.token,
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=ROOT,
-        )
-        self._printed: queue.Queue[str | None] = queue.Queue()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-            self._printed.put(line)
-        self._printed.put(None)
-
-    def wait_for_url(self) -> str:
-        want = re.compile(rf"http://127\.0\.0\.1:{self.port}/\?token=\S+")
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            try:
-                line = self._printed.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if line is None:
-                break
-            found = want.search(line)
-            if found:
-                return found.group(0)
-        output = "\n".join(self.lines)
-        raise AssertionError(f"ilp shell printed no URL (exit {self.proc.poll()}):\n{output}")
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=15)
-        self._reader.join(timeout=5)
-        assert self.proc.stdout is not None
-        self.proc.stdout.close()
-
-
 @pytest.fixture(scope="module")
-def shell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[_Shell]:
+def shell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ShellProcess]:
     """``ilp shell`` on an empty runs folder (the comms page needs no run)."""
-    server = _Shell(tmp_path_factory.mktemp("comms-runs"))
-    try:
-        server.wait_for_url()
-        yield server
-    finally:
-        server.stop()
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    with sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path=str(CHROMIUM), headless=True)
-        try:
-            yield chromium
-        finally:
-            chromium.close()
+    yield from running_shell(tmp_path_factory.mktemp("comms-runs"))
 
 
 @pytest.fixture
 def page(browser: Browser) -> Iterator[Page]:
-    context = browser.new_context(viewport={"width": 1440, "height": 1300})
-    context.set_default_timeout(STEP_MS)
     # The assertions wait as long as the steps (a machine shared with other tests is slow);
     # Playwright's own 5 s again after the test.
-    expect.set_options(timeout=STEP_MS)
-    try:
-        yield context.new_page()
-    finally:
-        expect.set_options(timeout=None)
-        context.close()
-
-
-def _shot(page: Page, name: str) -> None:
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
+    yield from open_page(browser, 1300, STEP_MS, expect_waits=True)
 
 
 def _utc(text: str) -> datetime:
     return datetime.fromisoformat(text.replace("Z", "+00:00"))
 
 
-def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(shell: _Shell, page: Page) -> None:
-    problems: list[str] = []
-
-    def note(message: ConsoleMessage) -> None:
-        if message.type in ("error", "warning"):
-            problems.append(f"{message.type}: {message.text}")
-
-    page.on("console", note)
-    page.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
+def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(
+    shell: ShellProcess, page: Page
+) -> None:
+    problems = watch_console(page)
 
     page.goto(f"{shell.base}/?token={shell.token}")
     page.get_by_test_id("nav-comms").click()
@@ -212,7 +90,7 @@ def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(shell: _Shell, pag
     expect(bars).to_have_count(len(want))
     assert [b.get_attribute("data-bytes") for b in bars.all()] == [str(p.bytes) for p in want]
     assert {b.get_attribute("data-source") for b in bars.all()} == {p.orbiter for p in want}
-    _shot(page, "comms-01-predicted-passes")
+    shot(page, "comms-01-predicted-passes")
 
     # A periodic rule: every 90 minutes from 16:00 for 15 minutes at 256 kbit/s.
     page.get_by_test_id("comms-rule-periodic").check()
@@ -246,7 +124,7 @@ def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(shell: _Shell, pag
     expect(totals).to_contain_text("461 MB")  # 460.8 MB predicted
     expect(page.get_by_test_id("comms-row")).to_have_count(16)
     expect(page.get_by_test_id("comms-error")).to_be_hidden()
-    _shot(page, "comms-02-periodic-timeline")
+    shot(page, "comms-02-periodic-timeline")
 
     # A bad rule: windows longer than their period. The server's error, beside the field.
     page.get_by_test_id("comms-periodic-duration").fill("6000")
@@ -258,7 +136,7 @@ def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(shell: _Shell, pag
     expect(inline).to_have_count(1)
     expect(inline).to_contain_text("must not exceed period_s")
     assert "Traceback" not in (error.text_content() or "")
-    _shot(page, "comms-03-bad-rule")
+    shot(page, "comms-03-bad-rule")
 
     # Mended, and sent up: no flight is running, which the page says.
     page.get_by_test_id("comms-periodic-duration").fill("900")
@@ -267,14 +145,14 @@ def test_a_user_defines_a_periodic_rule_and_sees_the_timeline(shell: _Shell, pag
     expect(inline).to_have_count(0)
     page.get_by_test_id("comms-send").click()
     expect(page.get_by_test_id("comms-send-status")).to_contain_text("No flight is running")
-    _shot(page, "comms-04-no-flight-running")
+    shot(page, "comms-04-no-flight-running")
     # The browser logs the one refused request (the bad rule's 400), and nothing else.
     refused = "Failed to load resource: the server responded with a status of 400"
     assert [p for p in problems if refused not in p] == []
     assert len(problems) == 1, problems
 
 
-def test_fixed_windows_rows_and_an_orbiter_not_ticked(shell: _Shell, page: Page) -> None:
+def test_fixed_windows_rows_and_an_orbiter_not_ticked(shell: ShellProcess, page: Page) -> None:
     page.goto(f"{shell.base}/?token={shell.token}#comms")
     page.get_by_test_id("comms-rule-fixed").check()
     rows = page.get_by_test_id("comms-fixed-row")
@@ -291,7 +169,7 @@ def test_fixed_windows_rows_and_an_orbiter_not_ticked(shell: _Shell, page: Page)
         "function.fixed.windows.1.los_utc: must be after aos_utc"
     )
     expect(second.get_by_test_id("comms-field-error")).to_have_count(1)
-    _shot(page, "comms-05-fixed-bad-row")
+    shot(page, "comms-05-fixed-bad-row")
     second.get_by_test_id("comms-fixed-los").fill("2027-03-01T20:10:00Z")
     page.get_by_test_id("comms-show").click()
     bars = page.get_by_test_id("comms-window")
@@ -303,7 +181,7 @@ def test_fixed_windows_rows_and_an_orbiter_not_ticked(shell: _Shell, page: Page)
     page.get_by_test_id("comms-show").click()
     expect(bars).to_have_count(1)
     expect(bars.first).to_have_attribute("data-bytes", "2400000")
-    _shot(page, "comms-06-fixed-windows")
+    shot(page, "comms-06-fixed-windows")
 
     # Predicted passes with no orbiter ticked: the server's error names the field.
     page.get_by_test_id("comms-rule-predicted").check()
@@ -313,7 +191,9 @@ def test_fixed_windows_rows_and_an_orbiter_not_ticked(shell: _Shell, page: Page)
     expect(page.get_by_test_id("comms-error")).to_contain_text("function.predicted.orbiters")
 
 
-def test_send_up_goes_to_the_running_flight_and_its_gondola_acks(shell: _Shell, page: Page) -> None:
+def test_send_up_goes_to_the_running_flight_and_its_gondola_acks(
+    shell: ShellProcess, page: Page
+) -> None:
     # No flight yet: the page says so, nothing is sent.
     page.goto(f"{shell.base}/?token={shell.token}#comms")
     page.get_by_test_id("comms-rule-periodic").check()
@@ -344,7 +224,7 @@ def test_send_up_goes_to_the_running_flight_and_its_gondola_acks(shell: _Shell, 
         ("start", True),
         ("comms_windows", True),
     ]
-    _shot(page, "comms-07-sent-up")
+    shot(page, "comms-07-sent-up")
     api.post(f"/api/flights/{fid}/stop")
     while api.get(f"/api/flights/{fid}").json()["state"] not in ("done", "failed"):
         assert time.monotonic() < deadline + 240, "the flight did not end"

@@ -11,117 +11,32 @@ is missing; ``scripts/setup`` installs both.
 from __future__ import annotations
 
 import json
-import queue
 import re
-import secrets
-import socket
-import subprocess
-import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
+from shell_process import (
+    ShellProcess,
+    open_page,
+    running_shell,
+    shot,
+    skip_without_browser,
+    watch_console,
+)
 
-ROOT = Path(__file__).resolve().parents[2]
-CHROMIUM = Path("/usr/bin/chromium")
-INDEX = ROOT / "web" / "dist" / "index.html"
-ARTIFACTS = ROOT / "test-artifacts" / "shell-browser"
-
-if not CHROMIUM.is_file():
-    pytest.skip(
-        f"{CHROMIUM} is missing: scripts/setup installs Debian's chromium for these tests",
-        allow_module_level=True,
-    )
-if not INDEX.is_file():
-    pytest.skip(
-        f"{INDEX.relative_to(ROOT)} is missing: scripts/setup builds the front end "
-        "(npm ci && npm run build in web/)",
-        allow_module_level=True,
-    )
+skip_without_browser()
 
 import rasterio  # noqa: E402
-from playwright.sync_api import Browser, ConsoleMessage, Page, expect, sync_playwright  # noqa: E402
+from playwright.sync_api import Browser, Page, expect  # noqa: E402
 from rasterio.transform import Affine  # noqa: E402
 
 from ilp.camera import CameraModel, read_camera_yaml, write_ros_camera_info  # noqa: E402
 from ilp.errors import InputError  # noqa: E402
 
-#: Seconds for the server to print its URL.
-START_TIMEOUT_S = 60.0
-#: Milliseconds a page step may take.
-STEP_MS = 20_000
 CAMERA = CameraModel(width=1024, height=768, fx=900.0, fy=900.0, cx=511.5, cy=383.5)
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class _Shell:
-    """``ilp shell`` on a runs folder, as a subprocess on a free port."""
-
-    def __init__(self, runs: Path) -> None:
-        self.token = secrets.token_urlsafe(24)
-        self.port = _free_port()
-        self.base = f"http://127.0.0.1:{self.port}"
-        self.lines: list[str] = []
-        self.proc = subprocess.Popen(
-            [
-                str(ROOT / ".venv" / "bin" / "ilp"),
-                "shell",
-                "--runs",
-                str(runs),
-                "--port",
-                str(self.port),
-                "--token",
-                self.token,
-            ],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=ROOT,
-        )
-        self._printed: queue.Queue[str | None] = queue.Queue()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-            self._printed.put(line)
-        self._printed.put(None)
-
-    def wait_for_url(self) -> None:
-        want = re.compile(rf"http://127\.0\.0\.1:{self.port}/\?token=\S+")
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while time.monotonic() < deadline:
-            try:
-                line = self._printed.get(timeout=0.2)
-            except queue.Empty:
-                continue
-            if line is None:
-                break
-            if want.search(line):
-                return
-        output = "\n".join(self.lines)
-        raise AssertionError(f"ilp shell printed no URL (exit {self.proc.poll()}):\n{output}")
-
-    def stop(self) -> None:
-        self.proc.terminate()
-        try:
-            self.proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=15)
-        self._reader.join(timeout=5)
-        assert self.proc.stdout is not None
-        self.proc.stdout.close()
 
 
 @pytest.fixture(scope="module")
@@ -131,56 +46,19 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def shell(runs: Path) -> Iterator[_Shell]:
-    server = _Shell(runs)
-    try:
-        server.wait_for_url()
-        yield server
-    finally:
-        server.stop()
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    with sync_playwright() as p:
-        chromium = p.chromium.launch(executable_path=str(CHROMIUM), headless=True)
-        try:
-            yield chromium
-        finally:
-            chromium.close()
+def shell(runs: Path) -> Iterator[ShellProcess]:
+    yield from running_shell(runs)
 
 
 @pytest.fixture
 def page(browser: Browser) -> Iterator[Page]:
-    context = browser.new_context(viewport={"width": 1440, "height": 1100})
-    context.set_default_timeout(STEP_MS)
-    try:
-        yield context.new_page()
-    finally:
-        context.close()
-
-
-def _shot(page: Page, name: str) -> None:
-    ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    page.screenshot(path=str(ARTIFACTS / f"{name}.png"), full_page=True)
-
-
-def _watch(page: Page) -> list[str]:
-    problems: list[str] = []
-
-    def note(message: ConsoleMessage) -> None:
-        if message.type in ("error", "warning"):
-            problems.append(f"{message.type}: {message.text}")
-
-    page.on("console", note)
-    page.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
-    return problems
+    yield from open_page(browser, 1100)
 
 
 def test_a_user_uploads_a_broken_camera_then_a_good_one_and_a_terrain(
-    shell: _Shell, runs: Path, page: Page, tmp_path: Path
+    shell: ShellProcess, runs: Path, page: Page, tmp_path: Path
 ) -> None:
-    problems = _watch(page)
+    problems = watch_console(page)
     good = write_ros_camera_info(tmp_path / "navcam.yaml", CAMERA)
     doc = yaml.safe_load(good.read_text())
     doc["image_width"] = -1024
@@ -204,7 +82,7 @@ def test_a_user_uploads_a_broken_camera_then_a_good_one_and_a_terrain(
     assert str(runs) not in (error.text_content() or "")
     expect(page.get_by_test_id("library-error-terrain")).to_be_hidden()
     expect(page.get_by_test_id("library-item")).to_have_count(0)
-    _shot(page, "library-01-broken-camera")
+    shot(page, "library-01-broken-camera")
 
     # The good one: listed with what it holds, the error gone.
     page.get_by_test_id("library-file-camera").set_input_files(str(good))
@@ -251,7 +129,7 @@ def test_a_user_uploads_a_broken_camera_then_a_good_one_and_a_terrain(
     assert float(footprint.get_attribute("width") or "nan") == pytest.approx(3.2)
     # Newest first.
     expect(page.get_by_test_id("library-item").first).to_have_attribute("data-kind", "terrain")
-    _shot(page, "library-02-camera-and-terrain")
+    shot(page, "library-02-camera-and-terrain")
 
     # The list after a reload: kept by the server.
     page.reload()
@@ -263,7 +141,7 @@ def test_a_user_uploads_a_broken_camera_then_a_good_one_and_a_terrain(
     expect(page.get_by_test_id("library-item")).to_have_count(1)
     assert not stored.exists()
     expect(page.get_by_test_id("error-banner")).to_be_hidden()
-    _shot(page, "library-03-after-delete")
+    shot(page, "library-03-after-delete")
 
     listed = json.loads(
         page.evaluate("async () => JSON.stringify(await (await fetch('/api/library')).json())")
@@ -273,8 +151,10 @@ def test_a_user_uploads_a_broken_camera_then_a_good_one_and_a_terrain(
     assert [p for p in problems if "status of 400 (Bad Request)" not in p] == [], problems
 
 
-def test_a_wrong_type_is_refused_beside_its_form(shell: _Shell, page: Page, tmp_path: Path) -> None:
-    problems = _watch(page)
+def test_a_wrong_type_is_refused_beside_its_form(
+    shell: ShellProcess, page: Page, tmp_path: Path
+) -> None:
+    problems = watch_console(page)
     label = tmp_path / "dem.lbl"
     label.write_text("PDS_VERSION_ID = PDS3\n")
     page.goto(f"{shell.base}/?token={shell.token}#library")
@@ -289,5 +169,5 @@ def test_a_wrong_type_is_refused_beside_its_form(shell: _Shell, page: Page, tmp_
     expect(page.get_by_test_id("library-error-camera")).to_be_hidden()
     expect(page.get_by_test_id("library-item")).to_have_count(before)
     assert page.evaluate(count) == before
-    _shot(page, "library-04-wrong-type")
+    shot(page, "library-04-wrong-type")
     assert [p for p in problems if "status of 415 (Unsupported Media Type)" not in p] == []
