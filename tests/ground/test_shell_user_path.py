@@ -14,9 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 from shell_process import (
-    CHROMIUM,
-    STEP_MS,
     ShellProcess,
+    open_page,
     running_shell,
     shot,
     skip_without_browser,
@@ -25,7 +24,7 @@ from shell_process import (
 
 skip_without_browser()
 
-from playwright.sync_api import Browser, Page, expect, sync_playwright  # noqa: E402
+from playwright.sync_api import Browser, Page, expect  # noqa: E402
 
 from ilp.camera import CameraModel, write_ros_camera_info  # noqa: E402
 
@@ -47,16 +46,8 @@ def shell(runs: Path) -> Iterator[ShellProcess]:
 
 
 @pytest.fixture(scope="module")
-def page(shell: ShellProcess) -> Iterator[Page]:
-    with sync_playwright() as p:
-        browser: Browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True)
-        context = browser.new_context(viewport={"width": 1440, "height": 1200})
-        context.set_default_timeout(STEP_MS)
-        try:
-            yield context.new_page()
-        finally:
-            context.close()
-            browser.close()
+def page(browser: Browser, shell: ShellProcess) -> Iterator[Page]:
+    yield from open_page(browser, 1200)
 
 
 def queue_flight(page: Page, frames: int, overrides: str, camera: str | None = None) -> str:
