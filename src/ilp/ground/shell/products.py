@@ -71,21 +71,30 @@ __all__ = [
     "FEATURE_PARAMETERS",
     "GROUND_DIR",
     "LAYER_FILES",
+    "RANKING_MISSING",
     "TILE_PX",
     "ZOOM_MAX",
     "ZOOM_MIN",
     "CodestreamLayers",
+    "GroundReader",
     "LayerCache",
+    "LayerRaster",
     "ProductBusyError",
     "codestream_layers",
     "dem_rgba",
     "downlink_latency",
+    "download",
     "evaluation",
     "feature_block",
+    "feature_tile",
+    "layer_list",
+    "preview",
     "product_key",
     "products_routes",
     "received_products",
+    "render_tile",
     "tile_centres_m",
+    "tile_values",
 ]
 
 TILE_PX = 256
@@ -231,8 +240,9 @@ def _coarser(
 
 
 @dataclass
-class _Raster:
-    """One run raster as the tiles need it: its grid, value range and pyramid.
+class LayerRaster:
+    """One run raster as the tiles need it: its file's identity, grid, value range (the DEM's
+    legend), display range (the ortho-mosaic's grey stretch) and pyramid.
 
     ``levels[L]`` (L >= 2) holds the mean of the valid cells of each ``2**L`` block; levels 0
     and 1 are read from the file for each tile.
@@ -333,7 +343,7 @@ def _scan(path: Path, k: int) -> _Scan:
     )
 
 
-def _load(path: Path, stamp: _Stamp) -> _Raster:
+def _load(path: Path, stamp: _Stamp) -> LayerRaster:
     """Read a raster once: its range, display range and pyramid levels >= 2."""
     scan = _scan(path, 2 ** (_FILE_LEVELS + 1))
     display = None
@@ -347,7 +357,9 @@ def _load(path: Path, stamp: _Stamp) -> _Raster:
         if level > _FILE_LEVELS + 1:
             total, count = _coarser(total, count)
         levels[level] = _mean(total, count)
-    return _Raster(path, stamp, scan.transform, scan.shape, scan.value_range, display, levels, top)
+    return LayerRaster(
+        path, stamp, scan.transform, scan.shape, scan.value_range, display, levels, top
+    )
 
 
 class LayerCache:
@@ -365,10 +377,10 @@ class LayerCache:
         if max_rasters < 1:
             raise InputError(f"max_rasters must be >= 1, got {max_rasters}")
         self.max_rasters = max_rasters
-        self._rasters: OrderedDict[Path, _Raster] = OrderedDict()
+        self._rasters: OrderedDict[Path, LayerRaster] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, path: Path) -> _Raster:
+    def get(self, path: Path) -> LayerRaster:
         """The raster at ``path`` as it is now (read again when the file changed).
 
         Raises
@@ -418,7 +430,7 @@ def feature_block(summary: dict[str, Any], cell_m: float) -> int:
     return max(1, math.ceil(math.sqrt(2.0) * side_m / cell_m / _COARSE_MAX_CELLS))
 
 
-def _features(raster: _Raster, block: int) -> tuple[NDArray[np.uint8], int]:
+def _features(raster: LayerRaster, block: int) -> tuple[NDArray[np.uint8], int]:
     """The raster's feature classes on its grid averaged over ``block`` cells (cached)."""
     with raster.lock:
         if raster.features is not None and raster.features[1] == block:
@@ -459,7 +471,7 @@ def tile_centres_m(z: int, x: int, y: int) -> tuple[NDArray[np.float64], NDArray
     return (TILE_PX * x + i) * m, -(TILE_PX * y + i) * m
 
 
-def _level(raster: _Raster, z: int) -> int:
+def _level(raster: LayerRaster, z: int) -> int:
     """The pyramid level a tile at zoom ``z`` is sampled from: the coarsest whose cell is no
     wider than a tile pixel."""
     ratio = 2.0**-z / raster.cell_m
@@ -469,7 +481,7 @@ def _level(raster: _Raster, z: int) -> int:
 
 
 def _indices(
-    raster: _Raster, z: int, x: int, y: int, cell_m: float, shape: tuple[int, int]
+    raster: LayerRaster, z: int, x: int, y: int, cell_m: float, shape: tuple[int, int]
 ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_], NDArray[np.bool_]]:
     """Row and column of each tile pixel's centre on a grid of ``cell_m`` cells from the
     raster's corner, and which fall inside ``shape``."""
@@ -498,7 +510,7 @@ def _sample(
     return out
 
 
-def tile_values(raster: _Raster, z: int, x: int, y: int) -> NDArray[np.float32]:
+def tile_values(raster: LayerRaster, z: int, x: int, y: int) -> NDArray[np.float32]:
     """A tile's values: at each pixel's centre, the mean of the valid cells of the pyramid
     level's block holding it (level 0: the cell itself); NaN outside the raster or where no
     cell is valid.
@@ -540,7 +552,7 @@ def tile_values(raster: _Raster, z: int, x: int, y: int) -> NDArray[np.float32]:
 
 
 def feature_tile(
-    classes: NDArray[np.uint8], raster: _Raster, block: int, z: int, x: int, y: int
+    classes: NDArray[np.uint8], raster: LayerRaster, block: int, z: int, x: int, y: int
 ) -> NDArray[np.uint8]:
     """A tile of class codes: the class of the cell holding each pixel's centre (0 outside)."""
     rows, cols, in_r, in_c = _indices(raster, z, x, y, raster.cell_m * block, classes.shape)
@@ -803,7 +815,7 @@ def product_key(product_id: str) -> str:
     return product_id.replace("/", ".")
 
 
-class _Ground:
+class GroundReader:
     """A ground folder read for the shell: its receiver and the layers of its products.
 
     The layers of a product's verified bytes are counted once per verified prefix (its
@@ -885,7 +897,7 @@ def _record_or_none(records: RecordCache, run_dir: Path) -> RecordIndex | None:
 
 
 def received_products(
-    ground: _Ground, run_dir: Path, index: RecordIndex | None
+    ground: GroundReader, run_dir: Path, index: RecordIndex | None
 ) -> list[dict[str, Any]]:
     """What the ground holds of each product (``GET /received``), by kind, frame and id.
 
@@ -938,7 +950,7 @@ def received_products(
     return out
 
 
-def _held(ground: _Ground, run_dir: Path, key: str) -> tuple[Receiver, ProductRecord]:
+def _held(ground: GroundReader, run_dir: Path, key: str) -> tuple[Receiver, ProductRecord]:
     receiver, held = ground.open(run_dir)
     record = held.get(key)
     if record is None:
@@ -961,7 +973,7 @@ def _layers_param(params: dict[str, str], received: int) -> int:
     return n
 
 
-def preview(ground: _Ground, run_dir: Path, key: str, params: dict[str, str]) -> bytes:
+def preview(ground: GroundReader, run_dir: Path, key: str, params: dict[str, str]) -> bytes:
     """A received frame or DEM tile decoded at its first N quality layers, as a PNG.
 
     The verified bytes are cut after layer N and closed with an EOC marker (a valid
@@ -1001,7 +1013,7 @@ def preview(ground: _Ground, run_dir: Path, key: str, params: dict[str, str]) ->
     return _png(samples.astype(np.uint8))
 
 
-def download(ground: _Ground, run_id: str, run_dir: Path, key: str) -> tuple[bytes, str, str]:
+def download(ground: GroundReader, run_id: str, run_dir: Path, key: str) -> tuple[bytes, str, str]:
     """A received product's verified bytes as the ground holds them, its media type and the
     file name the server gives it (``<run>_<product>.j2k`` or ``.json``).
 
@@ -1146,7 +1158,7 @@ def products_routes(runs_dir: Path) -> APIRouter:
     router = APIRouter()
     layers = LayerCache()
     records = RecordCache(max_records=2)
-    ground = _Ground()
+    ground = GroundReader()
 
     @router.get("/api/runs/{run_id}/layers")
     def get_layers(request: Request, run_id: str) -> Response:
