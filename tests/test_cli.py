@@ -126,11 +126,14 @@ COMMANDS = [
     ["passes"],
     ["shell"],
     ["science", "richness"],
+    ["evaluate", "richness"],
     ["version"],
 ]
 
 
-@pytest.mark.parametrize("args", [[], ["scenario"], ["terrain"], ["store"], *COMMANDS])
+@pytest.mark.parametrize(
+    "args", [[], ["scenario"], ["terrain"], ["store"], ["evaluate"], *COMMANDS]
+)
 def test_help_exits_0_on_every_command(args: list[str]) -> None:
     proc = _ilp(*args, "--help")
     assert proc.returncode == 0, (args, proc.stderr)

@@ -74,6 +74,7 @@ __all__ = [
     "rank_flight",
     "richness",
     "rounded",
+    "scenario_path",
     "shipped_richness",
     "spearman",
     "write_system",
@@ -253,11 +254,46 @@ def _footprints(path: Path) -> dict[int, NDArray[np.float64]]:
     return out
 
 
+def scenario_path(
+    run_dir: str | Path, summary: Mapping[str, Any], scenario_root: str | Path | None = None
+) -> Path:
+    """The scenario file a run was flown from, as its ``summary.json`` names it.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        The run folder.
+    summary : mapping
+        Its ``summary.json``.
+    scenario_root : str or Path, optional
+        Where a relative ``scenario.file`` is looked for first (default: the current folder,
+        as ``ilp fly`` was run); then the run folder. An absolute one is taken as it is.
+
+    Raises
+    ------
+    InputError
+        If the summary names no scenario file (a flight flown from Python without one), or
+        the file is in none of those places.
+    """
+    run = Path(run_dir)
+    where = run / "summary.json"
+    scenario = summary.get("scenario")
+    file = scenario.get("file") if isinstance(scenario, Mapping) else None
+    if not isinstance(file, str) or not file:
+        raise InputError(f"{where}: names no scenario file (scenario.file): no terrain to rebuild")
+    path = Path(file)
+    base = Path(scenario_root) if scenario_root is not None else Path.cwd()
+    candidates = [path] if path.is_absolute() else [base / path, run / path]
+    found = next((c for c in candidates if c.is_file()), None)
+    if found is None:
+        raise InputError(f"{where}: the scenario file {file!r} is not found (from {base})")
+    return found
+
+
 def _scenario_of(run: Path, summary: Mapping[str, Any], root: Path | None = None) -> World:
     """The run's world rebuilt from its scenario file and seed (checked against the summary)."""
     where = run / "summary.json"
     try:
-        file = str(summary["scenario"]["file"])
         seed = int(summary["seed"])
         resolution = float(summary["terrain"]["resolution_m"])
         origin = summary["origin"]
@@ -265,12 +301,7 @@ def _scenario_of(run: Path, summary: Mapping[str, Any], root: Path | None = None
         raise InputError(
             f"{where}: needs scenario.file, seed, terrain.resolution_m and origin"
         ) from None
-    path = Path(file)
-    base = root if root is not None else Path.cwd()
-    candidates = [path] if path.is_absolute() else [base / path, run / path]
-    found = next((c for c in candidates if c.is_file()), None)
-    if found is None:
-        raise InputError(f"{where}: the scenario file {file!r} is not found (from {base})")
+    found = scenario_path(run, summary, root)
     world = World(load_scenario(found, [f"seed={seed}"]))
     if (
         not math.isclose(world.resolution_m, resolution, rel_tol=1e-9)
@@ -406,6 +437,7 @@ def frame_samples(
     frames: Sequence[int] | None = None,
     scenario_root: str | Path | None = None,
     at_true_pose: bool = False,
+    progress: Callable[[int, int | None], None] | None = None,
 ) -> Samples:
     """Features of the on-board DEM under each frame of a run, and its truth science score.
 
@@ -431,6 +463,10 @@ def frame_samples(
     at_true_pose : bool
         Take the tile under the true footprint instead of the estimated one (a diagnostic:
         how much the navigation error moves the features).
+    progress : callable, optional
+        Called as ``progress(done, total)`` once the world is rebuilt (``done`` 0) and after
+        each frame kept, with the frames done so far, skipped ones included; ``total`` is
+        ``len(frames)``, or None when ``frames`` is not given.
 
     Returns
     -------
@@ -452,7 +488,17 @@ def frame_samples(
         run, min_measured=min_measured, frames=frames, scenario_root=scenario_root,
         at_true_pose=at_true_pose, skipped=skipped,
     )  # fmt: skip
+    total = None if frames is None else len(frames)
+
+    def report() -> None:
+        if progress is not None:
+            progress(len(kept) + sum(skipped.values()), total)
+
+    started = False
     for tile in tiles:
+        if not started:  # the world is built when the first tile comes
+            started = True
+            report()
         image = None
         if with_images:
             png = run / "frames" / f"frame_{tile.frame:05d}.png"
@@ -469,6 +515,8 @@ def frame_samples(
         terrain = tile.world.terrain
         truth.append(truth_science(terrain, tile.footprint_xy_m, resolution_m=tile.cell_m).score)
         kept.append(tile.frame)
+        report()
+    report()
     names = list(rows[0]) if rows else []
     return Samples(
         {n: np.array([r[n] for r in rows], dtype=np.float64) for n in names},
@@ -491,7 +539,9 @@ class FlightRanking:
     """How a flight's on-board richness ranked its frames against the truth score.
 
     ``frames`` are the frames rated on board whose footprint held enough measured DEM;
-    ``richness`` and ``truth`` are theirs; ``rho`` their Spearman correlation.
+    ``richness`` and ``truth`` are theirs; ``rho`` their Spearman correlation; ``rated`` the
+    frames ``science.json`` rates; ``skipped`` the rated frames left out, by reason
+    (:func:`frame_samples`).
     """
 
     run: str
@@ -499,11 +549,20 @@ class FlightRanking:
     richness: NDArray[np.float64]
     truth: NDArray[np.float64]
     rho: float
+    rated: int = 0
+    skipped: dict[str, int] = field(default_factory=dict)
 
 
-def rank_flight(run_dir: str | Path, *, scenario_root: str | Path | None = None) -> FlightRanking:
+def rank_flight(
+    run_dir: str | Path,
+    *,
+    scenario_root: str | Path | None = None,
+    progress: Callable[[int, int | None], None] | None = None,
+) -> FlightRanking:
     """The on-board richness of a flight (``science.json``) against the truth score of each
     frame (:func:`truth_science` over its true footprint).
+
+    ``scenario_root`` and ``progress`` (over the rated frames) are :func:`frame_samples`'s.
 
     Raises
     ------
@@ -524,11 +583,13 @@ def rank_flight(run_dir: str | Path, *, scenario_root: str | Path | None = None)
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{path}: not an ILP science record ({exc!r})") from None
     frames = sorted(rated)
-    truth = frame_samples(run, _no_features, frames=frames, scenario_root=scenario_root)
+    truth = frame_samples(
+        run, _no_features, frames=frames, scenario_root=scenario_root, progress=progress
+    )
     keep = [int(f) for f in truth.frame]
-    rich = np.array([rated[f] for f in keep])
+    rich = np.array([rated[f] for f in keep], dtype=np.float64)
     return FlightRanking(run.name, np.asarray(keep, np.int64), rich, truth.truth,
-                         spearman(rich, truth.truth))  # fmt: skip
+                         spearman(rich, truth.truth), len(frames), truth.skipped)  # fmt: skip
 
 
 def _no_features(
