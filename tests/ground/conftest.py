@@ -1,14 +1,18 @@
 """Fixtures of the shell's tests: a real short flight's run folder, flown once, a runs folder
-around a copy of it, and Debian's chromium for the browser tests."""
+around a copy of it, a flight flown from a scenario file (its truth can be rebuilt), and
+Debian's chromium for the browser tests."""
 
 from __future__ import annotations
 
 import json
 import shutil
+import subprocess
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import yaml
 from playwright.sync_api import Browser, sync_playwright
 from shell_process import CHROMIUM
 
@@ -26,6 +30,26 @@ def flown_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     ).with_frames(4)
     out = tmp_path_factory.mktemp("flight") / "a"
     fly(scenario, out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def scenario_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A 6-frame flight of the default scenario at 256² pixels flown as the shell flies one:
+    the validated scenario written as YAML, then ``python -m ilp.cli fly FILE --out RUN`` in a
+    process of its own, so its ``summary.json`` names the (absolute) scenario file and the
+    truth can be rebuilt from it (``flown_run`` names none)."""
+    root = tmp_path_factory.mktemp("scenario-flight")
+    scenario = load_scenario(
+        ROOT / "scenarios" / "mars-default.yaml", ["camera.width=256", "camera.height=256"]
+    ).with_frames(6)
+    path = root / "scenario.yaml"
+    data = scenario.model_dump(mode="json", exclude_none=True)
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    out = root / "r"
+    argv = [sys.executable, "-m", "ilp.cli", "fly", str(path), "--out", str(out), "--no-report"]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=600, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
     return out
 
 

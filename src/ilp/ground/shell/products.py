@@ -18,22 +18,30 @@ codestream's markers (:func:`codestream_layers`), its times from the record's
 layers and decoded by :mod:`ilp.codec` (OpenJPEG through Pillow).
 
 Evaluation (:func:`evaluation`): the downlink latency per product kind from the record
-(acquisition to the first verified bytes and to complete receipt), and why the richness
-ranking against the truth is not there (the run folder holds no truth score).
+(acquisition to the first verified bytes and to complete receipt), and the on-board richness
+ranked against the truth score (:func:`richness_ranking`) when ``truth/richness_ranking.json``
+is there, else why not and whether it can be computed. The truth needs the simulator's terrain,
+which the shell never imports: ``POST /evaluation/ranking`` runs ``python -m ilp.cli evaluate
+richness RUN`` in a process of its own (:func:`compute_ranking`), one at a time per run.
 
 :func:`products_routes` gives the routes (docs/shell.md): ``/api/runs/{id}/layers``,
 ``/layers/{layer}/{z}/{x}/{y}.png``, ``/received``, ``/received/{key}/preview.png``,
-``/received/{key}/download`` and ``/evaluation``.
+``/received/{key}/download``, ``/evaluation`` and ``/evaluation/ranking``.
 """
 
 from __future__ import annotations
 
+import asyncio
+import hashlib
 import io
 import json
 import math
+import os
 import re
 import struct
+import sys
 import threading
+import time
 import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -50,6 +58,7 @@ from PIL import Image
 from rasterio.errors import NotGeoreferencedWarning, RasterioError
 from rasterio.transform import Affine
 from rasterio.windows import Window
+from starlette.concurrency import run_in_threadpool
 
 from ilp import codec, morphometry
 from ilp.dem import Dem
@@ -68,10 +77,13 @@ from ilp.ground.shell.runs import (
 
 __all__ = [
     "DEM_RAMP",
+    "EVALUATE_MODULE",
     "FEATURE_PARAMETERS",
     "GROUND_DIR",
     "LAYER_FILES",
+    "RANKING_FILE",
     "RANKING_MISSING",
+    "RANKING_TIMEOUT_S",
     "TILE_PX",
     "ZOOM_MAX",
     "ZOOM_MIN",
@@ -80,7 +92,9 @@ __all__ = [
     "LayerCache",
     "LayerRaster",
     "ProductBusyError",
+    "RankingError",
     "codestream_layers",
+    "compute_ranking",
     "dem_rgba",
     "downlink_latency",
     "download",
@@ -91,8 +105,10 @@ __all__ = [
     "preview",
     "product_key",
     "products_routes",
+    "rankable",
     "received_products",
     "render_tile",
+    "richness_ranking",
     "tile_centres_m",
     "tile_values",
 ]
@@ -145,6 +161,16 @@ _LATENCY_KINDS = ("image", "pose", "metadata", "dem_tile")
 
 class ProductBusyError(IlpError):
     """A run's raster that cannot be read now: being written, or changed while read (503)."""
+
+
+class RankingError(IlpError):
+    """The ranking against the truth could not be computed: ``status`` is the HTTP answer
+    (422: the run cannot be ranked, as ``ilp evaluate richness`` said; 500: it failed or ran
+    out of time)."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
 
 
 # ---------------------------------------------------------------------- query parameters
@@ -1106,20 +1132,164 @@ def downlink_latency(index: RecordIndex, summary: dict[str, Any]) -> dict[str, A
     }
 
 
+RANKING_FILE = "truth/richness_ranking.json"
+"""The ranking of a run's richness against the truth, in its folder (``ilp.sim.ranking``'s
+``RANKING_FILE``; not imported: the shell does not load the simulator)."""
+_RANKING_SCHEMA = "ilp.richness_ranking"
+_SCIENCE_FILE = "science.json"
 RANKING_MISSING = (
-    "not in the run record: the run folder holds no truth science score per frame "
-    "(summary.json's science section has the on-board richness statistics only, and no file "
-    "of the run holds the truth's score); the truth score is computed after a flight by "
-    "`scripts/calibrate-richness rank RUN` (ilp.sim.calibrate.rank_flight), which rebuilds the "
-    "terrain from the scenario: the shell, which does not run the simulator, cannot"
+    f"not in the run record: the run folder holds no {RANKING_FILE} (the truth science score "
+    "per frame needs the terrain rebuilt from the run's scenario, which `ilp fly` does not "
+    "spend; `ilp evaluate richness RUN` computes it after the flight)"
 )
-"""Why the evaluation has no ranking of richness against the truth."""
+"""Why the evaluation has no ranking of richness against the truth (what follows it says
+whether it can be computed)."""
+EVALUATE_MODULE = "ilp.cli"
+"""The module ``python -m`` runs ``evaluate richness RUN`` with (the CLI; not imported)."""
+RANKING_TIMEOUT_S = 600.0
+"""Longest a ranking may take, seconds (12–36 s on a default 120-frame flight)."""
+#: Lines of a failed ranking's stderr its error gives.
+_STDERR_TAIL = 4
+
+
+def _sha256_file(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def rankable(run_dir: Path) -> tuple[int, str] | None:
+    """Why a run's richness cannot be ranked against the truth, as (HTTP status, reason), or
+    None when ``ilp evaluate richness`` may try: 404 without ``science.json`` (nothing was
+    rated on board), 422 for a run whose summary names no scenario file (no simulated terrain
+    to rebuild: a hardware gondola's run, or a flight flown from Python without one)."""
+    if not (run_dir / _SCIENCE_FILE).is_file():
+        return 404, (
+            f"run {run_dir.name!r} has no {_SCIENCE_FILE}: no frame was rated on board, "
+            "so there is no richness to rank"
+        )
+    scenario = _summary(run_dir).get("scenario")
+    file = scenario.get("file") if isinstance(scenario, dict) else None
+    if not isinstance(file, str) or not file:
+        return 422, (
+            f"run {run_dir.name!r} was not flown from a scenario file (summary.json's "
+            "scenario.file is null): there is no simulated terrain to rebuild the truth from "
+            "(a hardware flight has none)"
+        )
+    return None
+
+
+def _finite_or_none(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and math.isfinite(value) else None
+
+
+def richness_ranking(run_dir: Path) -> dict[str, Any]:
+    """The evaluation's ``richness_ranking``: ``truth/richness_ranking.json``'s figures
+    (``available: true``, ``spearman_rho``, ``kendall_tau``, ``frames``, ``pairs`` of
+    ``{frame, richness, truth}``, the scenario it was rebuilt from, when and in how long),
+    or ``available: false`` with the ``reason`` and whether it can be computed
+    (``computable``; ``compute`` the request that does). A ranking made before
+    ``science.json`` last changed is not given (stale)."""
+    why = rankable(run_dir)
+    missing: dict[str, Any] = {
+        "available": False,
+        "computable": why is None,
+        "compute": None if why is not None else "POST /api/runs/{id}/evaluation/ranking",
+    }
+    path = run_dir / RANKING_FILE
+    if not path.is_file():
+        reason = RANKING_MISSING
+        reason += ", and it cannot be: " + why[1] if why else "; it can be computed"
+        return {**missing, "reason": reason}
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(doc, dict) or doc.get("schema") != _RANKING_SCHEMA:
+            raise ValueError(f"not an {_RANKING_SCHEMA} document")
+        pairs = [
+            {"frame": int(p["frame"]), "richness": float(p["richness"]), "truth": float(p["truth"])}
+            for p in doc["pairs"]
+        ]
+        science = run_dir / _SCIENCE_FILE
+        stale = science.is_file() and doc.get("science_sha256") != _sha256_file(science)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        return {**missing, "reason": f"{RANKING_FILE} cannot be read ({exc}); compute it again"}
+    if stale:
+        return {
+            **missing,
+            "reason": f"{RANKING_FILE} ranks an older {_SCIENCE_FILE} than the run's (its "
+            "SHA-256 differs): compute it again",
+        }
+    return {
+        "available": True,
+        "source": RANKING_FILE,
+        "spearman_rho": _finite_or_none(doc.get("spearman_rho")),
+        "kendall_tau": _finite_or_none(doc.get("kendall_tau")),
+        "frames": len(pairs),
+        "frames_rated": doc.get("frames_rated"),
+        "skipped": doc.get("skipped") or {},
+        "pairs": pairs,
+        "note": doc.get("note"),
+        "scenario": doc.get("scenario"),
+        "created_utc": doc.get("created_utc"),
+        "elapsed_s": doc.get("elapsed_s"),
+    }
+
+
+def _stderr_tail(data: bytes) -> str:
+    """What a failed ``ilp evaluate`` said: its stderr's last lines, never a traceback (only
+    its last line, the exception, if the interpreter printed one)."""
+    text = data.decode("utf-8", "replace")
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    if "Traceback (most recent call last):" in text:
+        lines = lines[-1:]
+    tail = lines[-_STDERR_TAIL:]
+    return " | ".join(line.removeprefix("error: ") for line in tail) or "it said nothing"
+
+
+async def compute_ranking(
+    run_dir: Path, *, python: str = sys.executable, timeout_s: float = RANKING_TIMEOUT_S
+) -> None:
+    """Run ``python -m ilp.cli evaluate richness RUN_DIR`` to its end (it writes
+    ``truth/richness_ranking.json``), in a process of its own: the shell never imports the
+    simulator. Only ``run_dir``, a path the server found, is on its command line (absolute, so
+    never taken for an option); relative scenario paths resolve from the server's folder.
+
+    Raises
+    ------
+    RankingError
+        422 with its error when the command refuses the run (exit status 2: the scenario
+        missing or not the one flown), 500 when it fails otherwise or takes longer than
+        ``timeout_s`` (it is killed).
+    """
+    argv = [python, "-m", EVALUATE_MODULE, "evaluate", "richness", str(run_dir.resolve())]
+    proc = await asyncio.create_subprocess_exec(
+        *argv,
+        stdin=asyncio.subprocess.DEVNULL,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
+    try:
+        _, err = await asyncio.wait_for(proc.communicate(), timeout_s)
+    except TimeoutError:
+        raise RankingError(
+            500, f"ilp evaluate richness took longer than {timeout_s:g} s and was stopped"
+        ) from None
+    finally:
+        if proc.returncode is None:  # timed out, or the request was cancelled
+            proc.kill()
+            await proc.wait()
+    if proc.returncode == 2:
+        raise RankingError(422, f"the run cannot be ranked: {_stderr_tail(err)}")
+    if proc.returncode != 0:
+        raise RankingError(
+            500,
+            f"ilp evaluate richness ended with exit status {proc.returncode}: " + _stderr_tail(err),
+        )
 
 
 def evaluation(run_dir: Path, index: RecordIndex | None) -> dict[str, Any]:
     """The evaluation figures the server computes (``GET /evaluation``): ``latency``
     (:func:`downlink_latency`, or ``available: false`` and the reason) and
-    ``richness_ranking`` (``available: false``: :data:`RANKING_MISSING`)."""
+    ``richness_ranking`` (:func:`richness_ranking`)."""
     latency: dict[str, Any]
     if index is None:
         latency = {
@@ -1137,7 +1307,7 @@ def evaluation(run_dir: Path, index: RecordIndex | None) -> dict[str, Any]:
     return {
         "run": run_dir.name,
         "latency": latency,
-        "richness_ranking": {"available": False, "reason": RANKING_MISSING},
+        "richness_ranking": richness_ranking(run_dir),
     }
 
 
@@ -1148,17 +1318,23 @@ def _error(status: int, message: str) -> JSONResponse:
     return JSONResponse({"error": message}, status_code=status)
 
 
-def products_routes(runs_dir: Path) -> APIRouter:
+def products_routes(
+    runs_dir: Path, *, python: str = sys.executable, ranking_timeout_s: float = RANKING_TIMEOUT_S
+) -> APIRouter:
     """The routes of a run's products (docs/shell.md), on the runs folder ``runs_dir``.
 
     Errors: 400 for a bad parameter, 404 for a run, layer, zoom or product that is not there
     (raised as :class:`NotFoundError` and :class:`InputError`, answered by the application's
-    handlers), 503 for a raster being written.
+    handlers), 503 for a raster being written. ``POST /evaluation/ranking`` runs ``python``
+    (this interpreter by default) for at most ``ranking_timeout_s``; 409 while the run's
+    ranking is already being computed, 404/422 for a run that cannot be ranked
+    (:func:`rankable`, :func:`compute_ranking`), 500 when it fails.
     """
     router = APIRouter()
     layers = LayerCache()
     records = RecordCache(max_records=2)
     ground = GroundReader()
+    ranking_since: dict[Path, float] = {}  # the runs whose ranking runs now: since when
 
     @router.get("/api/runs/{run_id}/layers")
     def get_layers(request: Request, run_id: str) -> Response:
@@ -1214,5 +1390,31 @@ def products_routes(runs_dir: Path) -> APIRouter:
         _query(request, ())
         run_dir = find_run(runs_dir, run_id)
         return JSONResponse(evaluation(run_dir, _record_or_none(records, run_dir)))
+
+    @router.post("/api/runs/{run_id}/evaluation/ranking")
+    async def post_ranking(request: Request, run_id: str) -> JSONResponse:
+        _query(request, ())
+        run_dir = find_run(runs_dir, run_id)
+        since = ranking_since.get(run_dir)
+        if since is not None:
+            return _error(
+                409,
+                f"run {run_id!r}: its ranking against the truth is being computed "
+                f"(for {time.monotonic() - since:.0f} s); wait for it",
+            )
+        refused = await run_in_threadpool(rankable, run_dir)
+        if refused is not None:
+            return _error(*refused)
+        if run_dir in ranking_since:  # another request started while this one checked
+            return _error(409, f"run {run_id!r}: its ranking is being computed; wait for it")
+        ranking_since[run_dir] = time.monotonic()
+        try:
+            await compute_ranking(run_dir, python=python, timeout_s=ranking_timeout_s)
+        except RankingError as exc:
+            return _error(exc.status, str(exc))
+        finally:
+            del ranking_since[run_dir]
+        body = await run_in_threadpool(evaluation, run_dir, _record_or_none(records, run_dir))
+        return JSONResponse(body)
 
     return router
