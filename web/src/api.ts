@@ -243,10 +243,32 @@ export interface ServerEvaluation {
   latency:
     | { available: true; source: string; frames: number; kinds: Record<string, KindLatency> }
     | { available: false; reason: string };
-  richness_ranking:
-    | { available: true; spearman_rho: number; kendall_tau: number; frames: number }
-    | { available: false; reason: string };
+  richness_ranking: RichnessRanking;
 }
+
+/** A frame's on-board richness (science.json) and its truth science score. */
+export interface RankingPair {
+  frame: number;
+  richness: number;
+  truth: number;
+}
+
+/** The on-board richness ranked against the truth (truth/richness_ranking.json), or why it is
+ * not there and whether the server can compute it (`POST /evaluation/ranking`). The
+ * correlations are null for fewer than three frames or a constant series (`note`). */
+export type RichnessRanking =
+  | {
+      available: true;
+      spearman_rho: number | null;
+      kendall_tau: number | null;
+      frames: number;
+      frames_rated: number | null;
+      pairs: RankingPair[];
+      note: string | null;
+      created_utc: string | null;
+      elapsed_s: number | null;
+    }
+  | { available: false; reason: string; computable: boolean };
 
 export function getLayers(id: string): Promise<LayerList> {
   return getJson<LayerList>(`${runPath(id)}/layers`);
@@ -273,4 +295,10 @@ export function downloadUrl(id: string, key: string): string {
 
 export function getEvaluation(id: string): Promise<ServerEvaluation> {
   return getJson<ServerEvaluation>(`${runPath(id)}/evaluation`);
+}
+
+/** Rank the run's richness against the truth (the server runs `ilp evaluate richness`: seconds
+ * to a minute); the evaluation with it. */
+export function computeRanking(id: string): Promise<ServerEvaluation> {
+  return postJson<ServerEvaluation>(`${runPath(id)}/evaluation/ranking`, {});
 }

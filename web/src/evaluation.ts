@@ -7,7 +7,13 @@
 import uPlot from "uplot";
 import "uplot/dist/uPlot.min.css";
 
-import type { KindLatency, RunSummary, ServerEvaluation, TrajectoryTable } from "./api";
+import type {
+  KindLatency,
+  RichnessRanking,
+  RunSummary,
+  ServerEvaluation,
+  TrajectoryTable,
+} from "./api";
 import { Trajectory } from "./flight";
 import { COLOURS } from "./map";
 
@@ -16,6 +22,8 @@ export interface EvalRun {
   id: string;
   summary: RunSummary;
   trajectory: TrajectoryTable;
+  /** The server's ranking against the truth (`GET /evaluation`), once known. */
+  ranking?: RichnessRanking | null;
 }
 
 /** One figure of the table. */
@@ -422,8 +430,20 @@ function figureValue(s: RunSummary, group: GroupSpec, spec: FigureSpec): FigureV
   return { text: formatFigure(shown, spec.digits), value: shown, note: null };
 }
 
-/** The Spearman ρ of richness against the truth, if the science section holds one. */
-function rankValue(s: RunSummary): FigureValue {
+/** The Spearman ρ of richness against the truth: the server's ranking
+ * (truth/richness_ranking.json) when there is one, else the science section's if it holds one;
+ * "–" with the server's reason or the summary's. */
+function rankValue(run: EvalRun): FigureValue {
+  const r = run.ranking;
+  if (r?.available) {
+    if (r.spearman_rho === null) return missing(r.note ?? "no correlation over these frames");
+    return {
+      text: formatFigure(r.spearman_rho, 3),
+      value: r.spearman_rho,
+      note: `truth/richness_ranking.json, over ${r.frames} frames`,
+    };
+  }
+  const s = run.summary;
   const science = lookup(s, "science");
   if (science && typeof science === "object") {
     for (const [k, v] of Object.entries(science as Record<string, unknown>)) {
@@ -431,7 +451,7 @@ function rankValue(s: RunSummary): FigureValue {
         return { text: formatFigure(v, 3), value: v, note: `summary.json's science.${k}` };
     }
   }
-  return missing(RANK_MISSING);
+  return missing(r ? r.reason : RANK_MISSING);
 }
 
 interface Row {
@@ -442,7 +462,8 @@ interface Row {
   values: FigureValue[];
 }
 
-function rows(summaries: RunSummary[]): Row[] {
+function rows(runs: EvalRun[]): Row[] {
+  const summaries = runs.map((r) => r.summary);
   const out: Row[] = [];
   for (const group of GROUPS) {
     for (const spec of group.figures) {
@@ -460,7 +481,7 @@ function rows(summaries: RunSummary[]): Row[] {
         group: group.title,
         label: RANK_LABEL,
         unit: "",
-        values: summaries.map(rankValue),
+        values: runs.map(rankValue),
       });
     }
   }
@@ -482,7 +503,7 @@ export function evaluationTable(table: HTMLTableElement, run: EvalRun): void {
   head.append(hr);
   const body = document.createElement("tbody");
   let group = "";
-  for (const row of rows([run.summary])) {
+  for (const row of rows([run])) {
     if (row.group !== group) {
       group = row.group;
       const gr = document.createElement("tr");
@@ -523,7 +544,7 @@ export function comparisonTable(table: HTMLTableElement, runs: EvalRun[], notes:
   const body = document.createElement("tbody");
   const listed: string[] = [];
   let group = "";
-  for (const row of rows(runs.map((r) => r.summary))) {
+  for (const row of rows(runs)) {
     if (row.group !== group) {
       group = row.group;
       const gr = document.createElement("tr");
@@ -689,8 +710,13 @@ function minutes(s: number | null): string {
 }
 
 /** The downlink latency per product kind and the ranking of richness against the truth, as
- * the server computed them from the flight record; a missing one says why. */
-export function serverTable(table: HTMLTableElement, ev: ServerEvaluation): void {
+ * the server computed them from the flight record and the run's truth/; a missing one says
+ * why, and a ranking the server can compute has a button calling `onCompute`. */
+export function serverTable(
+  table: HTMLTableElement,
+  ev: ServerEvaluation,
+  onCompute?: (button: HTMLButtonElement) => void,
+): void {
   const head = document.createElement("thead");
   const hr = document.createElement("tr");
   for (const h of ["products", "received / all", "complete", "first bytes", "complete receipt"])
@@ -744,16 +770,95 @@ export function serverTable(table: HTMLTableElement, ev: ServerEvaluation): void
   if (r.available) {
     const tr = document.createElement("tr");
     tr.dataset["key"] = "ranking";
+    tr.dataset["testid"] = "eval-ranking";
+    const figure = (v: number | null): string => (v === null ? "–" : formatFigure(v, 3));
+    const of =
+      r.frames_rated !== null && r.frames_rated !== r.frames ? ` of ${r.frames_rated}` : "";
     const td = cell(
       "td",
-      `Spearman ρ ${formatFigure(r.spearman_rho, 3)}, Kendall τ ${formatFigure(r.kendall_tau, 3)} over ${r.frames} frames`,
+      `Spearman ρ ${figure(r.spearman_rho)}, Kendall τ ${figure(r.kendall_tau)} over ${r.frames}${of} frames`,
       "value",
     );
     td.colSpan = 5;
+    td.title = r.note ?? `truth/richness_ranking.json, computed ${r.created_utc ?? "?"}`;
     tr.append(td);
     body.append(tr);
   } else {
     note("ranking", r.reason);
+    if (r.computable && onCompute) {
+      const tr = document.createElement("tr");
+      tr.dataset["key"] = "ranking-compute";
+      const td = document.createElement("td");
+      td.colSpan = 5;
+      const button = document.createElement("button");
+      button.type = "button";
+      button.textContent = "Rank against the truth";
+      button.dataset["testid"] = "eval-ranking-compute";
+      button.title = "The server runs `ilp evaluate richness` on the run: seconds to a minute";
+      button.addEventListener("click", () => onCompute(button));
+      td.append(button);
+      tr.append(td);
+      body.append(tr);
+    }
   }
   table.replaceChildren(head, body);
+}
+
+// ---- the ranking's scatter plot -----------------------------------------------------------
+
+const RANK_PLOT_HEIGHT_PX = 260;
+
+/** The ranking's pairs as points: each frame's on-board richness against its truth score
+ * (uPlot, no lines); hidden while there is no ranking. */
+export class RankingPlot {
+  private chart: uPlot | null = null;
+  private readonly container: HTMLElement;
+
+  constructor(container: HTMLElement) {
+    this.container = container;
+    container.dataset["testid"] = "eval-ranking-plot";
+    new ResizeObserver(() =>
+      requestAnimationFrame(() => {
+        const width = Math.max(container.clientWidth, 240);
+        if (this.chart && width !== this.chart.width)
+          this.chart.setSize({ width, height: RANK_PLOT_HEIGHT_PX });
+      }),
+    ).observe(container);
+  }
+
+  show(ranking: RichnessRanking | null | undefined): void {
+    this.chart?.destroy();
+    this.chart = null;
+    if (!ranking?.available || ranking.pairs.length === 0) {
+      this.container.hidden = true;
+      this.container.dataset["points"] = "0";
+      return;
+    }
+    this.container.hidden = false;
+    // uPlot's x must rise: the points sorted by richness (no line joins them).
+    const pairs = [...ranking.pairs].sort((a, b) => a.richness - b.richness);
+    const data: uPlot.AlignedData = [pairs.map((p) => p.richness), pairs.map((p) => p.truth)];
+    const opts: uPlot.Options = {
+      width: Math.max(this.container.clientWidth, 240),
+      height: RANK_PLOT_HEIGHT_PX,
+      scales: { x: { time: false } },
+      legend: { live: true },
+      cursor: { drag: { x: false, y: false } },
+      axes: [
+        { label: "on-board richness (science.json)", labelSize: 18, size: 36 },
+        { label: "truth science score", labelSize: 18, size: 52 },
+      ],
+      series: [
+        { label: "richness" },
+        {
+          label: "truth score",
+          stroke: COLOURS.fused,
+          paths: () => null,
+          points: { show: true, size: 8, fill: COLOURS.fused },
+        },
+      ],
+    };
+    this.chart = new uPlot(opts, data, this.container);
+    this.container.dataset["points"] = String(pairs.length);
+  }
 }

@@ -4,9 +4,10 @@
 
 import "./style.css";
 
-import type { RunInfo } from "./api";
+import type { RunInfo, ServerEvaluation } from "./api";
 import {
   ApiError,
+  computeRanking,
   getFootprints,
   getMessages,
   getSummary,
@@ -17,7 +18,14 @@ import {
 } from "./api";
 import "./comms";
 import type { EvalRun } from "./evaluation";
-import { ErrorPlot, comparisonTable, errorCurve, evaluationTable, serverTable } from "./evaluation";
+import {
+  ErrorPlot,
+  RankingPlot,
+  comparisonTable,
+  errorCurve,
+  evaluationTable,
+  serverTable,
+} from "./evaluation";
 import { Flight } from "./flight";
 import "./library";
 import { COLOURS, FlightMap } from "./map";
@@ -486,6 +494,7 @@ function showFacts(f: Flight): void {
 
 let evalPlot: ErrorPlot | null = null;
 let comparePlot: ErrorPlot | null = null;
+let rankingPlot: RankingPlot | null = null;
 
 async function loadEvalRun(id: string): Promise<EvalRun> {
   const [summary, trajectory] = await Promise.all([getSummary(id), getTrajectory(id)]);
@@ -516,10 +525,28 @@ async function openEvaluation(id: string): Promise<void> {
   ui.evalTitle.textContent = `${runTitle(id, run.summary.scenario?.name)} · evaluation`;
   evaluationTable(ui.evalTable, run);
   ui.evalServerTable.replaceChildren();
+  rankingPlot ??= new RankingPlot(byId("eval-ranking-plot"));
+  rankingPlot.show(null);
+  // The server's figures; the ranking's button posts, and its answer is shown the same way.
+  const showServer = (ev: ServerEvaluation): void => {
+    if (mine !== opening) return;
+    run.ranking = ev.richness_ranking;
+    evaluationTable(ui.evalTable, run);
+    serverTable(ui.evalServerTable, ev, (button) => {
+      button.disabled = true;
+      button.textContent = "Ranking against the truth… (the terrain is rebuilt: up to a minute)";
+      computeRanking(id)
+        .then(showServer)
+        .catch((err: unknown) => {
+          button.disabled = false;
+          button.textContent = "Rank against the truth";
+          showError(errorText(err));
+        });
+    });
+    rankingPlot?.show(ev.richness_ranking);
+  };
   getEvaluation(id)
-    .then((ev) => {
-      if (mine === opening) serverTable(ui.evalServerTable, ev);
-    })
+    .then(showServer)
     .catch((err: unknown) => showError(errorText(err)));
   evalPlot ??= new ErrorPlot(byId("eval-error-plot"), "eval-error-plot");
   evalPlot.show([run]);
@@ -564,6 +591,14 @@ async function openComparison(ids: string[]): Promise<void> {
   comparisonTable(ui.compareTable, loaded, ui.compareNotes);
   comparePlot ??= new ErrorPlot(byId("compare-error-plot"), "compare-error-plot");
   comparePlot.show(loaded);
+  // Each run's ρ against the truth where the server has it (the table again once known).
+  void Promise.allSettled(loaded.map((r) => getEvaluation(r.id))).then((answers) => {
+    if (mine !== opening) return;
+    answers.forEach((a, i) => {
+      if (a.status === "fulfilled") loaded[i]!.ranking = a.value.richness_ranking;
+    });
+    comparisonTable(ui.compareTable, loaded, ui.compareNotes);
+  });
 }
 
 let renderQueued = false;
