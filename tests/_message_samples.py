@@ -119,6 +119,7 @@ def samples() -> list[m.Message]:
             bundle_frames=2,
             bundle_rms_px=0.38,
             reference_frame=0,
+            tracked_px=((12.5, 40.0), (1023.4, 0.0), (511.5, 767.9)),
         ),
         m.PoseFused(seq=3, t_s=t, frame=1, pose=pose(121.0), covariance=covariance6(), fixes=1),
         m.AbsoluteFixAttempt(

@@ -503,3 +503,13 @@ def test_broadcast_publishes_to_each_in_order() -> None:
     assert a.got == b.got == samples()
     with pytest.raises(InputError, match="not a publisher"):
         m.Broadcast(a, object())  # type: ignore[arg-type]
+
+
+def test_tracked_points_are_bounded_and_finite() -> None:
+    data = _json(_by_kind()["pose_relative"])
+    data["tracked_px"] = [[1.0, 2.0]] * (m.MAX_TRACKED_POINTS + 1)
+    assert "tracked_px: Tuple should have at most 400 items" in _refused(data)
+    data["tracked_px"] = [[1.0]]
+    assert _refused(data) == "pose_relative: tracked_px.0.1: required field is missing"
+    text = m.encode(_by_kind()["pose_relative"]).replace(b"[12.5,40.0]", b"[12.5,NaN]")
+    assert "tracked_px.0.1: Input should be a finite number" in _refused(text)

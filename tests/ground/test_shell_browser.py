@@ -39,6 +39,8 @@ skip_without_browser()
 
 from playwright.sync_api import Browser, Page, expect  # noqa: E402
 
+from ilp.messages import PoseRelative  # noqa: E402
+from ilp.record import read_record  # noqa: E402
 from ilp.scenario import load_scenario  # noqa: E402
 from ilp.sim.flight import fly  # noqa: E402
 
@@ -86,7 +88,7 @@ def _frame(page: Page) -> int | None:
     return int(text) if text else None
 
 
-def test_a_user_opens_a_run_and_replays_it(shell: ShellProcess, page: Page) -> None:
+def test_a_user_opens_a_run_and_replays_it(shell: ShellProcess, runs: Path, page: Page) -> None:
     problems = watch_console(page)
 
     # The URL the shell printed: the run list, newest first, and the token out of the
@@ -118,6 +120,17 @@ def test_a_user_opens_a_run_and_replays_it(shell: ShellProcess, page: Page) -> N
         "() => { const i = document.querySelector('[data-testid=thumbnail]');"
         " return i.complete && i.naturalWidth > 0; }"
     )
+    # Over it, the points frame 3 was tracked by: those of its pose_relative in the record.
+    tracked = next(
+        msg.tracked_px
+        for msg in read_record(runs / "a" / "flight.mcap")
+        if isinstance(msg, PoseRelative) and msg.frame == 3
+    )
+    assert len(tracked) > 10
+    points = page.get_by_test_id("tracked-points")
+    expect(points).to_have_attribute("data-points", str(len(tracked)))
+    cx = float(points.locator("circle").first.get_attribute("cx") or "nan")
+    assert cx == tracked[0][0]
     for name in ("altitude", "cycle", "richness", "store", "passes"):
         plot = page.get_by_test_id(f"plot-{name}")
         expect(plot.locator("canvas")).to_have_count(1)

@@ -93,6 +93,12 @@ def test_a_team_flies_uploads_a_camera_plans_windows_and_evaluates(
     expect(live).to_be_visible()
     expect(page.get_by_test_id("live-thumbnail")).to_be_visible(timeout=FLIGHT_MS)
     expect(page.get_by_test_id("live-frame-info")).to_contain_text("Frame", timeout=FLIGHT_MS)
+    # The latest frame with the points it was tracked by (the first frame has none).
+    page.wait_for_function(
+        "() => Number(document.querySelector('[data-testid=live-tracked-points]')"
+        ".getAttribute('data-points') || 0) > 10",
+        timeout=FLIGHT_MS,
+    )
     page.wait_for_function(
         "() => { const t = document.querySelector("
         "'[data-testid=live-panel] [data-testid=track-true]');"

@@ -162,6 +162,19 @@ def test_poses_are_the_navigators_and_finite(run: _Run) -> None:
         _same_pose(rel.pose, r.nav.pose)
         assert all(math.isfinite(v) for v in rel.pose.p_cam_in_world_m)
         assert rel.tracks == r.nav.tracks and rel.reference_frame == r.nav.reference_index
+        # The tracked points where they are in this frame (the navigator's own), in it.
+        if r.nav.matches is None:
+            assert rel.tracked_px == ()
+        else:
+            uv = np.asarray(r.nav.matches[1])
+            assert 0 < len(rel.tracked_px) == min(len(uv), m.MAX_TRACKED_POINTS)
+            picked = np.array(rel.tracked_px)
+            # Each point shown is one of the tracked ones, to the 0.1 pixel it is rounded to.
+            nearest = np.abs(picked[:, None, :] - uv[None, :, :]).max(axis=2).min(axis=1)
+            assert nearest.max() <= 0.05 + 1e-9
+            assert (picked >= -0.5).all()
+            rows, cols = r.pyramid[0].shape
+            assert (picked[:, 0] < cols).all() and (picked[:, 1] < rows).all()
         fused = tm.pose_fused(r.fused, t_s=r.t_s, seq=0)
         _same_pose(fused.pose, r.fused.pose)
         # The world-frame covariance gives the fusion's own σ of the position.
@@ -339,7 +352,7 @@ def test_a_lost_frame_is_a_pose_message_without_a_pose_and_a_fault() -> None:
     assert [msg.seq for msg in msgs] == list(range(7, 7 + len(msgs)))
     rel = msgs[1]
     assert isinstance(rel, m.PoseRelative) and rel.pose is None and rel.method == "lost"
-    assert rel.rms_px is None
+    assert rel.rms_px is None and rel.tracked_px == ()
     faults = [msg for msg in msgs if isinstance(msg, m.Fault)]
     assert [(f.code, f.severity) for f in faults] == [
         ("altimeter_dropout", "info"),

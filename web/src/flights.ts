@@ -10,10 +10,11 @@ import { Flight } from "./flight";
 import type { LibraryItem, LibraryKind } from "./library";
 import { listLibrary } from "./library";
 import { FlightMap } from "./map";
-import type { Envelope, FrameAcquired, Shown } from "./messages";
+import type { Envelope, FrameAcquired, PoseRelative, Shown } from "./messages";
 import { isShown } from "./messages";
 import { PAGES } from "./pages";
 import { Plots } from "./plots";
+import { drawTrackedPoints } from "./points";
 
 interface ScenarioInfo {
   name: string;
@@ -108,6 +109,9 @@ class LiveView {
     HTMLElement
   >;
   private readonly thumb: HTMLImageElement;
+  private readonly points: SVGSVGElement;
+  /** The latest frame shown: its number and size, for its tracked points. */
+  private shown: FrameAcquired | null = null;
   private readonly frameInfo: HTMLElement;
   private readonly acks: HTMLUListElement;
   watching: string | null = null;
@@ -122,9 +126,14 @@ class LiveView {
     const side = el("div", { class: "live-side" });
     this.thumb = el("img", { "data-testid": "live-thumbnail", alt: "The latest frame" });
     this.thumb.hidden = true;
+    this.points = document.createElementNS("http://www.w3.org/2000/svg", "svg");
+    this.points.setAttribute("class", "thumb-points");
+    this.points.setAttribute("data-testid", "live-tracked-points");
+    const wrap = el("span", { class: "thumb-wrap live-thumb" });
+    wrap.append(this.thumb, this.points);
     this.frameInfo = el("p", { class: "frame-info", "data-testid": "live-frame-info" });
     this.acks = el("ul", { class: "acks", "data-testid": "live-acks" });
-    side.append(this.thumb, this.frameInfo, el("h4", {}, "Commands and their acks"), this.acks);
+    side.append(wrap, this.frameInfo, el("h4", {}, "Commands and their acks"), this.acks);
     body.append(this.mapBox, side);
     const plots = el("div", { class: "live-plots" });
     const box = (title: string): HTMLElement => {
@@ -217,6 +226,17 @@ class LiveView {
       this.acks.prepend(li);
     } else if (isShown(m as Envelope)) {
       this.history.push(m as unknown as Shown);
+      if (m.kind === "pose_relative") {
+        const p = m as unknown as PoseRelative;
+        if (this.shown !== null && p.frame === this.shown.frame) {
+          drawTrackedPoints(
+            this.points,
+            p.tracked_px,
+            this.shown.image_cols,
+            this.shown.image_rows,
+          );
+        }
+      }
       if (m.kind === "frame_acquired") {
         const f = m as unknown as FrameAcquired;
         const r = this.row(f.frame);
@@ -265,6 +285,8 @@ class LiveView {
   }
 
   private showFrame(id: string, m: FrameAcquired): void {
+    this.shown = m;
+    drawTrackedPoints(this.points, undefined, 0, 0);
     this.thumb.src = `api/flights/${encodeURIComponent(id)}/frames/${m.frame}/thumbnail`;
     this.thumb.hidden = false;
     const h = Number.isFinite(m.height_m) ? `${m.height_m.toFixed(2)} m` : "–";

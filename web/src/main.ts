@@ -33,6 +33,7 @@ import type { FrameAcquired } from "./messages";
 import "./flights";
 import { PAGES } from "./pages";
 import { Plots, formatBytes } from "./plots";
+import { drawTrackedPoints } from "./points";
 import { ReceivedPanel } from "./received";
 import { Replay, SPEEDS } from "./replay";
 
@@ -61,6 +62,7 @@ const ui = {
   legend: byId<HTMLUListElement>("map-legend"),
   frameTitle: byId<HTMLHeadingElement>("frame-title"),
   thumbnail: byId<HTMLImageElement>("thumbnail"),
+  trackedPoints: document.getElementById("tracked-points") as unknown as SVGSVGElement,
   thumbNone: byId<HTMLParagraphElement>("thumb-none"),
   frameInfo: byId<HTMLParagraphElement>("frame-info"),
   faults: byId<HTMLUListElement>("faults"),
@@ -703,6 +705,8 @@ function renderFrame(f: Flight): void {
     ui.thumbNone.hidden = true;
   }
   const message: FrameAcquired | undefined = f.frames.find((m) => m.frame === frame);
+  const tracked = f.relative.find((m) => m.frame === frame)?.tracked_px;
+  drawTrackedPoints(ui.trackedPoints, tracked, message?.image_cols ?? 0, message?.image_rows ?? 0);
   const row = f.trajectory.column("frame").indexOf(frame);
   const parts = [`frame ${frame}`];
   const t = message?.t_s ?? f.trajectory.column("t_s")[row];

@@ -58,6 +58,9 @@ export interface PoseRelative extends Envelope {
   tracks: number;
   inliers: number;
   height_agl_m: number | null;
+  /** Where the tracked points are in this frame: (column, row), full-resolution pixels
+   * (at most 400 of them, evenly picked; empty when the frame was not tracked). */
+  tracked_px?: [number, number][];
 }
 
 export interface PoseFused extends Envelope {

@@ -45,6 +45,7 @@ from ilp.messages.commands import (
 )
 from ilp.messages.telemetry import (
     FRAME_ID_CAMERA,
+    MAX_TRACKED_POINTS,
     AbsoluteFixAttempt,
     Ack,
     DemTileUpdated,
@@ -82,6 +83,7 @@ __all__ = [
     "COMMAND_KINDS",
     "FRAME_ID_CAMERA",
     "MAX_MESSAGE_BYTES",
+    "MAX_TRACKED_POINTS",
     "MESSAGES_VERSION",
     "MESSAGE_TYPES",
     "SIMULATOR_KINDS",

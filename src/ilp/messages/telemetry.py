@@ -47,6 +47,7 @@ from ilp.messages.commands import CommandKind
 
 __all__ = [
     "FRAME_ID_CAMERA",
+    "MAX_TRACKED_POINTS",
     "AbsoluteFixAttempt",
     "Ack",
     "DemTileUpdated",
@@ -71,6 +72,8 @@ _SIGNATURES = {"png": b"\x89PNG\r\n\x1a\n", "jpeg": b"\xff\xd8\xff"}
 #: Largest thumbnail, bytes.
 _MAX_THUMBNAIL_BYTES = 1 << 20
 
+MAX_TRACKED_POINTS = 400
+"""Tracked points a ``pose_relative`` carries at most."""
 Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
 Text = Annotated[str, Field(min_length=1, max_length=2000)]
 Name = Annotated[str, Field(min_length=1, max_length=200)]
@@ -175,6 +178,11 @@ class PoseRelative(Envelope):
         The adjustment's final RMS reprojection error, pixels.
     reference_frame : int or None
         The frame the pose was tracked from.
+    tracked_px : tuple of (float, float)
+        Where the points tracked from the reference frame are in this frame: (column, row)
+        in the full-resolution image, pixels (at most :data:`MAX_TRACKED_POINTS`, evenly
+        picked from all of them; ``tracks`` counts all). Empty when the frame was not
+        tracked.
     """
 
     kind: Literal["pose_relative"] = "pose_relative"
@@ -190,6 +198,9 @@ class PoseRelative(Envelope):
     bundle_frames: NonNegativeInt = 0
     bundle_rms_px: NonNegativeFloat | None = None
     reference_frame: NonNegativeInt | None = None
+    tracked_px: Annotated[
+        tuple[tuple[float, float], ...], Field(max_length=MAX_TRACKED_POINTS)
+    ] = ()
 
     @model_validator(mode="after")
     def _lost_has_no_pose(self) -> Self:

@@ -29,6 +29,7 @@ from numpy.typing import NDArray
 
 from ilp.errors import IlpError, InputError, SensorError
 from ilp.messages import (
+    MAX_TRACKED_POINTS,
     AbsoluteFixAttempt,
     Ack,
     CameraPose,
@@ -74,6 +75,7 @@ __all__ = [
     "store_occupancy",
     "thumbnail",
     "time_budget",
+    "tracked_points",
 ]
 
 #: The thumbnail's stretch: these percentiles of the samples go to codes 0 and 255 (as the
@@ -215,8 +217,21 @@ def pose_relative(nav: NavStep, *, t_s: float, seq: int) -> PoseRelative:
             "bundle_frames": nav.bundle_frames,
             "bundle_rms_px": _num(nav.bundle_rms_px),
             "reference_frame": nav.reference_index,
+            "tracked_px": tracked_points(nav),
         }
     )
+
+
+def tracked_points(nav: NavStep) -> tuple[tuple[float, float], ...]:
+    """The points a frame was tracked by, where they are in it: at most
+    :data:`~ilp.messages.MAX_TRACKED_POINTS`, evenly picked, rounded to 0.1 pixel."""
+    if nav.matches is None:
+        return ()
+    uv = np.asarray(nav.matches[1], dtype=np.float64).reshape(-1, 2)
+    uv = uv[np.isfinite(uv).all(axis=1)]
+    if len(uv) > MAX_TRACKED_POINTS:
+        uv = uv[np.linspace(0, len(uv) - 1, MAX_TRACKED_POINTS).round().astype(np.int64)]
+    return tuple((round(float(u), 1), round(float(v), 1)) for u, v in uv)
 
 
 def pose_fused(fused: FusedPose, *, t_s: float, seq: int) -> PoseFused:
