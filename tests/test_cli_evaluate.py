@@ -83,6 +83,7 @@ def test_the_ranking_is_rank_flights(
         "file": str(scenario.resolve()),
         "sha256": summary["scenario"]["sha256"],
         "file_sha256": _sha256(scenario),
+        "overrides": [],
     }
     assert doc["science_sha256"] == _sha256(run / "science.json")
     assert 0 < doc["elapsed_s"] < 300
@@ -155,3 +156,27 @@ def test_a_run_without_science_is_refused(
     (run / "science.json").unlink()
     assert "science.json: no such file" in _refused(run, capsys)
     assert "not a run folder" in _refused(tmp_path / "none", capsys)
+
+
+def test_the_flights_overrides_are_given_as_it_flew(
+    flight: tuple[Path, Path],
+    ranked: tuple[dict[str, Any], str],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    # The same flight as `ilp fly scenarios/mars-default.yaml --frames 6 --set camera...`
+    # would record it: the shipped file, the camera overrides not in it.
+    run = _copy(flight[1], tmp_path / "run")
+    shipped = ROOT / "scenarios" / "mars-default.yaml"
+    _set_scenario_file(run, str(shipped))
+    line = _refused(run, capsys)
+    assert "is not the scenario the run flew" in line and "--set" in line
+    small = ["--set", "camera.width=256", "--set", "camera.height=256"]
+    assert main(["evaluate", "richness", str(run), *small]) == 0
+    doc = json.loads((run / RANKING).read_text())
+    assert doc["scenario"]["file"] == str(shipped) and doc["scenario"]["overrides"] == [
+        "camera.width=256",
+        "camera.height=256",
+    ]
+    assert doc["pairs"] == ranked[0]["pairs"]
+    assert doc["spearman_rho"] == ranked[0]["spearman_rho"]

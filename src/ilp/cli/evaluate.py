@@ -29,12 +29,18 @@ def evaluate_richness(
             "(default: here; then the run folder).",
         ),
     ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", help="An override the run was flown with: key.sub=value (repeatable)."
+        ),
+    ] = None,
 ) -> None:
     """Rank the on-board richness of each frame against the truth science score.
 
-    Rebuilds the terrain from the scenario the run flew (checked against summary.json's
-    SHA-256), scores each frame's true footprint, and writes
-    RUN_DIR/truth/richness_ranking.json: the pairs, Spearman rho and Kendall tau.
+    Rebuilds the terrain from the scenario the run flew (its file with the flight's --set
+    overrides, checked against summary.json's SHA-256), scores each frame's true footprint,
+    and writes RUN_DIR/truth/richness_ranking.json: the pairs, Spearman rho and Kendall tau.
     """
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -54,7 +60,9 @@ def evaluate_richness(
         def progress(done: int, total: int | None) -> None:
             bar.update(task, description="truth score per frame", completed=done, total=total)
 
-        doc = richness_ranking(run_dir, scenario_root=scenario_root, progress=progress)
+        doc = richness_ranking(
+            run_dir, scenario_root=scenario_root, progress=progress, overrides=list(set_ or [])
+        )
         path = write_ranking(run_dir, doc)
     allow_quick_exit()
     print_rich(_line(doc, path), soft_wrap=True)

@@ -290,8 +290,14 @@ def scenario_path(
     return found
 
 
-def _scenario_of(run: Path, summary: Mapping[str, Any], root: Path | None = None) -> World:
-    """The run's world rebuilt from its scenario file and seed (checked against the summary)."""
+def _scenario_of(
+    run: Path,
+    summary: Mapping[str, Any],
+    root: Path | None = None,
+    overrides: Sequence[str] = (),
+) -> World:
+    """The run's world rebuilt from its scenario file, the overrides it was flown with and its
+    seed (checked against the summary)."""
     where = run / "summary.json"
     try:
         seed = int(summary["seed"])
@@ -302,7 +308,7 @@ def _scenario_of(run: Path, summary: Mapping[str, Any], root: Path | None = None
             f"{where}: needs scenario.file, seed, terrain.resolution_m and origin"
         ) from None
     found = scenario_path(run, summary, root)
-    world = World(load_scenario(found, [f"seed={seed}"]))
+    world = World(load_scenario(found, [*overrides, f"seed={seed}"]))
     if (
         not math.isclose(world.resolution_m, resolution, rel_tol=1e-9)
         or not math.isclose(world.scenario.location.lat_deg, float(origin["lat_deg"]))
@@ -375,6 +381,7 @@ def flight_tiles(
     scenario_root: str | Path | None = None,
     at_true_pose: bool = False,
     skipped: dict[str, int] | None = None,
+    overrides: Sequence[str] = (),
 ) -> Iterator[FrameTile]:
     """The tile of the on-board DEM under each frame of a run, cut where the navigator put it.
 
@@ -394,7 +401,8 @@ def flight_tiles(
         raise InputError(f"{run / 'summary.json'}: expected a JSON object")
     traj = _trajectory(run / "trajectory.csv")
     polys = _footprints(run / "footprints.json")
-    world = _scenario_of(run, summary, None if scenario_root is None else Path(scenario_root))
+    root = None if scenario_root is None else Path(scenario_root)
+    world = _scenario_of(run, summary, root, overrides)
     cell = float((summary.get("dem") or {}).get("cell_m") or 0.0)
     dem_path = run / "dem.tif"
     if not dem_path.is_file():
@@ -438,6 +446,7 @@ def frame_samples(
     scenario_root: str | Path | None = None,
     at_true_pose: bool = False,
     progress: Callable[[int, int | None], None] | None = None,
+    overrides: Sequence[str] = (),
 ) -> Samples:
     """Features of the on-board DEM under each frame of a run, and its truth science score.
 
@@ -467,6 +476,9 @@ def frame_samples(
         Called as ``progress(done, total)`` once the world is rebuilt (``done`` 0) and after
         each frame kept, with the frames done so far, skipped ones included; ``total`` is
         ``len(frames)``, or None when ``frames`` is not given.
+    overrides : sequence of str
+        The ``--set`` overrides (``key.sub=value``) the run was flown with, applied to the
+        scenario file before the run's seed, so the terrain is the one flown.
 
     Returns
     -------
@@ -486,7 +498,7 @@ def frame_samples(
     kept: list[int] = []
     tiles = flight_tiles(
         run, min_measured=min_measured, frames=frames, scenario_root=scenario_root,
-        at_true_pose=at_true_pose, skipped=skipped,
+        at_true_pose=at_true_pose, skipped=skipped, overrides=overrides,
     )  # fmt: skip
     total = None if frames is None else len(frames)
 
@@ -558,11 +570,13 @@ def rank_flight(
     *,
     scenario_root: str | Path | None = None,
     progress: Callable[[int, int | None], None] | None = None,
+    overrides: Sequence[str] = (),
 ) -> FlightRanking:
     """The on-board richness of a flight (``science.json``) against the truth score of each
     frame (:func:`truth_science` over its true footprint).
 
-    ``scenario_root`` and ``progress`` (over the rated frames) are :func:`frame_samples`'s.
+    ``scenario_root``, ``progress`` (over the rated frames) and ``overrides`` are
+    :func:`frame_samples`'s.
 
     Raises
     ------
@@ -584,8 +598,9 @@ def rank_flight(
         raise InputError(f"{path}: not an ILP science record ({exc!r})") from None
     frames = sorted(rated)
     truth = frame_samples(
-        run, _no_features, frames=frames, scenario_root=scenario_root, progress=progress
-    )
+        run, _no_features, frames=frames, scenario_root=scenario_root, progress=progress,
+        overrides=overrides,
+    )  # fmt: skip
     keep = [int(f) for f in truth.frame]
     rich = np.array([rated[f] for f in keep], dtype=np.float64)
     return FlightRanking(run.name, np.asarray(keep, np.int64), rich, truth.truth,

@@ -10,7 +10,7 @@ rank_flight`) and returns the document :func:`write_ranking` writes to
 (docs/shell.md, *A run's products*)::
 
     {"schema": "ilp.richness_ranking", "schema_version": 1, "ilp_version", "created_utc",
-     "run", "scenario": {"file", "sha256", "file_sha256"}, "science_sha256",
+     "run", "scenario": {"file", "sha256", "file_sha256", "overrides"}, "science_sha256",
      "frames_rated", "frames", "skipped": {reason: n}, "spearman_rho", "kendall_tau",
      "pairs": [{"frame", "richness", "truth"}, ...], "elapsed_s"}
 
@@ -26,7 +26,7 @@ import math
 import os
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -94,13 +94,17 @@ def _summary(run: Path) -> dict[str, Any]:
     return doc
 
 
-def flown_scenario(run_dir: str | Path, scenario_root: str | Path | None = None) -> FlownScenario:
+def flown_scenario(
+    run_dir: str | Path,
+    scenario_root: str | Path | None = None,
+    overrides: Sequence[str] = (),
+) -> FlownScenario:
     """The scenario file ``summary.json`` names, if it still describes what the run flew.
 
-    The file is loaded with the run's seed, as the ranking rebuilds the terrain from it, and
-    its validated scenario's SHA-256 compared with the summary's ``scenario.sha256`` (that of
-    the scenario flown, overrides applied), as it is and with the run's number of frames (an
-    ``ilp fly --frames N``).
+    The file is loaded with ``overrides`` and the run's seed, as the ranking rebuilds the
+    terrain from it, and its validated scenario's SHA-256 compared with the summary's
+    ``scenario.sha256`` (that of the scenario flown, overrides applied), as it is and with the
+    run's number of frames (an ``ilp fly --frames N``).
 
     Parameters
     ----------
@@ -109,13 +113,15 @@ def flown_scenario(run_dir: str | Path, scenario_root: str | Path | None = None)
     scenario_root : str or Path, optional
         Where a relative scenario path is looked for (default: the current folder; then the
         run folder).
+    overrides : sequence of str
+        The ``--set`` overrides (``key.sub=value``) the run was flown with.
 
     Raises
     ------
     InputError
         If the summary names no scenario file or no SHA-256, the file is not there or not a
         scenario, or it gives another scenario than the run flew (changed since, or the
-        flight had ``--set`` overrides): ranking it would judge another terrain.
+        flight had other ``--set`` overrides): ranking it would judge another terrain.
     """
     run = Path(run_dir)
     summary = _summary(run)
@@ -131,14 +137,15 @@ def flown_scenario(run_dir: str | Path, scenario_root: str | Path | None = None)
         frames = int(summary["frames"])
     except (KeyError, TypeError, ValueError):
         raise InputError(f"{run / 'summary.json'}: needs seed and frames") from None
-    sc = load_scenario(path, [f"seed={seed}"])
+    sc = load_scenario(path, [*overrides, f"seed={seed}"])
     digests = {scenario_digest(sc), scenario_digest(sc.with_frames(frames))}
     if want not in digests:
         got = scenario_digest(sc)
         raise InputError(
             f"{path}: is not the scenario the run flew (its SHA-256 {got[:12]}… is not "
-            f"summary.json's {want[:12]}…): the file changed since, or the flight had --set "
-            "overrides; the truth would be another terrain's, so it is not ranked"
+            f"summary.json's {want[:12]}…): the file changed since, or the flight had other "
+            "--set overrides (give them as it did); the truth would be another terrain's, so "
+            "it is not ranked"
         )
     return FlownScenario(path, want, hashlib.sha256(path.read_bytes()).hexdigest())
 
@@ -160,6 +167,7 @@ def richness_ranking(
     *,
     scenario_root: str | Path | None = None,
     progress: Callable[[int, int | None], None] | None = None,
+    overrides: Sequence[str] = (),
 ) -> dict[str, Any]:
     """The ranking document of a run (the module's schema), its scenario checked first.
 
@@ -167,7 +175,7 @@ def richness_ranking(
     ----------
     run_dir : str or Path
         A run folder of ``ilp fly`` with ``science.json``.
-    scenario_root : str or Path, optional
+    scenario_root, overrides
         As :func:`flown_scenario`.
     progress : callable, optional
         ``progress(done, total)`` over the rated frames (:func:`ilp.sim.calibrate.
@@ -185,9 +193,9 @@ def richness_ranking(
     science = run / "science.json"
     if not science.is_file():
         raise InputError(f"{science}: no such file (the flight rated no frame on board)")
-    scenario = flown_scenario(run, scenario_root)
+    scenario = flown_scenario(run, scenario_root, overrides)
     science_sha = hashlib.sha256(science.read_bytes()).hexdigest()
-    r = rank_flight(run, scenario_root=scenario_root, progress=progress)
+    r = rank_flight(run, scenario_root=scenario_root, progress=progress, overrides=overrides)
     doc: dict[str, Any] = {
         "schema": RANKING_SCHEMA,
         "schema_version": RANKING_SCHEMA_VERSION,
@@ -198,6 +206,7 @@ def richness_ranking(
             "file": str(scenario.path.resolve()),
             "sha256": scenario.sha256,
             "file_sha256": scenario.file_sha256,
+            "overrides": list(overrides),
         },
         "science_sha256": science_sha,
         "frames_rated": r.rated,
