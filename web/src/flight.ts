@@ -6,6 +6,7 @@
 import type { Footprint, RunInfo, RunSummary, TrajectoryTable } from "./api";
 import type {
   AbsoluteFixAttempt,
+  DemTileUpdated,
   Fault,
   FrameAcquired,
   PassEnded,
@@ -109,6 +110,7 @@ export class Flight {
   passStarts: PassStarted[] = [];
   passEnds: PassEnded[] = [];
   faults: Fault[] = [];
+  demTiles: DemTileUpdated[] = [];
 
   constructor(
     run: RunInfo,
@@ -166,6 +168,7 @@ export class Flight {
     this.passStarts = [];
     this.passEnds = [];
     this.faults = [];
+    this.demTiles = [];
     this.filed.clear();
     for (const m of this.history) {
       if (m.t_s > tS) break;
@@ -219,6 +222,9 @@ export class Flight {
         break;
       case "fault":
         this.faults.push(m);
+        break;
+      case "dem_tile_updated":
+        this.demTiles.push(m);
         break;
     }
     this.filed.add(key(m));

@@ -178,7 +178,7 @@ class LiveView {
     };
     this.history = [];
     this.rows = new Map();
-    this.map ??= new FlightMap(this.mapBox, () => undefined);
+    this.map ??= new FlightMap(this.mapBox, () => undefined, { demExtents: true });
     this.plots ??= new Plots(this.plotBoxes);
     this.fitted = false;
     this.rebuild();

@@ -6,7 +6,7 @@ import "leaflet/dist/leaflet.css";
 
 import type { Fix, Flight, TrackPoint } from "./flight";
 import { MapLayers } from "./layers";
-import type { Vec2 } from "./messages";
+import type { DemTileUpdated, Vec2 } from "./messages";
 
 /** The flight plane (docs/architecture.md): x east, y north, metres; y grows up the screen. */
 export const FLIGHT_PLANE_CRS: L.CRS = L.extend({}, L.CRS.Simple, {
@@ -66,8 +66,19 @@ export class FlightMap {
    * shown once `layers.show(run)` is called (a finished run's; a live flight has no run yet). */
   readonly layers: MapLayers;
 
-  constructor(container: HTMLElement, onFrame: (frame: number) => void) {
+  /** The DEM tiles the gondola built, as the extents its dem_tile_updated messages give
+   * (a live flight's growing DEM, before its run's mosaic is written). */
+  private readonly demExtents = L.layerGroup();
+  private demCount = -1;
+  private readonly showDemExtents: boolean;
+
+  constructor(
+    container: HTMLElement,
+    onFrame: (frame: number) => void,
+    options: { demExtents?: boolean } = {},
+  ) {
     this.onFrame = onFrame;
+    this.showDemExtents = options.demExtents ?? false;
     this.map = L.map(container, {
       crs: FLIGHT_PLANE_CRS,
       minZoom: -14,
@@ -134,7 +145,8 @@ export class FlightMap {
       (xi, i) => Number.isFinite(xi) && Number.isFinite(y[i]!) && bounds.extend(ll(xi, y[i]!)),
     );
     this.map.invalidateSize();
-    if (bounds.isValid()) this.map.fitBounds(bounds, { padding: [16, 16], maxZoom: 2 });
+    if (bounds.isValid())
+      this.map.fitBounds(bounds, { padding: [16, 16], maxZoom: this.map.getMaxZoom() });
     this.update(flight);
   }
 
@@ -146,6 +158,7 @@ export class FlightMap {
     this.setTrack("fused", flight.fusedTrack());
     this.updateFootprints(flight);
     this.updateFixes(flight.fixes());
+    if (this.showDemExtents) this.updateDemExtents(flight.demTiles);
     const truth = flight.trueTrack();
     const last = truth[truth.length - 1];
     if (last) {
@@ -154,6 +167,39 @@ export class FlightMap {
     } else {
       this.now.remove();
     }
+  }
+
+  /** The extents of the DEM tiles built so far, each shaded by its mean height (dark: low,
+   * light: high, over the tiles' range) with its heights in its tooltip. */
+  private updateDemExtents(tiles: DemTileUpdated[]): void {
+    const added = tiles.filter((t) => t.added && t.bounds_m !== null);
+    if (added.length === this.demCount) return;
+    this.demCount = added.length;
+    this.demExtents.clearLayers();
+    const mean = (t: DemTileUpdated): number =>
+      0.5 * ((t.height_min_m ?? Number.NaN) + (t.height_max_m ?? Number.NaN));
+    const means = added.map(mean).filter(Number.isFinite);
+    const lo = Math.min(...means);
+    const span = Math.max(Math.max(...means) - lo, 1e-9);
+    for (const t of added) {
+      const [x0, y0, x1, y1] = t.bounds_m!;
+      const h = mean(t);
+      const grey = Number.isFinite(h) ? Math.round(40 + (200 * (h - lo)) / span) : 128;
+      const rect = L.rectangle(L.latLngBounds(ll(x0, y0), ll(x1, y1)), {
+        color: COLOURS.fused,
+        weight: 1,
+        fillColor: `rgb(${grey}, ${grey}, ${Math.min(255, grey + 30)})`,
+        fillOpacity: 0.45,
+      });
+      const heights = Number.isFinite(h)
+        ? `${t.height_min_m!.toFixed(1)} to ${t.height_max_m!.toFixed(1)} m`
+        : "no height";
+      rect.bindTooltip(`DEM tile of frames ${t.reference_frame}–${t.frame}: ${heights}`);
+      this.demExtents.addLayer(rect);
+    }
+    if (!this.map.hasLayer(this.demExtents)) this.demExtents.addTo(this.map);
+    this.demExtents.eachLayer((l) => (l as L.Rectangle).bringToBack());
+    this.map.getContainer().dataset["demTiles"] = String(added.length);
   }
 
   /** The container changed size. */

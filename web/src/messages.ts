@@ -158,6 +158,8 @@ export interface DemTileUpdated extends Envelope {
   reference_frame: number;
   added: boolean;
   bounds_m: Bounds | null;
+  height_min_m: number | null;
+  height_max_m: number | null;
 }
 
 export type Shown =
