@@ -108,8 +108,7 @@ def test_a_team_flies_uploads_a_camera_plans_windows_and_evaluates(
     expect(page.get_by_test_id("live-ack").first).to_contain_text("start")
     # The DEM the gondola builds, tile by tile, as its extents on the live map.
     page.wait_for_function(
-        "() => Number(document.querySelector('[data-testid=live-map]').dataset.demTiles || 0)"
-        " >= 2",
+        "() => Number(document.querySelector('[data-testid=live-map]').dataset.demTiles || 0) >= 2",
         timeout=FLIGHT_MS,
     )
     shot(page, "user-path-02-live")
