@@ -8,14 +8,17 @@ import json
 import shutil
 import subprocess
 import sys
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from pathlib import Path
 
+import httpx
 import pytest
 import yaml
+from fastapi import FastAPI
 from playwright.sync_api import Browser, sync_playwright
 from shell_process import CHROMIUM
 
+from ilp.ground.shell import create_app
 from ilp.scenario import load_scenario
 from ilp.sim.flight import fly
 
@@ -92,3 +95,34 @@ def browser() -> Iterator[Browser]:
             yield chromium
         finally:
             chromium.close()
+
+
+# ---- the API tests' application and client (a module may override `app` or `client`) -------
+
+#: The address the API tests' client speaks to (the application in process, no socket).
+API_BASE = "http://127.0.0.1:8765"
+
+
+@pytest.fixture(scope="module")
+def anyio_backend() -> str:
+    return "asyncio"
+
+
+@pytest.fixture(scope="module")
+def app(runs_dir: Path, token: str) -> FastAPI:
+    """The shell's application on the module's runs folder, no front end."""
+    return create_app(runs_dir, token, None)
+
+
+@pytest.fixture
+async def client(app: FastAPI) -> AsyncIterator[httpx.AsyncClient]:
+    """A client of the app in process, without the token (see :func:`auth`)."""
+    transport = httpx.ASGITransport(app=app)
+    async with httpx.AsyncClient(transport=transport, base_url=API_BASE, timeout=600) as c:
+        yield c
+
+
+@pytest.fixture
+def auth(token: str) -> dict[str, str]:
+    """The token as a request's header."""
+    return {"Authorization": f"Bearer {token}"}

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +13,6 @@ import cv2
 import httpx
 import numpy as np
 import pytest
-from fastapi import FastAPI
 
 import ilp.ground.shell.app as shell_app
 from ilp.ground.shell import create_app
@@ -27,29 +25,6 @@ pytestmark = pytest.mark.anyio
 BASE = "http://127.0.0.1:8765"
 #: The cookie a page load sets at that address.
 COOKIE = "ilp_shell_8765"
-
-
-@pytest.fixture(scope="module")
-def anyio_backend() -> str:
-    return "asyncio"
-
-
-@pytest.fixture(scope="module")
-def app(runs_dir: Path, token: str) -> FastAPI:
-    return create_app(runs_dir, token, None)
-
-
-@pytest.fixture
-async def client(app: FastAPI) -> AsyncIterator[httpx.AsyncClient]:
-    """A client of the app, without the token."""
-    transport = httpx.ASGITransport(app=app)
-    async with httpx.AsyncClient(transport=transport, base_url=BASE) as c:
-        yield c
-
-
-@pytest.fixture
-def auth(token: str) -> dict[str, str]:
-    return {"Authorization": f"Bearer {token}"}
 
 
 @pytest.fixture(scope="module")

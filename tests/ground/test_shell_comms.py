@@ -43,11 +43,6 @@ MARGIN = 0.15
 
 
 @pytest.fixture(scope="module")
-def anyio_backend() -> str:
-    return "asyncio"
-
-
-@pytest.fixture(scope="module")
 def app(tmp_path_factory: pytest.TempPathFactory, token: str) -> FastAPI:
     return create_app(tmp_path_factory.mktemp("comms-runs"), token, None)
 

@@ -46,11 +46,6 @@ CAMERA = CameraModel(
 )  # fmt: skip
 
 
-@pytest.fixture(scope="module")
-def anyio_backend() -> str:
-    return "asyncio"
-
-
 @pytest.fixture
 def runs(tmp_path: Path) -> Path:
     """A runs folder of the test's own: one run, ``a``, with a summary only."""

@@ -12,7 +12,6 @@ import json
 import math
 import shutil
 import struct
-from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +19,6 @@ import httpx
 import numpy as np
 import pytest
 import rasterio
-from fastapi import FastAPI
 from PIL import Image
 
 from ilp import codec, morphometry
@@ -34,28 +32,6 @@ pytestmark = pytest.mark.anyio
 
 BASE = "http://127.0.0.1:8765"
 EOC = b"\xff\xd9"
-
-
-@pytest.fixture(scope="module")
-def anyio_backend() -> str:
-    return "asyncio"
-
-
-@pytest.fixture(scope="module")
-def app(runs_dir: Path, token: str) -> FastAPI:
-    return create_app(runs_dir, token, None)
-
-
-@pytest.fixture
-async def client(app: FastAPI) -> AsyncIterator[httpx.AsyncClient]:
-    transport = httpx.ASGITransport(app=app)
-    async with httpx.AsyncClient(transport=transport, base_url=BASE) as c:
-        yield c
-
-
-@pytest.fixture
-def auth(token: str) -> dict[str, str]:
-    return {"Authorization": f"Bearer {token}"}
 
 
 def _error(response: httpx.Response, status: int) -> str:

@@ -10,7 +10,6 @@ import json
 import shutil
 import sys
 import time
-from collections.abc import AsyncIterator
 from pathlib import Path
 
 import httpx
@@ -24,12 +23,6 @@ from ilp.ground.shell.products import RANKING_FILE, RankingError, compute_rankin
 
 pytestmark = pytest.mark.anyio
 
-BASE = "http://127.0.0.1:8765"
-
-
-@pytest.fixture(scope="module")
-def anyio_backend() -> str:
-    return "asyncio"
 
 
 def _set_scenario_file(run: Path, file: str | None) -> None:
@@ -56,18 +49,6 @@ def runs(tmp_path_factory: pytest.TempPathFactory, scenario_run: Path, flown_run
 @pytest.fixture(scope="module")
 def app(runs: Path, token: str) -> FastAPI:
     return create_app(runs, token, None)
-
-
-@pytest.fixture
-async def client(app: FastAPI) -> AsyncIterator[httpx.AsyncClient]:
-    transport = httpx.ASGITransport(app=app)
-    async with httpx.AsyncClient(transport=transport, base_url=BASE, timeout=600) as c:
-        yield c
-
-
-@pytest.fixture
-def auth(token: str) -> dict[str, str]:
-    return {"Authorization": f"Bearer {token}"}
 
 
 def _error(response: httpx.Response, status: int) -> str:

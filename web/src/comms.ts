@@ -4,6 +4,7 @@
 // the flight would predict for each (POST /api/comms/timeline). The rule goes up to a running
 // flight as a comms_windows uplink (POST /api/flights/{id}/uplink).
 
+import { el, svg } from "./dom";
 import { ApiError, getJson, postJson } from "./api";
 import { PAGES } from "./pages";
 import { runningFlight, sendUplink, uplinkText } from "./uplink";
@@ -89,7 +90,6 @@ export interface ReportedTrack {
   points: [number, number, number, number][];
 }
 
-const SVG = "http://www.w3.org/2000/svg";
 /** Rows of the window table shown (the totals are always of all of them). */
 const TABLE_ROWS = 500;
 const SOURCE_COLOURS: Record<string, string> = {
@@ -101,26 +101,6 @@ const SOURCE_COLOURS: Record<string, string> = {
 };
 
 // ---- small DOM helpers ----------------------------------------------------------------------
-
-function el<K extends keyof HTMLElementTagNameMap>(
-  tag: K,
-  attrs: Record<string, string> = {},
-  text?: string,
-): HTMLElementTagNameMap[K] {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
-  if (text !== undefined) e.textContent = text;
-  return e;
-}
-
-function svg<K extends keyof SVGElementTagNameMap>(
-  tag: K,
-  attrs: Record<string, string | number>,
-): SVGElementTagNameMap[K] {
-  const e = document.createElementNS(SVG, tag);
-  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, String(v));
-  return e;
-}
 
 /** A labelled input (text), its testid, into a parent. */
 function field(

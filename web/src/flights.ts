@@ -4,6 +4,7 @@
 // a flight's scenario with the scenario model (src/ilp/ground/shell/flights.py); the page
 // shows each bad field it names beside the form.
 
+import { el, svg } from "./dom";
 import type { RunInfo, RunSummary } from "./api";
 import { ApiError, getJson, postJson } from "./api";
 import { Flight } from "./flight";
@@ -55,17 +56,6 @@ export async function listFlights(): Promise<FlightInfo[]> {
 }
 
 const OVER = new Set(["done", "failed", "cancelled", "disconnected"]);
-
-function el<K extends keyof HTMLElementTagNameMap>(
-  tag: K,
-  attrs: Record<string, string> = {},
-  text?: string,
-): HTMLElementTagNameMap[K] {
-  const node = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) node.setAttribute(k, v);
-  if (text !== undefined) node.textContent = text;
-  return node;
-}
 
 function field(label: string, input: HTMLElement, hint?: string): HTMLLabelElement {
   const l = el("label", { class: "form-field" });
@@ -126,7 +116,7 @@ class LiveView {
     const side = el("div", { class: "live-side" });
     this.thumb = el("img", { "data-testid": "live-thumbnail", alt: "The latest frame" });
     this.thumb.hidden = true;
-    this.points = document.createElementNS("http://www.w3.org/2000/svg", "svg");
+    this.points = svg("svg");
     this.points.setAttribute("class", "thumb-points");
     this.points.setAttribute("data-testid", "live-tracked-points");
     const wrap = el("span", { class: "thumb-wrap live-thumb" });

@@ -4,6 +4,7 @@
 // and where it lies on Mars. The server checks every upload with the CLI's readers
 // (docs/shell.md, "Model library"); the page only shows what it answers.
 
+import { el, svg } from "./dom";
 import { ApiError, errorText, getJson } from "./api";
 import { PAGES } from "./pages";
 import { formatBytes } from "./plots";
@@ -114,25 +115,6 @@ const KINDS: Record<LibraryKind, KindSpec> = {
     hint: "YAML: name, epoch and the six Keplerian elements; at most 256 KiB.",
   },
 };
-
-const SVG = "http://www.w3.org/2000/svg";
-
-function el<K extends keyof HTMLElementTagNameMap>(
-  tag: K,
-  attrs: Record<string, string> = {},
-  text?: string,
-): HTMLElementTagNameMap[K] {
-  const e = document.createElement(tag);
-  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
-  if (text !== undefined) e.textContent = text;
-  return e;
-}
-
-function svg(tag: string, attrs: Record<string, string | number>): SVGElement {
-  const e = document.createElementNS(SVG, tag);
-  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, String(v));
-  return e;
-}
 
 function num(v: unknown): number | null {
   return typeof v === "number" && Number.isFinite(v) ? v : null;

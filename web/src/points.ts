@@ -3,33 +3,29 @@
 // image), in an SVG laid over the image with the image's own pixel grid as its viewBox, so
 // they land where they are whatever size the thumbnail is shown at.
 
-const SVG = "http://www.w3.org/2000/svg";
+import { svg } from "./dom";
 
 /** Draw `points` (full-resolution pixels) over an image of `cols` × `rows` pixels; none
  * hides the overlay. */
 export function drawTrackedPoints(
-  svg: SVGSVGElement,
+  target: SVGSVGElement,
   points: readonly (readonly [number, number])[] | undefined,
   cols: number,
   rows: number,
 ): void {
-  svg.replaceChildren();
+  target.replaceChildren();
   if (!points || points.length === 0 || !(cols > 0 && rows > 0)) {
-    svg.setAttribute("data-points", "0");
-    svg.style.display = "none";
+    target.setAttribute("data-points", "0");
+    target.style.display = "none";
     return;
   }
   // Pixel centres at integers: the image's edges at -0.5 and cols - 0.5.
-  svg.setAttribute("viewBox", `-0.5 -0.5 ${cols} ${rows}`);
-  svg.setAttribute("preserveAspectRatio", "xMidYMid meet");
+  target.setAttribute("viewBox", `-0.5 -0.5 ${cols} ${rows}`);
+  target.setAttribute("preserveAspectRatio", "xMidYMid meet");
   const r = Math.max(cols, rows) / 160;
   for (const [u, v] of points) {
-    const c = document.createElementNS(SVG, "circle");
-    c.setAttribute("cx", String(u));
-    c.setAttribute("cy", String(v));
-    c.setAttribute("r", String(r));
-    svg.append(c);
+    target.append(svg("circle", { cx: u, cy: v, r }));
   }
-  svg.setAttribute("data-points", String(points.length));
-  svg.style.display = "";
+  target.setAttribute("data-points", String(points.length));
+  target.style.display = "";
 }
