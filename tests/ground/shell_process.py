@@ -12,10 +12,14 @@ import subprocess
 import threading
 import time
 from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
+from fastapi import FastAPI
 from playwright.sync_api import Browser, ConsoleMessage, Page, expect
+
+from ilp.ground.shell import Server, listen
 
 ROOT = Path(__file__).resolve().parents[2]
 CHROMIUM = Path("/usr/bin/chromium")
@@ -147,3 +151,24 @@ def watch_console(page: Page) -> list[str]:
     page.on("console", note)
     page.on("pageerror", lambda exc: problems.append(f"page error: {exc}"))
     return problems
+
+
+@contextmanager
+def served(app: FastAPI) -> Iterator[int]:
+    """The shell's application on uvicorn in a thread, on a free port of 127.0.0.1: the
+    port; the server is stopped when the block ends."""
+    sock = listen("127.0.0.1", 0)
+    server = Server(app)
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started:
+        assert thread.is_alive() and time.monotonic() < deadline, "the server did not start"
+        time.sleep(0.01)
+    try:
+        yield int(sock.getsockname()[1])
+    finally:
+        server.should_exit = True
+        thread.join(timeout=60)
+        sock.close()
+        assert not thread.is_alive()

@@ -8,7 +8,6 @@ import json
 import os
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -16,10 +15,11 @@ from typing import Any
 
 import httpx
 import pytest
+from shell_process import served
 from websockets.sync.client import connect
 
 from ilp.camera import CameraModel, write_ros_camera_info
-from ilp.ground.shell import Server, create_app, listen
+from ilp.ground.shell import create_app
 
 ROOT = Path(__file__).resolve().parents[2]
 #: A short laboratory flight: small frames, so each takes a fraction of a second.
@@ -32,25 +32,10 @@ def shell(tmp_path_factory: pytest.TempPathFactory, token: str) -> Iterator[dict
     """The shell on uvicorn in a thread over an empty runs folder."""
     runs = tmp_path_factory.mktemp("flights") / "runs"
     runs.mkdir()
-    sock = listen("127.0.0.1", 0)
-    server = Server(create_app(runs, token, None))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert thread.is_alive() and time.monotonic() < deadline, "the server did not start"
-        time.sleep(0.01)
-    port = sock.getsockname()[1]
-    with httpx.Client(
-        base_url=f"http://127.0.0.1:{port}",
-        headers={"Authorization": f"Bearer {token}"},
-        timeout=30,
-    ) as client:
-        yield {"client": client, "port": port, "runs": runs, "token": token}
-    server.should_exit = True
-    thread.join(timeout=60)
-    sock.close()
-    assert not thread.is_alive()
+    with served(create_app(runs, token, None)) as port:
+        headers = {"Authorization": f"Bearer {token}"}
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", headers=headers, timeout=30) as c:
+            yield {"client": c, "port": port, "runs": runs, "token": token}
 
 
 def wait_for(what: Callable[[], Any], timeout: float = 240.0, step: float = 0.1) -> Any:

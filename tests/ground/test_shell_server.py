@@ -19,11 +19,12 @@ from typing import Any
 
 import httpx
 import pytest
+from shell_process import served
 from websockets.exceptions import InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 from ilp.cli import main
-from ilp.ground.shell import Server, create_app, listen
+from ilp.ground.shell import create_app
 from ilp.messages import encode
 from ilp.record import read_record
 
@@ -36,19 +37,8 @@ GAP_S = 150.0
 @pytest.fixture(scope="module")
 def port(runs_dir: Path, token: str) -> Iterator[int]:
     """The shell on uvicorn in a thread, on a free port of 127.0.0.1."""
-    sock = listen("127.0.0.1", 0)
-    server = Server(create_app(runs_dir, token, None))
-    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
-    thread.start()
-    deadline = time.monotonic() + 30
-    while not server.started:
-        assert thread.is_alive() and time.monotonic() < deadline, "the server did not start"
-        time.sleep(0.01)
-    yield sock.getsockname()[1]
-    server.should_exit = True
-    thread.join(timeout=30)
-    sock.close()
-    assert not thread.is_alive()
+    with served(create_app(runs_dir, token, None)) as port:
+        yield port
 
 
 @pytest.fixture(scope="module")
