@@ -24,7 +24,6 @@ from ilp.ground.shell.products import RANKING_FILE, RankingError, compute_rankin
 pytestmark = pytest.mark.anyio
 
 
-
 def _set_scenario_file(run: Path, file: str | None) -> None:
     path = run / "summary.json"
     summary = json.loads(path.read_text())
