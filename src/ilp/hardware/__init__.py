@@ -1,7 +1,9 @@
-"""Hardware deployment: drivers for the real gondola.
+"""Hardware deployment: drivers for the real gondola's devices (docs/hardware.md).
 
-Not built yet. The drivers will implement :class:`ilp.onboard.sensors.Sensors`, the same
-interface the simulator implements, so the on-board code is the same in both modes.
+The drivers sit behind the interfaces the simulator implements too
+(:class:`ilp.onboard.sensors.Sensors`), so the on-board code is the same in both modes; the
+emulators of :mod:`ilp.hardware.emulate` present devices that speak the same protocols.
+This package is being built (issue 18): docs/hardware.md says what exists.
 """
 
 __all__: list[str] = []
