@@ -8,8 +8,9 @@ an internal error: one line (``--debug`` shows the traceback) and exit code 1.
 
 The commands: :mod:`~ilp.cli.fly` (``fly``, ``report``), :mod:`~ilp.cli.compress`,
 :mod:`~ilp.cli.passes`, :mod:`~ilp.cli.shell`, and the groups :mod:`~ilp.cli.scenario`,
-:mod:`~ilp.cli.terrain`, :mod:`~ilp.cli.store`, :mod:`~ilp.cli.science` and
-:mod:`~ilp.cli.evaluate`; what several of them use is in :mod:`~ilp.cli.options`.
+:mod:`~ilp.cli.terrain`, :mod:`~ilp.cli.store`, :mod:`~ilp.cli.science`,
+:mod:`~ilp.cli.evaluate` and :mod:`~ilp.cli.camera`; what several of them use is in
+:mod:`~ilp.cli.options`.
 
 Start-up stays short: the package imports only typer; each command imports what it uses, so
 ``ilp --help`` and ``ilp --version`` load no numerical library, and ``ilp version`` is answered
@@ -28,7 +29,18 @@ from typing import Annotated
 import typer
 
 from ilp import __version__
-from ilp.cli import compress, evaluate, fly, passes, scenario, science, shell, store, terrain
+from ilp.cli import (
+    camera,
+    compress,
+    evaluate,
+    fly,
+    passes,
+    scenario,
+    science,
+    shell,
+    store,
+    terrain,
+)
 from ilp.cli.options import quick_exit_allowed
 from ilp.cli.terrain import simple_call
 from ilp.errors import IlpError
@@ -87,6 +99,7 @@ app.add_typer(terrain.terrain_app, name="terrain")
 app.add_typer(store.store_app, name="store")
 app.add_typer(science.science_app, name="science")
 app.add_typer(evaluate.evaluate_app, name="evaluate")
+app.add_typer(camera.camera_app, name="camera")
 
 
 def main(argv: list[str] | None = None) -> int:
