@@ -51,6 +51,7 @@ __all__ = [
     "StoreSpec",
     "TerrainSpec",
     "ThrusterSpec",
+    "ToleranceSpec",
     "WindSpec",
     "apply_overrides",
     "load_scenario",
@@ -320,6 +321,48 @@ class LightSpec(_Spec):
     azimuth_deg: float = 135.0
 
 
+class ToleranceSpec(_Spec):
+    """Manufacturing tolerances (paper §7): the true camera and altimeter drawn around their
+    calibration, once per flight, with these σ. The simulator renders and ranges with the
+    drawn ones; the on-board side has only the calibration. All zero (the default): the
+    devices are as calibrated."""
+
+    #: σ of each focal length, as a fraction of it.
+    focal_frac: Annotated[float, Field(ge=0, le=0.1)] = 0.0
+    #: σ of each coordinate of the principal point, pixels.
+    principal_point_px: Annotated[float, Field(ge=0, le=100)] = 0.0
+    #: σ of each distortion coefficient (k1, k2, p1, p2, k3), added to the calibrated ones.
+    distortion: tuple[NonNegative, NonNegative, NonNegative, NonNegative, NonNegative] = (
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+        0.0,
+    )
+    #: σ of the altimeter's range bias, metres.
+    altimeter_bias_m: NonNegative = 0.0
+    #: σ of the altimeter's scale error, as a fraction of the range.
+    altimeter_scale_frac: Annotated[float, Field(ge=0, le=0.1)] = 0.0
+    #: σ of the altimeter's beam misalignment from its calibrated boresight, degrees, about
+    #: each of the camera's x and y axes.
+    mounting_deg: Annotated[float, Field(ge=0, le=10)] = 0.0
+
+    @property
+    def enabled(self) -> bool:
+        """Whether any tolerance is drawn."""
+        return any(
+            v > 0
+            for v in (
+                self.focal_frac,
+                self.principal_point_px,
+                *self.distortion,
+                self.altimeter_bias_m,
+                self.altimeter_scale_frac,
+                self.mounting_deg,
+            )
+        )
+
+
 class ProcessorSpec(_Spec):
     """The flight computer, as a slowdown factor against this machine."""
 
@@ -421,6 +464,7 @@ class Scenario(_Spec):
     reference: ReferenceSpec = ReferenceSpec()
     light: LightSpec = LightSpec()
     processor: ProcessorSpec = ProcessorSpec()
+    tolerances: ToleranceSpec = ToleranceSpec()
     thrusters: ThrusterSpec = ThrusterSpec()
     faults: list[FaultSpec] = []
     downlink: DownlinkSpec = DownlinkSpec()

@@ -119,7 +119,7 @@ class FlightResult:
 
 def _footprint(acq: Acquisition, world: World, n_side: int = 8) -> NDArray[np.float64]:
     """Ground polygon (N, 2) of a frame: the image border's rays cast onto the truth terrain."""
-    cam = world.camera
+    cam = world.true_camera
     s = np.linspace(0.0, 1.0, n_side, endpoint=False)
     w, h = cam.width - 0.5, cam.height - 0.5
     border = np.concatenate(
@@ -674,6 +674,8 @@ def _fly(
     )
     summary["dem"] = dem
     summary["products_level"] = products_level
+    if scenario.tolerances.enabled:
+        summary["tolerances"] = world.devices.as_dict(world.camera)
     if stopped:
         summary["stopped_by_command"] = {"frames": len(rows), "planned": planned}
     if products_level == "full":

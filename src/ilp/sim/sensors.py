@@ -20,6 +20,7 @@ from ilp.scenario import AltimeterSpec, CameraSpec, FaultSpec
 from ilp.sim.raycast import Heightfield, altimeter_range_m, prepare_heightfield
 from ilp.sim.render import ImagerModel, expose, render_radiance
 from ilp.sim.terrain import TerrainWindow
+from ilp.sim.tolerances import Devices
 from ilp.sim.world import TruthState, World
 from ilp.streams import stream
 
@@ -134,7 +135,7 @@ class SimSensors:
         radiance = render_radiance(
             surface,
             window.albedo,
-            world.camera,
+            world.true_camera,
             truth.R_world_from_cam,
             truth.p_cam_in_world,
             sun,
@@ -149,9 +150,11 @@ class SimSensors:
             read_noise_dn = im.read_noise_e * (2**im.bits - 1) / im.full_well_e
             image = _inject(image, fault, read_noise_dn, stream(seed, "fault", index))
         timings["render_s"] = time.perf_counter() - t0
-        axis_world = truth.R_world_from_cam @ self._alt_axis_cam
+        # The beam as mounted (its misalignment from the calibrated boresight), the range as
+        # the device measures it (its bias and scale), then its noise.
+        axis_world = truth.R_world_from_cam @ (world.devices.mount_R @ self._alt_axis_cam)
         true_range = float(altimeter_range_m(surface, truth.p_cam_in_world, axis_world))
-        measured = self._altimeter(true_range, stream(seed, "altimeter", index))
+        measured = self._altimeter(true_range, stream(seed, "altimeter", index), world.devices)
         frame = Frame(
             index=index,
             t_s=truth.t_s,
@@ -172,11 +175,13 @@ class SimSensors:
             fault.kind if fault is not None else "",
         )
 
-    def _altimeter(self, true_range_m: float, rng: np.random.Generator) -> float | None:
+    def _altimeter(
+        self, true_range_m: float, rng: np.random.Generator, devices: Devices
+    ) -> float | None:
         spec = self._alt_spec
         if not math.isfinite(true_range_m) or true_range_m > spec.max_range_m:
             return None
         if rng.random() < spec.dropout_probability:
             return None
         sigma = math.hypot(spec.range_noise_m, spec.range_noise_frac * true_range_m)
-        return max(float(true_range_m + sigma * rng.standard_normal()), 1e-3)
+        return max(float(devices.measure(true_range_m) + sigma * rng.standard_normal()), 1e-3)

@@ -21,6 +21,7 @@ from ilp.sim.atmosphere import EarthLabAtmosphere, MarsAtmosphere
 from ilp.sim.balloon import BalloonDynamics, BalloonTrajectory
 from ilp.sim.gondola import GondolaPointing
 from ilp.sim.terrain import TerrainWindow, make_terrain
+from ilp.sim.tolerances import draw_devices
 from ilp.sim.wind import NoWind, ProfileWind
 from ilp.streams import stream
 
@@ -99,7 +100,10 @@ class World:
         self.seed = scenario.seed
         loc = scenario.location
         self.frame = mars.FlightFrame(loc.lat_deg, loc.lon_deg)
+        #: The camera as calibrated (what the on-board side has) and as built (what renders).
         self.camera = camera_model(scenario)
+        self.devices = draw_devices(scenario.tolerances, self.camera, self.seed)
+        self.true_camera = self.devices.camera
         float_height = scenario.balloon.float_height_m
         self.resolution_m = scenario.terrain.resolution_m or self.camera.gsd_m(float_height) / 2.0
         self.terrain = make_terrain(scenario.terrain, self.resolution_m, self.seed, self.frame)
@@ -204,7 +208,7 @@ class World:
 
     def footprint_window(self, state: TruthState, sun_dir: NDArray[np.float64]) -> TerrainWindow:
         """The truth terrain the camera can see from ``state``, plus the shadow-casting margin."""
-        cam = self.camera
+        cam = self.true_camera
         h_flat = max(state.height_above_ground_m, 1e-3)
         half = 1.5 * max(cam.footprint_m(h_flat)) / 2.0 + 4.0 * self.resolution_m
         x, y = state.p_cam_in_world[:2]
