@@ -361,3 +361,17 @@ def test_a_pty_opened_by_hand_is_a_port(target: Target) -> None:
         assert os.path.exists(device.port)
         with TFminiS(device.port, timeout_s=TIMEOUT_S) as driver:
             assert driver.read().range_m == 2.5
+
+
+def test_a_streaming_device_is_read_too(target: Target) -> None:
+    # configure=False leaves the device at its power-up 100 Hz stream: read takes the first
+    # frame after its trigger, and garbage on the stream is still garbage.
+    with TFminiEmulator(target) as device:
+        with TFminiS(device.port, timeout_s=TIMEOUT_S, configure=False) as driver:
+            assert device.rate_hz == 100
+            assert [driver.read().range_m for _ in range(3)] == [2.5, 2.5, 2.5]
+            device.set_mode("garbage")
+            faults = {driver.read().fault for _ in range(3)}
+            assert faults == {AltimeterFault.GARBAGE}
+            device.set_mode("normal")
+            assert driver.read().range_m == 2.5

@@ -351,7 +351,7 @@ class AltimeterFault(enum.Enum):
     TIMEOUT = "timeout"
     """No byte at all before the time-out (a silent device)."""
     CHECKSUM = "checksum"
-    """Frames came, but with bad checksums, and no good one before the time-out."""
+    """Frames came (a header and 9 bytes each), but with bad checksums, and no good one."""
     WEAK_SIGNAL = "weak_signal"
     """Strength below 100, or Dist = -1 (§5.4): no target, or too dark a surface."""
     SATURATED = "saturated"
@@ -579,12 +579,14 @@ class TFminiS:
             self.close()
             return self._fault(AltimeterFault.UNPLUGGED, t_s, f"{self.port}: {exc}")
         self._decoder.clear()
-        if self._decoder.bad_checksums > bad0:
-            n = self._decoder.bad_checksums - bad0
-            return self._fault(AltimeterFault.CHECKSUM, t_s, f"{n} frames with a bad checksum")
-        if self._decoder.dropped_bytes > dropped0:
-            n = self._decoder.dropped_bytes - dropped0
-            return self._fault(AltimeterFault.GARBAGE, t_s, f"{n} bytes and no frame")
+        bad = self._decoder.bad_checksums - bad0
+        dropped = self._decoder.dropped_bytes - dropped0
+        # Checksum: the bytes were frames (right header, right length) with a wrong sum;
+        # garbage: bytes that were mostly not frames at all.
+        if bad and dropped <= bad * DATA_FRAME_LENGTH:
+            return self._fault(AltimeterFault.CHECKSUM, t_s, f"{bad} frames with a bad checksum")
+        if dropped:
+            return self._fault(AltimeterFault.GARBAGE, t_s, f"{dropped} bytes and no frame")
         return self._fault(AltimeterFault.TIMEOUT, t_s, f"nothing in {self.timeout_s} s")
 
     def _reading(self, frame: DataFrame, t_s: float) -> AltimeterReading:

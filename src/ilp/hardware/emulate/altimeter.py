@@ -15,7 +15,7 @@ Fault modes, switched at run time with :meth:`TFminiEmulator.set_mode`:
 ``"silent"``
     Nothing is sent and commands are not answered (a dead or powered-off device).
 ``"garbage"``
-    Random bytes, with the header byte 0x59 in them often, instead of frames.
+    Uniform random bytes (9 per frame) instead of frames, as from a noisy line.
 ``"weak_signal"``
     Frames with Dist = -1 and a strength below 100 (§5.4, Table 8).
 ``"saturated"``
@@ -405,7 +405,7 @@ class TFminiEmulator:
         mode = self._mode
         self.frames_sent += 1
         if mode == "garbage":
-            return bytes(self._rng.choice((0x59, self._rng.randrange(256))) for _ in range(9))
+            return self._rng.randbytes(9)
         temp = self._temperature_raw
         if mode == "weak_signal":
             return encode_data_frame(DataFrame(DIST_WEAK, 40, temp))
