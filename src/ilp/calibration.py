@@ -265,6 +265,27 @@ def _subpix_window(corners: NDArray[np.float32], cols: int) -> int:
     return int(np.clip(np.floor(0.4 * spacing), 2, 11))
 
 
+def _refine_charuco(
+    grey: NDArray[np.uint8], corners: NDArray[np.float32], board: BoardSpec
+) -> NDArray[np.float32]:
+    """ChArUco corners refined by cornerSubPix in a window inside the markers' white margin.
+
+    A window reaching a marker's black border pulls the corner towards it (biases of up to a
+    pixel on 20-30 px squares with OpenCV's own refinement); the margin around each marker is
+    ``(SQUARE_M - MARKER_M) / 2``, a fraction of the smallest corner spacing in the image.
+    """
+    pts = corners.reshape(-1, 2).astype(np.float64)
+    gaps = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=-1)
+    np.fill_diagonal(gaps, np.inf)
+    spacing = float(np.min(gaps))
+    margin = 0.5 * (board.square_m - (board.marker_m or 0.0)) / board.square_m * spacing
+    half = int(np.clip(np.floor(0.9 * margin), 2, 11))
+    refined = cv2.cornerSubPix(
+        grey, corners.reshape(-1, 1, 2).copy(), (half, half), (-1, -1), _SUBPIX_CRITERIA
+    )
+    return np.asarray(refined, dtype=np.float32).reshape(-1, 2)
+
+
 def detect_board(image: NDArray[Any], board: BoardSpec) -> Detection | None:
     """Find the board in an image.
 
@@ -299,10 +320,11 @@ def detect_board(image: NDArray[Any], board: BoardSpec) -> Detection | None:
         return None
     index = np.asarray(ids, dtype=np.int64).ravel()
     obj = board.object_points()[index]
+    corners = _refine_charuco(grey, np.asarray(corners, dtype=np.float32), board)
     centred = obj[:, :2] - obj[:, :2].mean(axis=0)
     if np.linalg.matrix_rank(centred.astype(np.float64), tol=1e-9) < 2:
         return None
-    return Detection(np.asarray(corners, dtype=np.float32).reshape(-1, 2), obj)
+    return Detection(corners.reshape(-1, 2), obj)
 
 
 @dataclass(frozen=True)

@@ -70,7 +70,7 @@ def camera_calibrate(
     path = write_calibration(out, result, "ros" if chosen == "ros" else "opencv")
 
     t = table(title=f"Reprojection error per image ({escape(spec.text)})")
-    t.add_column("image")
+    t.add_column("image", overflow="fold")
     t.add_column("corners", justify="right")
     t.add_column("RMS px", justify="right")
     errors = {v.image: v for v in result.views}
@@ -84,6 +84,8 @@ def camera_calibrate(
     cam = result.camera
     std = result.std_intrinsics
     s = table(title="Calibration", show_header=False)
+    s.add_column("what")
+    s.add_column("value", overflow="fold")
     s.add_row("views used", f"{len(result.views)} of {len(images)}")
     if result.without_board:
         s.add_row("no board in", escape(", ".join(result.without_board)))
