@@ -1,6 +1,6 @@
 """Camera calibration from board images, against synthetic boards rendered with a known camera.
 
-The truth is tests/_boards.py's camera (640 × 480, barrel distortion, decentred principal
+The truth is benchmarks/_boards.py's camera (640 × 480, barrel distortion, decentred principal
 point); every image is rendered by inverse mapping through it with blur and noise. Targets of
 issue 18: RMS ≤ 0.3 px, fx and fy within 0.5 %, the principal point within 2 px.
 """

@@ -1,4 +1,5 @@
-"""Synthetic images of calibration boards, rendered with a known camera (tests' truth).
+"""Synthetic images of calibration boards rendered with a known camera (the truth of
+tests/test_calibration.py and benchmarks/bench_calibration.py).
 
 Each output pixel is inverse-mapped: its ``s × s`` sub-pixel samples are undistorted through the
 true camera (:meth:`ilp.camera.CameraModel.rays`, Newton on the Brown–Conrady polynomial, once
