@@ -127,12 +127,13 @@ COMMANDS = [
     ["shell"],
     ["science", "richness"],
     ["evaluate", "richness"],
+    ["camera", "calibrate"],
     ["version"],
 ]
 
 
 @pytest.mark.parametrize(
-    "args", [[], ["scenario"], ["terrain"], ["store"], ["evaluate"], *COMMANDS]
+    "args", [[], ["scenario"], ["terrain"], ["store"], ["evaluate"], ["camera"], *COMMANDS]
 )
 def test_help_exits_0_on_every_command(args: list[str]) -> None:
     proc = _ilp(*args, "--help")
