@@ -4,19 +4,22 @@
 # micro-propulsion units in still indoor air and lit by a fixed lamp.
 name: lab-ptb
 description: >
-  Laboratory planetary test bed: 2.5 m above a 9 m × 6 m mock terrain, 2 cm/s on thrusters,
+  Laboratory planetary test bed: 2.5 m above a 9 m × 6 m mock terrain, a lawnmower survey of
+  it flown at 2 cm/s on thrusters closed loop on the navigator's estimate, inside a geofence;
   no wind, Earth gravity and air.
 environment: lab
 location:
   lat_deg: 32.0
   lon_deg: 20.0
 start_time: "2027-03-01T12:00:00Z"
-frames: 6
+# The survey ends the flight when it reaches its last waypoint; this is only a cap.
+frames: 60
 seed: 2
 balloon:
   system_mass_kg: 2.0
   float_height_m: 2.5
-  start_xy_m: [-2.5, 0.0]
+  # Released over the survey's first corner.
+  start_xy_m: [-3.0, -1.5]
   drag_coefficient: 0.47
   added_mass_coefficient: 0.5
 camera:
@@ -42,6 +45,16 @@ thrusters:
   enabled: true
   max_thrust_n: 0.05
   velocity_mps: [0.02, 0.0]
+# The survey (docs/scenarios.md, route): two 6 m lines along the terrain's length, 1.5 m in
+# from its edges (the 3.5 m footprint still reaches them), 3 m apart (side overlap 14 %),
+# flown from the corner nearest the release; the geofence is the terrain less 0.5 m.
+route:
+  survey:
+    bounds: terrain
+    spacing_m: 3.0
+    margin_m: 1.5
+  geofence_margin_m: 0.5
+  speed_mps: 0.02
 terrain:
   source: synthetic
   length_scale: 0.001

@@ -24,8 +24,10 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    SerializerFunctionWrapHandler,
     ValidationError,
     field_validator,
+    model_serializer,
     model_validator,
 )
 
@@ -381,6 +383,59 @@ class ThrusterSpec(_Spec):
     gain_i: NonNegative = 0.2
 
 
+class SurveySpec(_Spec):
+    """A lawnmower survey of a box (:func:`ilp.onboard.guidance.lawnmower`)."""
+
+    #: The box surveyed: ``terrain`` (the mock terrain's ``half_extent_m``) or
+    #: ``[x_min, y_min, x_max, y_max]`` in the flight plane, metres.
+    bounds: Literal["terrain"] | tuple[float, float, float, float] = "terrain"
+    #: Line spacing, metres; ``None``: the camera footprint less ``side_overlap``.
+    spacing_m: Positive | None = None
+    side_overlap: Annotated[float, Field(ge=0, lt=1)] = 0.15
+    #: How far inside the box the track stays, metres.
+    margin_m: NonNegative = 1.5
+
+    @field_validator("bounds")
+    @classmethod
+    def _box(
+        cls, value: Literal["terrain"] | tuple[float, float, float, float]
+    ) -> Literal["terrain"] | tuple[float, float, float, float]:
+        if value != "terrain" and not (value[0] < value[2] and value[1] < value[3]):
+            raise ValueError("bounds: need x_min < x_max and y_min < y_max")
+        return value
+
+
+class RouteSpec(_Spec):
+    """A route the thrusters fly closed loop on the navigator's estimate (docs/scenarios.md).
+
+    Exactly one of ``waypoints_xy_m`` and ``survey``; none of either: no route (the thrusters
+    hold ``thrusters.velocity_mps``).
+    """
+
+    waypoints_xy_m: list[tuple[float, float]] | None = None
+    survey: SurveySpec | None = None
+    #: The geofence: the mock terrain (``terrain.half_extent_m``) less this margin, metres;
+    #: ``None``: no geofence.
+    geofence_margin_m: NonNegative | None = 0.5
+    #: Ground-speed limit and gain of the guidance law, waypoint radius.
+    speed_mps: Annotated[float, Field(gt=0, le=0.02)] = 0.02
+    gain_per_s: Positive = 0.05
+    waypoint_radius_m: Positive = 0.02
+
+    @model_validator(mode="after")
+    def _one(self) -> RouteSpec:
+        if self.waypoints_xy_m is not None and self.survey is not None:
+            raise ValueError("give waypoints_xy_m or survey, not both")
+        if self.waypoints_xy_m is not None and len(self.waypoints_xy_m) == 0:
+            raise ValueError("waypoints_xy_m: needs at least one waypoint")
+        return self
+
+    @property
+    def enabled(self) -> bool:
+        """Whether there is a route to fly."""
+        return self.waypoints_xy_m is not None or self.survey is not None
+
+
 class StoreSpec(_Spec):
     """The on-board product store: its capacity and when memory pressure starts."""
 
@@ -466,6 +521,7 @@ class Scenario(_Spec):
     processor: ProcessorSpec = ProcessorSpec()
     tolerances: ToleranceSpec = ToleranceSpec()
     thrusters: ThrusterSpec = ThrusterSpec()
+    route: RouteSpec = RouteSpec()
     faults: list[FaultSpec] = []
     downlink: DownlinkSpec = DownlinkSpec()
     #: The relay passes: orbiters predicted over the track (MRO, Odyssey and TGO by default),
@@ -483,7 +539,24 @@ class Scenario(_Spec):
     def _length(self) -> Scenario:
         if (self.frames is None) == (self.duration_s is None):
             raise ValueError("give exactly one of 'frames' or 'duration_s'")
+        if self.route.enabled and not self.thrusters.enabled:
+            raise ValueError("route: a route is flown by the thrusters (thrusters.enabled)")
+        needs_terrain = self.route.geofence_margin_m is not None or (
+            self.route.survey is not None and self.route.survey.bounds == "terrain"
+        )
+        if self.route.enabled and needs_terrain and self.terrain.half_extent_m is None:
+            raise ValueError(
+                "route: the geofence and a survey of the terrain need terrain.half_extent_m"
+            )
         return self
+
+    @model_serializer(mode="wrap")
+    def _without_empty_route(self, handler: SerializerFunctionWrapHandler) -> dict[str, Any]:
+        # A scenario without a route dumps (and digests) as it did before routes existed.
+        data: dict[str, Any] = handler(self)
+        if not self.route.enabled:
+            data.pop("route", None)
+        return data
 
     def with_frames(self, frames: int) -> Scenario:
         """The same scenario flown for ``frames`` frames."""

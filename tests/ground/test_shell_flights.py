@@ -174,7 +174,7 @@ def test_a_queued_flight_is_cancelled_and_an_uplink_is_acked(shell: dict[str, An
     )
     refused = client.post(
         f"/api/flights/{running}/uplink",
-        json={"kind": "route", "waypoints_xy_m": [[0.0, 1.0]]},
+        json={"kind": "route", "waypoints_xy_m": [[0.0, 9.0]]},
     )
     bad = client.post(
         f"/api/flights/{running}/uplink",
@@ -191,7 +191,8 @@ def test_a_queued_flight_is_cancelled_and_an_uplink_is_acked(shell: dict[str, An
 
     cmds = wait_for(acked)
     assert cmds[ids[0]]["accepted"] is True
-    assert cmds[ids[1]]["accepted"] is False and "no route" in cmds[ids[1]]["reason"]
+    # The lab rig flies routes; one leaving the mock terrain's geofence is refused.
+    assert cmds[ids[1]]["accepted"] is False and "geofence" in cmds[ids[1]]["reason"]
     client.post(f"/api/flights/{running}/stop")
     assert wait_for(lambda: over(client, running))["state"] == "done"
     assert flight(client, queued)["state"] == "cancelled"

@@ -34,12 +34,13 @@ Thrusters (laboratory rig)
     A PI loop on each velocity axis: ``a_cmd = k_p e_v + k_i ∫ e_v``, thrust
     ``F = F_max tanh(m_eff a_cmd / F_max)`` per axis (a smooth saturation, so the right-hand side
     stays differentiable for the adaptive integrator), with ``m_eff = m + C_a rho V``. The
-    horizontal velocity error is against ``ThrusterSpec.velocity_mps``; the vertical velocity
+    horizontal velocity error is against ``ThrusterSpec.velocity_mps`` (or, flying a route, the
+    guidance's command: :meth:`BalloonDynamics.command_velocity`); the vertical velocity
     command is ``k_p (z_f - z)``, an outer height loop around the same PI velocity loop (a PI on
-    height alone would be unstable: nothing would damp it). The closed height loop's
-    characteristic polynomial ``s^3 + k_p s^2 + (k_p^2 + k_i) s + k_i k_p`` is stable for any
-    positive gains. The integrators use back-calculation anti-windup: ``d/dt ∫e = e + (a - a_cmd)
-    / k_p``, so they stop growing once the thrust saturates.
+    height alone would be unstable: nothing would damp it), or the guidance's height hold. The
+    closed height loop's characteristic polynomial ``s^3 + k_p s^2 + (k_p^2 + k_i) s + k_i k_p``
+    is stable for any positive gains. The integrators use back-calculation anti-windup:
+    ``d/dt ∫e = e + (a - a_cmd) / k_p``, so they stop growing once the thrust saturates.
 
 Integration
     :func:`scipy.integrate.solve_ivp` with DOP853 (8th order: the right-hand side is smooth, so
@@ -264,6 +265,8 @@ class BalloonDynamics:
                     f"BalloonDynamics: thruster velocity_mps must be finite, got {(vx, vy)!r}"
                 )
             self._v_cmd = (float(vx), float(vy))
+            #: The vertical velocity command of a route's guidance (None: hold z_f on truth).
+            self._vz_cmd: float | None = None
             self._kp = float(self.thrusters.gain_p)
             self._ki = float(self.thrusters.gain_i)
             self._f_max = float(self.thrusters.max_thrust_n)
@@ -396,12 +399,43 @@ class BalloonDynamics:
             [
                 self._v_cmd[0] - v[0],
                 self._v_cmd[1] - v[1],
-                self._kp * (self.float_altitude_m - float(state[2])) - v[2],
+                (
+                    self._kp * (self.float_altitude_m - float(state[2]))
+                    if self._vz_cmd is None
+                    else self._vz_cmd
+                )
+                - v[2],
             ]
         )
         a_cmd = self._kp * e + self._ki * state[6:9]
         thrust = self._f_max * np.tanh(m_eff * a_cmd / self._f_max)
         return thrust, e, a_cmd
+
+    def command_velocity(self, v_mps: tuple[float, float, float] | None) -> None:
+        """Track a commanded velocity from now on (a route's guidance), or go back to the
+        scenario's fixed one and the height hold on ``z_f`` (``None``).
+
+        Parameters
+        ----------
+        v_mps : (float, float, float) or None
+            ``(vx, vy, vz)``, world axes, m/s: the horizontal command replaces
+            ``ThrusterSpec.velocity_mps`` and the vertical one the outer height loop.
+
+        Raises
+        ------
+        InputError
+            Without thrusters, or for a command that is not three finite numbers.
+        """
+        if self.thrusters is None:
+            raise InputError("command_velocity: this balloon has no thrusters")
+        if v_mps is None:
+            vx, vy = self.thrusters.velocity_mps
+            self._v_cmd, self._vz_cmd = (float(vx), float(vy)), None
+            return
+        if len(v_mps) != 3 or not all(math.isfinite(float(c)) for c in v_mps):
+            raise InputError(f"command_velocity: expected 3 finite numbers, got {v_mps!r}")
+        self._v_cmd = (float(v_mps[0]), float(v_mps[1]))
+        self._vz_cmd = float(v_mps[2])
 
     def thrust_n(self, state: ArrayLike) -> _FloatArray:
         """Thrust (N, world axes) the controller applies at a full state; zeros without thrusters.

@@ -24,6 +24,7 @@ schemas) are importable from here too.
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 from collections.abc import Callable
 from concurrent.futures import Future
@@ -43,8 +44,9 @@ from ilp.camera import write_ros_camera_info
 from ilp.dem import Dem
 from ilp.errors import InputError
 from ilp.mars import FlightFrame
-from ilp.messages import Broadcast, CameraPose, Feed, Publisher, TruthPose
+from ilp.messages import Broadcast, CameraPose, Fault, Feed, Publisher, TruthPose
 from ilp.onboard.control import FlightControl
+from ilp.onboard.guidance import VelocityCommand
 from ilp.onboard.mapping.builder import PairDem
 from ilp.onboard.nav.bundle import AltimeterModel
 from ilp.onboard.nav.fusion import FusionConfig
@@ -82,6 +84,14 @@ from ilp.sim.summary import (
     science_summary,
     stats,
     write_summary,
+)
+from ilp.sim.survey import (
+    RouteFlight,
+    estimate_xyz,
+    fly_commands,
+    route_guidance,
+    route_report,
+    terrain_bounds,
 )
 from ilp.sim.terrain import make_terrain
 from ilp.sim.trajectory import TRAJECTORY_COLUMNS, TrajectoryRow
@@ -315,6 +325,8 @@ class _Shot:
     polygon: NDArray[np.float64] | None
     drift: Drift
     dynamics_s: float
+    #: Flying a route: the true (t, x, y) at each guidance command before the frame.
+    track: tuple[tuple[float, float, float], ...] = ()
 
 
 def _shoot(world: World, sensors: SimSensors, t_s: float) -> _Shot:
@@ -325,6 +337,18 @@ def _shoot(world: World, sensors: SimSensors, t_s: float) -> _Shot:
     acq = sensors.last if frame is not None else None
     polygon = _footprint(acq, world) if acq is not None else None
     return _Shot(acq, polygon, world.drift(), dynamics.elapsed_s)
+
+
+def _shoot_on_route(
+    world: World, sensors: SimSensors, commands: list[VelocityCommand], t_s: float
+) -> _Shot:
+    """Fly the guidance's commands up to ``t_s``, then take a frame (simulator's thread)."""
+    with Stopwatch() as dynamics:
+        track = fly_commands(world, sensors, commands)
+    shot = _shoot(world, sensors, t_s)
+    return dataclasses.replace(
+        shot, dynamics_s=shot.dynamics_s + dynamics.elapsed_s, track=tuple(track)
+    )
 
 
 def fly(
@@ -455,6 +479,13 @@ def _fly(
     # The mission knows where and how the gondola was released (the start pose) and how its
     # altimeter is calibrated (beam axis, noise).
     start = world.truth()
+    release = tuple(float(v) for v in start.p_cam_in_world)
+    release_xyz = (release[0], release[1], release[2])
+    # A route is flown closed loop on the navigator's estimate: the trigger's nominal speed is
+    # the guidance's speed limit, the speed it flies its lines at.
+    route = RouteFlight(scenario, route_guidance(scenario, world.camera, release_xyz), release_xyz)
+    if route.guidance is not None:
+        nominal_speed = route.guidance.config.speed_mps
     drift = world.drift()
     # From here on the world is the simulator thread's: the uploaded reference and the first
     # frame are made there while this thread sets up the store and predicts the passes.
@@ -522,7 +553,12 @@ def _fly(
         if control is not None:
             t_now = rows[-1].t_s if rows else 0.0
             apply = partial(
-                apply_uplink, t_s=t_now, pipeline=pipeline, downlink=downlink, world=world
+                apply_uplink,
+                t_s=t_now,
+                pipeline=pipeline,
+                downlink=downlink,
+                world=world,
+                route=route if scenario.thrusters.enabled else None,
             )
             if not control.checkpoint(gondola, t_now, apply):
                 stopped = True
@@ -537,10 +573,15 @@ def _fly(
         if acq is None or shot.polygon is None:
             break
         frame = acq.frame
-        # The trigger needs only the altimeter: the simulator takes the next frame meanwhile.
+        # The trigger needs only the altimeter: the simulator takes the next frame meanwhile
+        # (flying a route, once guidance has this frame's estimate).
+        t_next = None
         if planned is None or len(rows) + 1 < planned:
             t_next = frame.t_s + pipeline.cycle_s(frame)
-            pending = sim.submit(_shoot, world, sensors, t_next)
+            if not route.guided:
+                pending = sim.submit(_shoot, world, sensors, t_next)
+        route.track.extend(shot.track)
+        route.track.append((shot.drift.t_s, shot.drift.x_m, shot.drift.y_m))
         if downlink is not None:
             with Stopwatch(timings, "downlink_s"):
                 downlink.passes_until(world.utc(frame.t_s))
@@ -588,6 +629,24 @@ def _fly(
                 "overran": result.overran,
             }
         )
+        if route.guided:
+            route.after_frame(frame.t_s, estimate_xyz(result))
+            guidance = route.guidance
+            assert guidance is not None
+            if t_next is not None and not guidance.done:
+                commands = guidance.schedule(frame.t_s, t_next)
+                pending = sim.submit(_shoot_on_route, world, sensors, commands, t_next)
+            for message in guidance.drain_faults():
+                gondola.publish(
+                    Fault(
+                        seq=gondola.seq,
+                        t_s=frame.t_s,
+                        code="geofence",
+                        severity="warning",
+                        message=message,
+                        frame=frame.index,
+                    )
+                )
         if news.progress is not None:
             news.progress(len(rows), planned, row.as_dict())
 
@@ -683,6 +742,15 @@ def _fly(
     summary["science"] = science_summary(assessments, steps, scenario.processor.slowdown)
     if downlink_summary is not None:
         summary["downlink"] = downlink_summary
+    if route.guidance is not None:
+        summary["route"] = route_report(
+            route.guidance,
+            route.track,
+            [(r.true_x_m, r.true_y_m) for r in rows],
+            polygons,
+            terrain_bounds(scenario),
+            footprint_cell,
+        )
     write_summary(out / "summary.json", summary)
     return FlightResult(out, summary, rows)
 

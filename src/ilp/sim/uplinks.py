@@ -14,8 +14,9 @@ uplink                   in the simulated flight
                          on the camera it started with; choose the model for the next flight
 ``terrain_reference``    refused: the reference file's own transfer to the gondola is not
                          built; choose the DEM for the next flight
-``route``                refused: the simulated gondola's thrusters hold a fixed velocity
-                         (``thrusters.velocity_mps``); it follows no route
+``route``                applied when the scenario has thrusters: flown from the next frame
+                         on, closed loop on the navigator's estimate (a waypoint outside the
+                         geofence refuses it); refused without thrusters
 =======================  ===================================================================
 """
 
@@ -23,9 +24,11 @@ from __future__ import annotations
 
 import dataclasses
 
-from ilp.messages import Command, CommsWindowsUplink, TrajectoryForecastUplink
+from ilp.mars import FlightFrame
+from ilp.messages import Command, CommsWindowsUplink, RouteUplink, TrajectoryForecastUplink
 from ilp.onboard.pipeline import Pipeline
 from ilp.sim.relay import FlightDownlink
+from ilp.sim.survey import RouteFlight
 from ilp.sim.world import World
 
 __all__ = ["REFUSALS", "apply_uplink"]
@@ -39,10 +42,7 @@ REFUSALS = {
         "the simulated gondola cannot receive a reference DEM's file during a flight: choose "
         "it for the next flight"
     ),
-    "route": (
-        "the simulated gondola follows no route: its thrusters hold the scenario's fixed "
-        "velocity (thrusters.velocity_mps)"
-    ),
+    "route": "the simulated gondola has no thrusters (thrusters.enabled is false)",
 }
 """Why each uplink the simulated gondola does not take is refused."""
 
@@ -54,6 +54,7 @@ def apply_uplink(
     pipeline: Pipeline,
     downlink: FlightDownlink | None,
     world: World,
+    route: RouteFlight | None = None,
 ) -> str | None:
     """Apply an uplink between two frames.
 
@@ -69,6 +70,8 @@ def apply_uplink(
         The flight's downlink (None when the scenario has none).
     world : World
         The simulated world (for its clock: flight time to UTC).
+    route : RouteFlight or None, optional
+        The flight's route side, when the scenario has thrusters (a route uplink needs it).
 
     Returns
     -------
@@ -88,4 +91,15 @@ def apply_uplink(
         if downlink is not None:
             downlink.replan(now, speed_mps=command.nominal_speed_mps, toward_deg=command.toward_deg)
         return None
+    if isinstance(command, RouteUplink) and route is not None:
+        if command.waypoints_xy_m is not None:
+            points = [(float(x), float(y)) for x, y in command.waypoints_xy_m]
+        else:
+            assert command.waypoints_lat_lon_deg is not None
+            plane = FlightFrame(world.scenario.location.lat_deg, world.scenario.location.lon_deg)
+            points = []
+            for lat, lon in command.waypoints_lat_lon_deg:
+                x, y = plane.plane_from_geographic(lat, lon)
+                points.append((float(x), float(y)))
+        return route.uplink(points)
     return REFUSALS.get(command.kind, f"the simulated gondola takes no {command.kind} uplink")
