@@ -38,8 +38,9 @@ from pathlib import Path
 import numpy as np
 
 from ilp.ground.receiver import Receiver
-from ilp.link import HEADER_BYTES, TRAILER_BYTES
+from ilp.link import HEADER_BYTES, TRAILER_BYTES, LinkKey
 from ilp.onboard.downlink.sender import Sender, SenderConfig, WorkItem
+from ilp.scenario import SIMULATOR_TEST_KEY_HEX
 from ilp.sim.channel import Channel, ChannelConfig
 from ilp.sim.link_pass import LinkTiming, PassWindow, run_pass
 from ilp.streams import stream
@@ -80,9 +81,11 @@ def _campaign(
     rate_rel = _rate_profile(pass_s, lo, hi)
     confirmed: set[str] = set()
     with tempfile.TemporaryDirectory() as tmp:
-        receiver = Receiver(Path(tmp) / "ground")
+        key = LinkKey.from_hex(SIMULATOR_TEST_KEY_HEX)  # both ends authenticate, as flown
+        receiver = Receiver(Path(tmp) / "ground", key=key)
         sender = Sender(
             SenderConfig(payload_bytes=payload, adaptive_payload=adaptive),
+            key=key,
             on_confirmed=lambda p, n, h: confirmed.add(p),
         )
         channel = Channel(cfg, stream(seed, "link-bench-channel"))

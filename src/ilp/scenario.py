@@ -32,9 +32,11 @@ from pydantic import (
 )
 
 from ilp.errors import ScenarioError
+from ilp.link.auth import LinkKey
 from ilp.orbit import CommsConfig
 
 __all__ = [
+    "SIMULATOR_TEST_KEY_HEX",
     "AltimeterSpec",
     "BalloonSpec",
     "CameraSpec",
@@ -49,8 +51,10 @@ __all__ = [
     "ReferenceProductSpec",
     "ReferenceSpec",
     "RidgeSpec",
+    "RouteSpec",
     "Scenario",
     "StoreSpec",
+    "SurveySpec",
     "TerrainSpec",
     "ThrusterSpec",
     "ToleranceSpec",
@@ -445,8 +449,13 @@ class StoreSpec(_Spec):
     high_water: Annotated[float, Field(gt=0, lt=1)] = 0.85
 
 
+SIMULATOR_TEST_KEY_HEX = "e640d4168cae5cca0dbcaf934b63f9e3abe133ff9fce329e6a89047f59bd9dcb"
+"""The simulator's default link key: a TEST key, published here, never for a real link (the
+SHA-256 of ``b"ILP simulator link test key: public, never for flight"``)."""
+
+
 class LinkSpec(_Spec):
-    """The simulated relay channel and the link protocol's framing."""
+    """The simulated relay channel and the link protocol's framing and key."""
 
     #: Independent bit errors on every frame, in both directions.
     bit_error_rate: Annotated[float, Field(ge=0, le=1e-2)] = 1e-6
@@ -457,6 +466,21 @@ class LinkSpec(_Spec):
     cut_probability: Fraction = 0.2
     #: Payload bytes per data frame.
     frame_payload_bytes: Annotated[int, Field(ge=64, le=65536)] = 1024
+    #: The link's pre-shared key (hex, at least 16 bytes) that tags every frame, both ways
+    #: (HMAC-SHA256, docs/link.md). The default is a published TEST key, so simulated flights
+    #: authenticate as the gondola does; it protects nothing, and a real link needs its own.
+    auth_key_hex: str = Field(default=SIMULATOR_TEST_KEY_HEX, repr=False)
+
+    @field_validator("auth_key_hex")
+    @classmethod
+    def _key(cls, value: str) -> str:
+        LinkKey.from_hex(value, where="auth_key_hex")  # InputError is a ValueError
+        return value
+
+    @property
+    def auth_key(self) -> LinkKey:
+        """The pre-shared key of :attr:`auth_key_hex`."""
+        return LinkKey.from_hex(self.auth_key_hex, where="downlink.link.auth_key_hex")
 
 
 class DownlinkSpec(_Spec):

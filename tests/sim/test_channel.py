@@ -10,8 +10,10 @@ import pytest
 from scipy import stats
 
 from ilp.errors import InputError
-from ilp.link import FrameType, decode_frame, encode_frame
+from ilp.link import FrameType, LinkKey, decode_frame, encode_frame
 from ilp.sim.channel import Channel, ChannelConfig
+
+KEY = LinkKey(bytes(range(32)))
 
 
 def _popcount_diff(a: bytes, b: bytes) -> int:
@@ -29,7 +31,7 @@ def test_bit_errors_follow_the_binomial_law_and_the_crc_sees_them() -> None:
     corrupt = 0
     for k in range(n_frames):
         payload = rng.integers(0, 256, size - 36, np.uint8).tobytes()
-        frame = encode_frame(FrameType.DATA, 1, k + 1, payload=payload)
+        frame = encode_frame(FrameType.DATA, 1, k + 1, key=KEY, payload=payload)
         got = ch.transmit(frame, float(k), 0.01, "to_receiver")
         assert got is not None and len(got) == len(frame)
         d = _popcount_diff(frame, got)
@@ -38,7 +40,7 @@ def test_bit_errors_follow_the_binomial_law_and_the_crc_sees_them() -> None:
             corrupt += 1
             # Every corrupted frame is caught by its CRC-32 (zlib's check, recomputed here).
             assert zlib.crc32(got[:-4]) != int.from_bytes(got[-4:], "big")
-            assert decode_frame(got, 1000) == "bad_crc"
+            assert decode_frame(got, 1000, key=KEY, context=b"") == "bad_crc"
     bits = n_frames * size * 8
     assert ch.stats.bits_flipped == sum(flips)
     assert ch.stats.corrupted == corrupt

@@ -19,20 +19,34 @@ from ilp.errors import InputError
 from ilp.ground.receiver import CommandResult, Receiver, ReceiverConfig
 from ilp.link import (
     HEADER_BYTES,
+    NONCE_BYTES,
     TRAILER_BYTES,
     CommandCode,
     CommandStatus,
     Direction,
     FrameType,
+    LinkKey,
     decode_frame,
     encode_frame,
+    frame_context,
     parse_listing,
 )
 from ilp.onboard.downlink.sender import Sender, SenderConfig, WorkItem
+from ilp.scenario import SIMULATOR_TEST_KEY_HEX
 from ilp.sim.channel import Channel, ChannelConfig
 from ilp.sim.link_pass import IdealChannel, LinkTiming, PassReport, PassWindow, run_pass
 
 RATE_BPS = 256_000.0
+KEY = LinkKey.from_hex(SIMULATOR_TEST_KEY_HEX)
+
+
+def _enc(
+    end: Sender | Receiver, ftype: FrameType, session: int, seq: int, **kw: int | bytes
+) -> bytes:
+    """A frame tagged under the link key in ``end``'s session, as only a key holder can."""
+    ctx = end.auth_context
+    context = frame_context(ftype, ctx[:NONCE_BYTES], ctx[NONCE_BYTES:]) or b""
+    return encode_frame(ftype, session, seq, key=KEY, context=context, **kw)  # type: ignore[arg-type]
 
 
 def _products(seed: int, count: int, lo: int = 5_000, hi: int = 120_000) -> dict[str, bytes]:
@@ -79,9 +93,11 @@ def _campaign(
     sender_config: SenderConfig | None = None,
     receiver_config: ReceiverConfig | None = None,
 ) -> tuple[list[PassReport], _Ground, Receiver]:
-    receiver = Receiver(tmp_path / "ground", receiver_config or ReceiverConfig(durable=False))
+    receiver = Receiver(
+        tmp_path / "ground", receiver_config or ReceiverConfig(durable=False), key=KEY
+    )
     ground = _Ground(receiver, products)
-    sender = Sender(sender_config, on_confirmed=ground, session_ids=_ids())
+    sender = Sender(sender_config, key=KEY, on_confirmed=ground, session_ids=_ids())
     reports = []
     for k in range(max_passes):
         work = [
@@ -115,12 +131,13 @@ def test_clean_channel_delivers_everything_in_one_pass(tmp_path: Path) -> None:
     assert rep.goodput_bytes == rep.bytes_offered == volume
     assert rep.retransmitted_bytes == 0 and rep.rejected == {}
     # Goodput efficiency: payload over all air bytes, both ways. At 1024 B payloads a DATA
-    # frame carries 1024 of 1064 air bytes (96.2 %); offers, polls, replies and the turnarounds'
-    # partial last frames cost the rest.
+    # frame carries 1024 of 1080 air bytes (94.8 %: header 32, tag 16, CRC 4, sync marker 4);
+    # offers, polls, replies and the turnarounds' partial last frames cost the rest.
+    air = HEADER_BYTES + TRAILER_BYTES + 4
     data_frames = sum(-(-len(b) // 1024) for b in products.values())
-    assert rep.efficiency <= volume / (volume + 40 * data_frames)
-    assert rep.efficiency > 0.94
-    assert rep.time_used_s < 8 * (volume / 0.94) / RATE_BPS + 2.0
+    assert rep.efficiency <= volume / (volume + air * data_frames)
+    assert rep.efficiency > 0.925
+    assert rep.time_used_s < 8 * (volume / 0.925) / RATE_BPS + 2.0
 
 
 def test_same_seed_same_pass(tmp_path: Path) -> None:
@@ -196,9 +213,9 @@ def test_long_loss_and_fragmented_status_still_converge(tmp_path: Path) -> None:
 
 def test_a_longer_prefix_extends_and_resends_nothing(tmp_path: Path) -> None:
     code = _products(8, 1, 200_000, 200_001)["frame-0000/ortho"]
-    receiver = Receiver(tmp_path / "g")
+    receiver = Receiver(tmp_path / "g", key=KEY)
     seen: list[tuple[str, int, str]] = []
-    sender = Sender(on_confirmed=lambda *a: seen.append(a), session_ids=_ids())
+    sender = Sender(key=KEY, on_confirmed=lambda *a: seen.append(a), session_ids=_ids())
     ch = IdealChannel()
     sender.set_work([WorkItem.of("img", code[:30_000], len(code))])
     r1 = run_pass(sender, receiver, ch, _window(0))
@@ -214,7 +231,7 @@ def test_a_longer_prefix_extends_and_resends_nothing(tmp_path: Path) -> None:
         ("img", 120_000, hashlib.sha256(code[:120_000]).hexdigest()),
     ]
     # The same prefix again (a store that has not yet marked it) is confirmed at once, free.
-    sender2 = Sender(on_confirmed=lambda *a: seen.append(a), session_ids=_ids(50))
+    sender2 = Sender(key=KEY, on_confirmed=lambda *a: seen.append(a), session_ids=_ids(50))
     sender2.set_work([WorkItem.of("img", code[:120_000], len(code))])
     r3 = run_pass(sender2, receiver, ch, _window(2))
     assert r3.confirmed == ("img",) and r3.bytes_offered == 0
@@ -224,18 +241,18 @@ def test_resume_after_both_ends_are_recreated(tmp_path: Path) -> None:
     products = _products(9, 3, 80_000, 100_000)
     volume = sum(len(b) for b in products.values())
     ch = IdealChannel()
-    receiver = Receiver(tmp_path / "g")
-    sender = Sender(session_ids=_ids())
+    receiver = Receiver(tmp_path / "g", key=KEY)
+    sender = Sender(key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of(p, b) for p, b in products.items()])
     r1 = run_pass(sender, receiver, ch, _window(0, length_s=4.0))  # too short for all
     assert r1.goodput_bytes < volume and not r1.completed
     held = sum(sum(e - s for s, e in rec.held) for rec in receiver.products().values())
     assert held == r1.goodput_bytes > 0
     del receiver, sender  # a crash of both ends
-    receiver = Receiver(tmp_path / "g")
+    receiver = Receiver(tmp_path / "g", key=KEY)
     assert held == sum(sum(e - s for s, e in rec.held) for rec in receiver.products().values())
     confirmed: list[str] = []
-    sender = Sender(on_confirmed=lambda p, n, h: confirmed.append(p), session_ids=_ids())
+    sender = Sender(key=KEY, on_confirmed=lambda p, n, h: confirmed.append(p), session_ids=_ids())
     sender.set_work([WorkItem.of(p, b) for p, b in products.items()])
     r2 = run_pass(sender, receiver, ch, _window(1, length_s=30.0))
     assert r2.completed
@@ -256,8 +273,8 @@ def _turns(sender: Sender, receiver: Receiver, n: int, budget: int = 20_000) -> 
 
 def test_a_crash_mid_pass_loses_only_what_was_not_yet_persisted(tmp_path: Path) -> None:
     data = _products(10, 1, 50_000, 50_001)["frame-0000/ortho"]
-    receiver = Receiver(tmp_path / "g")
-    sender = Sender(session_ids=_ids())
+    receiver = Receiver(tmp_path / "g", key=KEY)
+    sender = Sender(key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of("p", data)])
     sender.begin_pass()
     receiver.begin_pass()
@@ -268,9 +285,9 @@ def test_a_crash_mid_pass_loses_only_what_was_not_yet_persisted(tmp_path: Path) 
         receiver.receive(f)
     assert receiver.products()["p"].held != persisted  # in memory only
     del receiver
-    receiver = Receiver(tmp_path / "g")
+    receiver = Receiver(tmp_path / "g", key=KEY)
     assert receiver.products()["p"].held == persisted
-    sender2 = Sender(session_ids=_ids(100))
+    sender2 = Sender(key=KEY, session_ids=_ids(100))
     sender2.set_work([WorkItem.of("p", data)])
     rep = run_pass(sender2, receiver, IdealChannel(), _window(1))
     assert rep.completed and receiver.read("p") == data
@@ -278,28 +295,28 @@ def test_a_crash_mid_pass_loses_only_what_was_not_yet_persisted(tmp_path: Path) 
 
 
 def test_a_damaged_index_is_refused_with_its_name(tmp_path: Path) -> None:
-    receiver = Receiver(tmp_path / "g")
-    sender = Sender(session_ids=_ids())
+    receiver = Receiver(tmp_path / "g", key=KEY)
+    sender = Sender(key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of("p", b"abc" * 1000)])
     run_pass(sender, receiver, IdealChannel(), _window(0))
     (index,) = [p for p in (tmp_path / "g").glob("*.json") if p.name != "state.json"]
     index.write_text("{not json", encoding="utf-8")
     with pytest.raises(InputError, match=index.name):
-        Receiver(tmp_path / "g")
+        Receiver(tmp_path / "g", key=KEY)
 
 
 def test_an_index_claiming_more_than_its_data_is_cut_back(tmp_path: Path) -> None:
     data = b"xyz" * 5000
-    receiver = Receiver(tmp_path / "g")
-    sender = Sender(session_ids=_ids())
+    receiver = Receiver(tmp_path / "g", key=KEY)
+    sender = Sender(key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of("p", data)])
     run_pass(sender, receiver, IdealChannel(), _window(0))
     (blob,) = (tmp_path / "g").glob("*.data")
     blob.write_bytes(blob.read_bytes()[:4000])  # the data file lost its tail
-    again = Receiver(tmp_path / "g")
+    again = Receiver(tmp_path / "g", key=KEY)
     rec = again.products()["p"]
     assert rec.held == ((0, 4000),) and rec.verified_bytes == 0
-    sender = Sender(session_ids=_ids(10))
+    sender = Sender(key=KEY, session_ids=_ids(10))
     sender.set_work([WorkItem.of("p", data)])
     rep = run_pass(sender, again, IdealChannel(), _window(1))
     assert rep.completed and again.read("p") == data and rep.bytes_offered == len(data) - 4000
@@ -334,14 +351,14 @@ def _type(frame: bytes) -> FrameType:
 def test_commands_are_executed_and_acknowledged_once(tmp_path: Path) -> None:
     products = _products(12, 3, 2_000, 3_000)
     acks: list[CommandResult] = []
-    receiver = Receiver(tmp_path / "g", on_command_ack=acks.append)
+    receiver = Receiver(tmp_path / "g", on_command_ack=acks.append, key=KEY)
     calls: list[bytes] = []
 
     def on_command(args: bytes) -> bytes:
         calls.append(args)
         return args[::-1]
 
-    sender = Sender(on_command=on_command, session_ids=_ids())
+    sender = Sender(key=KEY, on_command=on_command, session_ids=_ids())
     ids = list(products)
     sender.set_work([WorkItem.of(p, b) for p, b in products.items()])
     c_list = receiver.queue_command(CommandCode.LIST)
@@ -380,22 +397,23 @@ def test_a_flood_of_one_command_executes_it_once(tmp_path: Path) -> None:
     sender.on_command = lambda args: calls.append(args) or b"done"
     body = struct.pack(">IB", 31, int(CommandCode.USER)) + b"ping"
     for k in range(20):  # the same command id repeated under fresh sequence numbers
-        frame = encode_frame(FrameType.COMMAND, sender.session, 100 + k, payload=body)
+        frame = _enc(sender, FrameType.COMMAND, sender.session, 100 + k, payload=body)
         assert sender.receive(frame) is None
     assert sender.receive(frame) == "replay"  # the very same frame again
     assert calls == [b"ping"]
     assert sender.stats["commands_executed"] == 1 and sender.stats["duplicate_commands"] == 19
     acks = [f for f in sender.burst(10_000) if _type(f) is FrameType.COMMAND_ACK]
     assert len(acks) == 20  # each copy is answered, with the one cached result
-    results = {decode_frame(f, 100).payload for f in acks}  # type: ignore[union-attr]
+    got = [decode_frame(f, 100, key=KEY, context=sender.auth_context) for f in acks]
+    results = {f.payload for f in got}  # type: ignore[union-attr]
     assert results == {struct.pack(">IB", 31, 0) + b"done"}
 
 
 def test_a_lost_confirm_ack_does_not_confirm_twice(tmp_path: Path) -> None:
     products = _products(13, 2, 3_000, 4_000)
-    receiver = Receiver(tmp_path / "g")
+    receiver = Receiver(tmp_path / "g", key=KEY)
     ground = _Ground(receiver, products)
-    sender = Sender(on_confirmed=ground, session_ids=_ids())
+    sender = Sender(key=KEY, on_confirmed=ground, session_ids=_ids())
     sender.set_work([WorkItem.of(p, b) for p, b in products.items()])
     dropped = {"n": 0}
 
@@ -419,8 +437,10 @@ def test_a_lost_confirm_ack_does_not_confirm_twice(tmp_path: Path) -> None:
 
 
 def _open_session(tmp_path: Path, data: bytes) -> tuple[Sender, Receiver]:
-    receiver = Receiver(tmp_path / "g", ReceiverConfig(durable=False, max_product_bytes=10**6))
-    sender = Sender(session_ids=_ids(77))
+    receiver = Receiver(
+        tmp_path / "g", ReceiverConfig(durable=False, max_product_bytes=10**6), key=KEY
+    )
+    sender = Sender(key=KEY, session_ids=_ids(77))
     sender.set_work([WorkItem.of("p", data)])
     sender.begin_pass()
     receiver.begin_pass()
@@ -437,38 +457,43 @@ def test_each_hostile_frame_is_counted_by_its_reason(tmp_path: Path) -> None:
     big = struct.pack(">QQ32sB", 10, 10**9, b"\0" * 32, 1) + b"z"
     cases = [
         (b"\x01\x06", "truncated"),
-        (encode_frame(FrameType.DATA, sid, 500, product=1, payload=b"ab")[:-1] + b"\0", "bad_crc"),
         (
-            encode_frame(FrameType.DATA, sid, 501, product=1, payload=b"ab", version=2),
+            _enc(receiver, FrameType.DATA, sid, 500, product=1, payload=b"ab")[:-1] + b"\0",
+            "bad_crc",
+        ),
+        (
+            _enc(receiver, FrameType.DATA, sid, 501, product=1, payload=b"ab", version=9),
             "bad_version",
         ),
-        (encode_frame(FrameType.DATA, sid + 1, 502, product=1, payload=b"ab"), "wrong_session"),
+        (_enc(receiver, FrameType.DATA, sid + 1, 502, product=1, payload=b"ab"), "wrong_session"),
         (
-            encode_frame(FrameType.DATA, sid, 503, product=1, offset=2**60, payload=b"ab"),
+            _enc(receiver, FrameType.DATA, sid, 503, product=1, offset=2**60, payload=b"ab"),
             "offset_out_of_range",
         ),
         (
-            encode_frame(FrameType.DATA, sid, 504, product=1, offset=len(data) - 1, payload=b"ab"),
+            _enc(
+                receiver, FrameType.DATA, sid, 504, product=1, offset=len(data) - 1, payload=b"ab"
+            ),
             "offset_out_of_range",
         ),
-        (encode_frame(FrameType.DATA, sid, 505, product=1), "bad_length"),
-        (encode_frame(FrameType.DATA, sid, 506, product=42, payload=b"ab"), "unknown_product"),
-        (encode_frame(FrameType.DATA, sid, 507, product=1, payload=b"x" * 5000), "oversize"),
-        (encode_frame(FrameType.STATUS, sid, 508), "unexpected_type"),
-        (encode_frame(FrameType.OFFER, sid, 509, product=9, payload=big), "product_too_big"),
-        (encode_frame(FrameType.OFFER, sid, 510, product=10, payload=offer[:-3]), "bad_payload"),
-        (encode_frame(FrameType.OFFER, sid, 511, product=1, payload=offer), "offer_conflict"),
-        (encode_frame(FrameType.POLL, sid, 512, payload=b"!"), "bad_payload"),
+        (_enc(receiver, FrameType.DATA, sid, 505, product=1), "bad_length"),
+        (_enc(receiver, FrameType.DATA, sid, 506, product=42, payload=b"ab"), "unknown_product"),
+        (_enc(receiver, FrameType.DATA, sid, 507, product=1, payload=b"x" * 5000), "oversize"),
+        (_enc(receiver, FrameType.STATUS, sid, 508), "unexpected_type"),
+        (_enc(receiver, FrameType.OFFER, sid, 509, product=9, payload=big), "product_too_big"),
+        (_enc(receiver, FrameType.OFFER, sid, 510, product=10, payload=offer[:-3]), "bad_payload"),
+        (_enc(receiver, FrameType.OFFER, sid, 511, product=1, payload=offer), "offer_conflict"),
+        (_enc(receiver, FrameType.POLL, sid, 512, payload=b"!"), "bad_payload"),
         (
-            encode_frame(FrameType.COMMAND_ACK, sid, 513, payload=struct.pack(">IB", 4242, 0)),
+            _enc(receiver, FrameType.COMMAND_ACK, sid, 513, payload=struct.pack(">IB", 4242, 0)),
             "unknown_command",
         ),
         (
-            encode_frame(FrameType.CONFIRM_ACK, sid, 514, product=1, payload=b"\0" * 40),
+            _enc(receiver, FrameType.CONFIRM_ACK, sid, 514, product=1, payload=b"\0" * 40),
             "confirm_mismatch",
         ),
-        (encode_frame(FrameType.HAIL, sid, 1, payload=b"\0\x10"), "replay"),
-        (encode_frame(FrameType.DATA, sid, 2, product=1, payload=b"ab"), "replay"),
+        (_enc(receiver, FrameType.HAIL, sid, 1, payload=b"\0\x10" + bytes(16)), "replay"),
+        (_enc(receiver, FrameType.DATA, sid, 2, product=1, payload=b"ab"), "replay"),
     ]
     before = receiver.rejected.copy()
     for buf, reason in cases:
@@ -480,8 +505,8 @@ def test_each_hostile_frame_is_counted_by_its_reason(tmp_path: Path) -> None:
 
 
 def test_a_refused_product_is_dropped_not_retried(tmp_path: Path) -> None:
-    receiver = Receiver(tmp_path / "g", ReceiverConfig(max_product_bytes=1000))
-    sender = Sender(session_ids=_ids())
+    receiver = Receiver(tmp_path / "g", ReceiverConfig(max_product_bytes=1000), key=KEY)
+    sender = Sender(key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of("big", b"b" * 5000), WorkItem.of("small", b"s" * 500)])
     rep = run_pass(sender, receiver, IdealChannel(), _window(0))
     assert rep.completed and rep.confirmed == ("small",)
@@ -489,12 +514,19 @@ def test_a_refused_product_is_dropped_not_retried(tmp_path: Path) -> None:
     assert rep.rejected == {"product_too_big": 1}
 
 
-def test_forged_bytes_with_a_valid_crc_are_never_confirmed(tmp_path: Path) -> None:
+def test_wrong_bytes_with_a_valid_tag_are_never_confirmed(tmp_path: Path) -> None:
     data = _products(14, 1, 20_000, 20_001)["frame-0000/ortho"]
     sender, receiver = _open_session(tmp_path, data)
-    # An attacker who knows the session writes wrong bytes into a gap before the real ones.
-    forged = encode_frame(
-        FrameType.DATA, sender.session, 10_000, product=1, offset=19_000, payload=b"\xff" * 1000
+    # Wrong bytes with a valid tag (only a key holder, or a CRC and tag miss, makes them) in a
+    # gap before the real ones.
+    forged = _enc(
+        receiver,
+        FrameType.DATA,
+        sender.session,
+        10_000,
+        product=1,
+        offset=19_000,
+        payload=b"\xff" * 1000,
     )
     assert receiver.receive(forged) is None
     seen: list[str] = []
@@ -541,16 +573,20 @@ _payloads = st.one_of(
         st.binary(max_size=30),
     ),
 )
-_valid_crc = st.builds(
-    lambda t, sess, seq, prod, off, payload, flags: encode_frame(
-        FrameType(t) if t in set(FrameType) else FrameType.DATA,
-        sess,
-        seq,
-        product=prod,
-        offset=off,
-        payload=payload,
-        flags=flags,
-    ),
+_Make = Callable[[Sender | Receiver], bytes]
+
+
+def _spec(t: int, sess: int, seq: int, prod: int, off: int, payload: bytes, flags: int) -> _Make:
+    kind = FrameType(t) if t in set(FrameType) else FrameType.DATA
+    return lambda end: _enc(
+        end, kind, sess, seq, product=prod, offset=off, payload=payload, flags=flags
+    )
+
+
+# Frames a key holder could make in the session (so the parsers behind the tag run), with
+# hostile numbers; the tests below cover those of anyone without the key.
+_valid_tag = st.builds(
+    _spec,
     st.integers(1, 12),
     st.sampled_from([0, 77, 78, 2**32 - 1]),
     st.one_of(st.integers(0, 60), st.integers(0, 2**32 - 1)),
@@ -567,24 +603,37 @@ def _relength(frame: bytes, length: int) -> bytes:
     return body + struct.pack(">I", zlib.crc32(body))
 
 
+def _const(b: bytes) -> _Make:
+    return lambda end: b
+
+
+def _cut(f: _Make, k: int) -> _Make:
+    return lambda end: f(end)[:k]
+
+
+def _rel(f: _Make, n: int) -> _Make:
+    return lambda end: _relength(f(end), n)
+
+
 hostile = st.one_of(
-    st.binary(max_size=120),
-    _valid_crc,
-    st.builds(lambda f, k: f[:k], _valid_crc, st.integers(0, 80)),  # truncated
-    st.builds(_relength, _valid_crc, st.integers(0, 2**32 - 1)),  # absurd length, valid CRC
+    st.builds(_const, st.binary(max_size=120)),
+    _valid_tag,
+    st.builds(_cut, _valid_tag, st.integers(0, 80)),  # truncated
+    st.builds(_rel, _valid_tag, st.integers(0, 2**32 - 1)),  # absurd length, valid CRC
 )
 
 
 @settings(max_examples=80, deadline=None)
 @given(st.lists(hostile, min_size=1, max_size=40))
 def test_fuzzed_frames_never_break_either_end(
-    tmp_path_factory: pytest.TempPathFactory, bufs: list[bytes]
+    tmp_path_factory: pytest.TempPathFactory, makes: list[_Make]
 ) -> None:
     data = bytes(range(256)) * 20
     sender, receiver = _open_session(tmp_path_factory.mktemp("fz"), data)
     r0, s0 = sum(receiver.rejected.values()), sum(sender.rejected.values())
     r_bad = s_bad = 0
-    for buf in bufs:
+    for make in makes:
+        buf = make(sender)
         r_bad += receiver.receive(buf) is not None
         s_bad += sender.receive(buf) is not None
     assert sum(receiver.rejected.values()) - r0 == r_bad
@@ -616,7 +665,7 @@ def test_flooded_duplicates_are_counted_as_replays(tmp_path: Path) -> None:
 
 
 def test_bad_work_and_settings_raise_input_error() -> None:
-    sender = Sender()
+    sender = Sender(key=KEY)
     with pytest.raises(InputError, match="sha256"):
         sender.set_work([WorkItem("p", b"abc", 3, "00" * 32)])
     with pytest.raises(InputError, match="repeated"):
@@ -636,15 +685,15 @@ def test_bad_work_and_settings_raise_input_error() -> None:
 
 
 def test_a_bad_rate_raises_input_error(tmp_path: Path) -> None:
-    sender = Sender(session_ids=_ids())
+    sender = Sender(key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of("p", b"abc")])
     window = PassWindow(0.0, 10.0, lambda t: 0.0)
     with pytest.raises(InputError, match="data rate"):
-        run_pass(sender, Receiver(tmp_path), IdealChannel(), window)
+        run_pass(sender, Receiver(tmp_path, key=KEY), IdealChannel(), window)
 
 
 def test_burst_is_lazy() -> None:
-    sender = Sender(session_ids=_ids())
+    sender = Sender(key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of("p", b"abc")])
     it: Iterator[bytes] = sender.burst(1000)
     assert sender.stats["frames_sent"] == 0
@@ -655,17 +704,17 @@ def test_burst_is_lazy() -> None:
 
 def test_a_sequence_jump_to_the_top_is_cheap_and_counted(tmp_path: Path) -> None:
     sender, receiver = _open_session(tmp_path, b"q" * 3000)
-    top = encode_frame(FrameType.POLL, sender.session, 2**32 - 1)
+    top = _enc(receiver, FrameType.POLL, sender.session, 2**32 - 1)
     assert receiver.receive(top) is None
     assert receiver.receive(top) == "replay"
-    assert receiver.receive(encode_frame(FrameType.POLL, sender.session, 5)) == "replay"
+    assert receiver.receive(_enc(receiver, FrameType.POLL, sender.session, 5)) == "outside_window"
 
 
 def test_empty_and_many_products_in_one_session(tmp_path: Path) -> None:
     products = {"empty": b"", **{f"p{k}": bytes([k]) * (100 * k + 1) for k in range(12)}}
-    receiver = Receiver(tmp_path / "g", ReceiverConfig(max_open_products=3))
+    receiver = Receiver(tmp_path / "g", ReceiverConfig(max_open_products=3), key=KEY)
     ground = _Ground(receiver, products)
-    sender = Sender(SenderConfig(max_open=2), on_confirmed=ground, session_ids=_ids())
+    sender = Sender(SenderConfig(max_open=2), key=KEY, on_confirmed=ground, session_ids=_ids())
     sender.set_work([WorkItem.of(p, b) for p, b in products.items()])
     rep = run_pass(sender, receiver, IdealChannel(), _window(0))
     assert rep.completed and set(rep.confirmed) == set(products)
@@ -680,8 +729,8 @@ def test_empty_and_many_products_in_one_session(tmp_path: Path) -> None:
 def test_adaptive_payload_finds_the_best_frame_for_the_channel(tmp_path: Path, ber: float) -> None:
     products = _products(15, 4, 150_000, 200_000)
     channel = Channel(ChannelConfig(ber=ber), np.random.default_rng(15))
-    receiver = Receiver(tmp_path / "g", ReceiverConfig(durable=False))
-    sender = Sender(SenderConfig(payload_bytes=2048), session_ids=_ids())
+    receiver = Receiver(tmp_path / "g", ReceiverConfig(durable=False), key=KEY)
+    sender = Sender(SenderConfig(payload_bytes=2048), key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of(p, b) for p, b in products.items()])
     run_pass(sender, receiver, channel, _window(0, length_s=20.0))
     chosen = sender.payload_bytes
@@ -700,9 +749,11 @@ def test_fixed_payload_and_a_clean_channel_keep_the_largest_frame(tmp_path: Path
         (False, Channel(ChannelConfig(ber=1e-4), np.random.default_rng(1))),
         (True, IdealChannel()),
     ):
-        receiver = Receiver(tmp_path / str(adaptive), ReceiverConfig(durable=False))
+        receiver = Receiver(tmp_path / str(adaptive), ReceiverConfig(durable=False), key=KEY)
         sender = Sender(
-            SenderConfig(payload_bytes=512, adaptive_payload=adaptive), session_ids=_ids()
+            SenderConfig(payload_bytes=512, adaptive_payload=adaptive),
+            key=KEY,
+            session_ids=_ids(),
         )
         sender.set_work([WorkItem.of(p, b) for p, b in products.items()])
         run_pass(sender, receiver, ch, _window(0, length_s=30.0))
@@ -717,8 +768,8 @@ def test_the_sender_counts_each_bad_reply_by_its_reason(tmp_path: Path) -> None:
     def status(seq: int, n: int, horizon: int, ranges: list[tuple[int, int]], **kw: int) -> bytes:
         body = struct.pack(">QQBH", n, horizon, 0, len(ranges))
         body += b"".join(struct.pack(">QQ", a, b) for a, b in ranges)
-        return encode_frame(
-            FrameType.STATUS, sid, seq, ack=kw.get("ack", poll), product=1, payload=body
+        return _enc(
+            sender, FrameType.STATUS, sid, seq, ack=kw.get("ack", poll), product=1, payload=body
         )
 
     sha = hashlib.sha256(data).digest()
@@ -729,7 +780,8 @@ def test_the_sender_counts_each_bad_reply_by_its_reason(tmp_path: Path) -> None:
         (status(53, 5000, 5000, [(0, 100), (50, 200)]), "bad_payload"),  # overlapping
         (status(54, 5000, 5000, [(0, 100)], ack=poll - 1), "stale"),
         (
-            encode_frame(
+            _enc(
+                sender,
                 FrameType.CONFIRM,
                 sid,
                 55,
@@ -739,15 +791,20 @@ def test_the_sender_counts_each_bad_reply_by_its_reason(tmp_path: Path) -> None:
             "confirm_mismatch",
         ),
         (
-            encode_frame(
-                FrameType.CONFIRM, sid, 56, product=3, payload=struct.pack(">Q32s", 5000, sha)
+            _enc(
+                sender,
+                FrameType.CONFIRM,
+                sid,
+                56,
+                product=3,
+                payload=struct.pack(">Q32s", 5000, sha),
             ),
             "unknown_product",
         ),
-        (encode_frame(FrameType.COMMAND, sid, 57, payload=b"\0\0"), "bad_payload"),
-        (encode_frame(FrameType.DATA, sid, 58, product=1, payload=b"x"), "unexpected_type"),
-        (encode_frame(FrameType.HAIL_ACK, sid, 59, ack=poll, payload=b"\0"), "bad_payload"),
-        (encode_frame(FrameType.STATUS, sid + 1, 60), "wrong_session"),
+        (_enc(sender, FrameType.COMMAND, sid, 57, payload=b"\0\0"), "bad_payload"),
+        (_enc(sender, FrameType.DATA, sid, 58, product=1, payload=b"x"), "unexpected_type"),
+        (_enc(sender, FrameType.HAIL_ACK, sid, 59, ack=poll, payload=b"\0"), "bad_payload"),
+        (_enc(sender, FrameType.STATUS, sid + 1, 60), "wrong_session"),
     ]
     for buf, reason in cases:
         assert sender.receive(buf) == reason, reason
@@ -765,23 +822,23 @@ def test_the_sender_counts_each_bad_reply_by_its_reason(tmp_path: Path) -> None:
     ],
 )
 def test_index_files_that_lie_are_refused(tmp_path: Path, text: str) -> None:
-    receiver = Receiver(tmp_path / "g")
-    sender = Sender(session_ids=_ids())
+    receiver = Receiver(tmp_path / "g", key=KEY)
+    sender = Sender(key=KEY, session_ids=_ids())
     sender.set_work([WorkItem.of("p", b"abc" * 10)])
     run_pass(sender, receiver, IdealChannel(), _window(0))
     (index,) = [p for p in (tmp_path / "g").glob("*.json") if p.name != "state.json"]
     index.write_text(text, encoding="utf-8")
     with pytest.raises(InputError, match="unreadable product index"):
-        Receiver(tmp_path / "g")
+        Receiver(tmp_path / "g", key=KEY)
 
 
 def test_session_ids_from_an_rng_are_reproducible() -> None:
     hails = []
     for _ in range(2):
-        sender = Sender(rng=np.random.default_rng(3))
+        sender = Sender(key=KEY, rng=np.random.default_rng(3))
         sender.set_work([])
         sender.begin_pass()
         hails.append([list(sender.burst(100)) for _ in range(3)])  # three unanswered hails
     assert hails[0] == hails[1]
-    ids = {decode_frame(h[0], 10).session for h in hails[0]}  # type: ignore[union-attr]
+    ids = {decode_frame(h[0], 100, key=KEY, context=b"").session for h in hails[0]}  # type: ignore[union-attr]
     assert len(ids) == 3 and 0 not in ids  # a fresh id for every hail

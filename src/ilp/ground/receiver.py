@@ -20,6 +20,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from ilp.errors import InputError
 from ilp.link import (
     CommandCode,
@@ -28,9 +30,9 @@ from ilp.link import (
     LinkFrame,
     RangeSet,
     Rejection,
-    decode_frame,
 )
-from ilp.link.endpoint import _Endpoint, _ReplayWindow
+from ilp.link.auth import NONCE_BYTES, LinkKey, ReplayWindow, new_nonce
+from ilp.link.endpoint import _Endpoint
 from ilp.link.frames import (
     _COMMAND,
     _CONFIRM,
@@ -203,8 +205,14 @@ class Receiver(_Endpoint):
         Folder of the received products (created if missing). Reopening a folder resumes.
     config : ReceiverConfig, optional
         Limits.
+    key : LinkKey, optional
+        The link's pre-shared key: every frame sent is tagged with it, and a frame whose tag
+        it does not verify is rejected (``bad_tag``). Without a key the receiver only reads
+        its folder (every frame is rejected).
     on_command_ack : callable (CommandResult) -> None, optional
         Called once per command when its acknowledgement arrives.
+    rng : numpy.random.Generator, optional
+        Draws the session nonces (a reproducible run); without it, :mod:`secrets` does.
 
     Attributes
     ----------
@@ -232,9 +240,18 @@ class Receiver(_Endpoint):
         directory: str | os.PathLike[str],
         config: ReceiverConfig | None = None,
         *,
+        key: LinkKey | None = None,
         on_command_ack: Callable[[CommandResult], None] | None = None,
+        rng: np.random.Generator | None = None,
     ) -> None:
         self.config = config or ReceiverConfig()
+        self._key = key
+        self._incoming = _TO_RECEIVER
+        if rng is not None:
+            gen = rng
+            self._new_nonce: Callable[[], bytes] = lambda: gen.bytes(NONCE_BYTES)
+        else:
+            self._new_nonce = new_nonce
         self.root = Path(directory)
         self.root.mkdir(parents=True, exist_ok=True)
         self.on_command_ack = on_command_ack
@@ -313,9 +330,14 @@ class Receiver(_Endpoint):
         if self._hail_seen:
             self._hail_seen = False
             self._poll_seen = False
-            out = [
-                self._frame(FrameType.HAIL_ACK, payload=_HAIL.pack(self.config.max_payload_bytes))
-            ]
+            ack = _HAIL.pack(self.config.max_payload_bytes, self._receiver_nonce)
+            out = [self._frame(FrameType.HAIL_ACK, payload=ack)]
+        elif self._session and self._seq_left() < self._most_reply_frames():
+            # Sequence numbers never wrap: the session ends, the sender hears nothing and
+            # hails a new one after its silent turns (2**32 frames: years at a pass's rate).
+            self.flush()
+            self._end_session()
+            return []
         elif self._poll_seen or self._close_seen:
             self._poll_seen = False
             out = self._turn()
@@ -323,6 +345,12 @@ class Receiver(_Endpoint):
             return []
         self.stats["frames_sent"] += len(out)
         return out
+
+    def _most_reply_frames(self) -> int:
+        """A bound on the frames of one reply."""
+        per_product = 1 + self.config.status_frames
+        products = len(self._open) + len(self._refused)
+        return self.config.max_commands_per_reply + per_product * products + 2
 
     # -- persistence
 
@@ -408,7 +436,8 @@ class Receiver(_Endpoint):
     def _end_session(self) -> None:
         self._session = 0
         self._seq = 0
-        self._peer = _ReplayWindow()
+        self._peer = ReplayWindow()
+        self._clear_nonces()
         self._open: dict[int, _Incoming] = {}
         self._refused: dict[int, int] = {}  # key -> declared n, answered STATUS refused
         self._dirty: set[str] = set()
@@ -417,19 +446,18 @@ class Receiver(_Endpoint):
         self._close_seen = False
 
     def _receive(self, buf: bytes) -> Rejection | None:
-        frame = decode_frame(buf, self.config.max_payload_bytes)
+        frame = self._decode(buf, self.config.max_payload_bytes)
         if isinstance(frame, Rejection):
             return frame
-        if frame.type not in _TO_RECEIVER:
-            return Rejection.UNEXPECTED_TYPE
         if frame.type is FrameType.HAIL:
             return self._on_hail(frame)
         if self._session == 0:
             return Rejection.NO_SESSION
         if frame.session != self._session:
             return Rejection.WRONG_SESSION
-        if not self._peer.fresh(frame.seq):
-            return Rejection.REPLAY
+        verdict = self._window_verdict(frame.seq)
+        if verdict is not None:
+            return verdict
         if frame.type is FrameType.DATA:
             reason = self._on_data(frame)
         elif frame.type is FrameType.OFFER:
@@ -457,6 +485,8 @@ class Receiver(_Endpoint):
         self.flush()
         self._end_session()
         self._session = frame.session
+        self._sender_nonce = _HAIL.unpack(frame.payload)[1]
+        self._receiver_nonce = self._new_nonce()
         self._peer.mark(frame.seq)
         self._hail_seen = True
         self._recent_sessions = [*self._recent_sessions[-255:], frame.session]

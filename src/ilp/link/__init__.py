@@ -8,9 +8,11 @@ gaps) and an end-to-end receipt confirmation by SHA-256, after which the flight 
 delete its copy.
 
 This package is the wire protocol both ends share, with no I/O: the frames and their payloads
-(:mod:`ilp.link.frames`), the byte-range sets the acknowledgements carry
-(:mod:`ilp.link.ranges`), the session and sequence numbers of an endpoint
-(:mod:`ilp.link.endpoint`) and the bytes a pass's planner may share (:mod:`ilp.link.budget`).
+(:mod:`ilp.link.frames`), their authentication (:mod:`ilp.link.auth`: HMAC-SHA256 tags under a
+pre-shared :class:`LinkKey`, session nonces, the anti-replay window), the byte-range sets the
+acknowledgements carry (:mod:`ilp.link.ranges`), the key, session and sequence numbers of an
+endpoint (:mod:`ilp.link.endpoint`) and the bytes a pass's planner may share
+(:mod:`ilp.link.budget`).
 The two endpoints, driven by simulated time (no sockets, threads or sleeping), live where
 they run:
 
@@ -28,6 +30,7 @@ endpoint's ``rejected`` counter; the receive path never raises. ``docs/link.md``
 frame types, the rules of each step and the measured goodput.
 """
 
+from ilp.link.auth import KEY_MIN_BYTES, NONCE_BYTES, TAG_BYTES, LinkKey, ReplayWindow
 from ilp.link.budget import plannable_bytes
 from ilp.link.frames import (
     HEADER_BYTES,
@@ -35,29 +38,38 @@ from ilp.link.frames import (
     TRAILER_BYTES,
     CommandCode,
     CommandStatus,
+    ContextFor,
     Direction,
     FrameType,
     LinkFrame,
     Rejection,
     decode_frame,
     encode_frame,
+    frame_context,
     parse_listing,
 )
 from ilp.link.ranges import RangeSet
 
 __all__ = [
     "HEADER_BYTES",
+    "KEY_MIN_BYTES",
+    "NONCE_BYTES",
     "PROTOCOL_VERSION",
+    "TAG_BYTES",
     "TRAILER_BYTES",
     "CommandCode",
     "CommandStatus",
+    "ContextFor",
     "Direction",
     "FrameType",
     "LinkFrame",
+    "LinkKey",
     "RangeSet",
     "Rejection",
+    "ReplayWindow",
     "decode_frame",
     "encode_frame",
+    "frame_context",
     "parse_listing",
     "plannable_bytes",
 ]

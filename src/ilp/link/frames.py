@@ -3,12 +3,14 @@
 Every frame (big-endian)::
 
     version u8 | type u8 | flags u8 | reserved u8 | session u32 | seq u32 | ack u32
-    | product u32 | offset u64 | length u32 | payload (length bytes) | crc32 u32
+    | product u32 | offset u64 | length u32 | payload (length bytes) | tag (16) | crc32 u32
 
-The CRC-32 (``zlib.crc32``) covers everything before it. :func:`encode_frame` packs a frame;
-:func:`decode_frame` checks one and gives it back as a :class:`LinkFrame`, or the
-:class:`Rejection` that names its fault. The payload layouts of the frame types (hail, offer,
-status, confirmation, command, listing) are the structs here, which both ends pack and parse.
+The tag is HMAC-SHA256 truncated to 16 bytes over the session's context, the header and the
+payload (:mod:`ilp.link.auth`); the CRC-32 (``zlib.crc32``) covers everything before it and
+tells channel errors from forgeries. :func:`encode_frame` packs a frame; :func:`decode_frame`
+checks one and gives it back as a :class:`LinkFrame`, or the :class:`Rejection` that names its
+fault. The payload layouts of the frame types (hail, offer, status, confirmation, command,
+listing) are the structs here, which both ends pack and parse.
 """
 
 from __future__ import annotations
@@ -16,8 +18,11 @@ from __future__ import annotations
 import enum
 import struct
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
+
+from ilp.link.auth import NONCE_BYTES, TAG_BYTES, LinkKey
 
 __all__ = [
     "HEADER_BYTES",
@@ -25,29 +30,32 @@ __all__ = [
     "TRAILER_BYTES",
     "CommandCode",
     "CommandStatus",
+    "ContextFor",
     "Direction",
     "FrameType",
     "LinkFrame",
     "Rejection",
     "decode_frame",
     "encode_frame",
+    "frame_context",
     "parse_listing",
 ]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+"""Version 2: frames carry a tag (version 1 had only the CRC-32)."""
 _HEADER = struct.Struct(">BBBBIIIIQI")
 _CRC = struct.Struct(">I")
 HEADER_BYTES = _HEADER.size
 """Bytes of the frame header (32)."""
-TRAILER_BYTES = _CRC.size
-"""Bytes of the CRC-32 trailer (4)."""
+TRAILER_BYTES = TAG_BYTES + _CRC.size
+"""Bytes after the payload: the tag and the CRC-32 (16 + 4)."""
 
 _OFFER = struct.Struct(">QQ32sB")
 _STATUS = struct.Struct(">QQBH")
 _RANGE = struct.Struct(">QQ")
 _CONFIRM = struct.Struct(">Q32s")
 _COMMAND = struct.Struct(">IB")
-_HAIL = struct.Struct(">H")
+_HAIL = struct.Struct(f">H{NONCE_BYTES}s")  # largest payload, the session nonce
 _LIST_ENTRY = struct.Struct(">QQB")
 
 _STATUS_REFUSED = 0x01
@@ -121,18 +129,20 @@ class Rejection(enum.StrEnum):
     in the pass records and the flight summary)."""
 
     # decode_frame: the frame itself
-    TRUNCATED = "truncated"
+    TRUNCATED = "truncated"  # shorter than a frame, or than its length field says
     BAD_CRC = "bad_crc"
+    BAD_TAG = "bad_tag"  # the tag does not verify: another key, altered, or another session
     BAD_VERSION = "bad_version"
     BAD_HEADER = "bad_header"
     UNKNOWN_TYPE = "unknown_type"
     OVERSIZE = "oversize"
-    BAD_LENGTH = "bad_length"  # also a DATA frame without bytes
+    BAD_LENGTH = "bad_length"  # longer than its length field says; a DATA frame without bytes
     # either end: the frame in its session, its payload
     UNEXPECTED_TYPE = "unexpected_type"  # a type only this end sends
     NO_SESSION = "no_session"
     WRONG_SESSION = "wrong_session"
-    REPLAY = "replay"
+    REPLAY = "replay"  # a sequence number already seen in the window
+    OUTSIDE_WINDOW = "outside_window"  # a sequence number below the replay window
     BAD_PAYLOAD = "bad_payload"
     UNKNOWN_PRODUCT = "unknown_product"
     CONFIRM_MISMATCH = "confirm_mismatch"
@@ -163,11 +173,33 @@ class LinkFrame:
     flags: int = 0
 
 
+ContextFor = Callable[[FrameType], "bytes | Rejection"]
+"""An endpoint's rule for the context a received frame's tag is checked in: the context, or
+the reason the frame cannot be taken (a type this end sends, no session yet)."""
+
+
+def frame_context(ftype: FrameType, sender_nonce: bytes, receiver_nonce: bytes) -> bytes | None:
+    """The context a frame's tag covers, from the session's nonces (None: not known yet).
+
+    A ``HAIL`` has the empty context (it brings the sender's nonce), a ``HAIL_ACK`` the
+    sender's nonce (it brings the receiver's), every other frame both nonces.
+    """
+    if ftype is FrameType.HAIL:
+        return b""
+    if ftype is FrameType.HAIL_ACK:
+        return sender_nonce or None
+    if not sender_nonce or not receiver_nonce:
+        return None
+    return sender_nonce + receiver_nonce
+
+
 def encode_frame(
     type: FrameType,
     session: int,
     seq: int,
     *,
+    key: LinkKey,
+    context: bytes = b"",
     ack: int = 0,
     product: int = 0,
     offset: int = 0,
@@ -175,7 +207,7 @@ def encode_frame(
     flags: int = 0,
     version: int = PROTOCOL_VERSION,
 ) -> bytes:
-    """Pack a frame and append its CRC-32.
+    """Pack a frame, tag it and append its CRC-32.
 
     Parameters
     ----------
@@ -184,6 +216,10 @@ def encode_frame(
     session, seq, ack, product : int
         Session id, this frame's sequence number, the highest sequence number received from
         the peer, and the product key (0: none); each 0 .. 2**32 - 1.
+    key : LinkKey
+        The link's pre-shared key.
+    context : bytes
+        The session context the tag binds (:func:`frame_context`).
     offset : int
         Byte offset of a ``DATA`` payload in its product (0 .. 2**64 - 1).
     payload : bytes
@@ -201,12 +237,20 @@ def encode_frame(
     head = _HEADER.pack(
         version, int(type), flags, 0, session, seq, ack, product, offset, len(payload)
     )
-    body = head + payload
+    body = head + payload + key.tag(context, head + payload)
     return body + _CRC.pack(zlib.crc32(body))
 
 
-def decode_frame(buf: bytes, max_payload: int) -> LinkFrame | Rejection:
+def decode_frame(
+    buf: bytes, max_payload: int, *, key: LinkKey | None, context: ContextFor | bytes
+) -> LinkFrame | Rejection:
     """Parse and check a frame; return it, or the reason it is rejected.
+
+    The checks run in this order, so that nothing of the header but its length and type is
+    read before the tag is verified: ``TRUNCATED`` (shorter than a frame), ``BAD_CRC``,
+    ``OVERSIZE`` (length field over ``max_payload``), ``TRUNCATED`` (shorter than the length
+    field says) or ``BAD_LENGTH`` (longer), ``UNKNOWN_TYPE``, the rejection ``context`` gives,
+    ``BAD_TAG``, then ``BAD_VERSION`` and ``BAD_HEADER`` (reserved byte set).
 
     Parameters
     ----------
@@ -214,34 +258,48 @@ def decode_frame(buf: bytes, max_payload: int) -> LinkFrame | Rejection:
         The frame as received.
     max_payload : int
         Largest payload accepted, in bytes.
+    key : LinkKey or None
+        The link's pre-shared key; None (an end with no key) rejects every frame ``BAD_TAG``.
+    context : bytes or callable (FrameType) -> bytes or Rejection
+        The context the tag is checked in, or the rule that gives it for the frame's type.
 
     Returns
     -------
     LinkFrame or Rejection
-        The frame, or one of ``TRUNCATED``, ``BAD_CRC``, ``BAD_VERSION``, ``BAD_HEADER``,
-        ``UNKNOWN_TYPE``, ``BAD_LENGTH``, ``OVERSIZE``.
+        The frame, or the reason.
     """
-    if len(buf) < HEADER_BYTES + TRAILER_BYTES:
+    size = len(buf)
+    if size < HEADER_BYTES + TRAILER_BYTES:
         return Rejection.TRUNCATED
-    (crc,) = _CRC.unpack_from(buf, len(buf) - TRAILER_BYTES)
-    if zlib.crc32(memoryview(buf)[: len(buf) - TRAILER_BYTES]) != crc:
+    view = memoryview(buf)
+    (crc,) = _CRC.unpack_from(buf, size - _CRC.size)
+    if zlib.crc32(view[: size - _CRC.size]) != crc:
         return Rejection.BAD_CRC
     version, ftype, flags, reserved, session, seq, ack, product, offset, length = (
         _HEADER.unpack_from(buf, 0)
     )
-    if version != PROTOCOL_VERSION:
-        return Rejection.BAD_VERSION
-    if reserved != 0:
-        return Rejection.BAD_HEADER
+    if length > max_payload:
+        return Rejection.OVERSIZE
+    held = size - HEADER_BYTES - TRAILER_BYTES
+    if held < length:
+        return Rejection.TRUNCATED
+    if held > length:
+        return Rejection.BAD_LENGTH
     try:
         kind = FrameType(ftype)
     except ValueError:
         return Rejection.UNKNOWN_TYPE
-    if length > max_payload:
-        return Rejection.OVERSIZE
-    if length != len(buf) - HEADER_BYTES - TRAILER_BYTES:
-        return Rejection.BAD_LENGTH
-    payload = bytes(buf[HEADER_BYTES : HEADER_BYTES + length])
+    ctx = context(kind) if callable(context) else context
+    if isinstance(ctx, Rejection):
+        return ctx
+    end = HEADER_BYTES + length
+    if key is None or not key.verify(ctx, view[:end], view[end : end + TAG_BYTES]):
+        return Rejection.BAD_TAG
+    if version != PROTOCOL_VERSION:
+        return Rejection.BAD_VERSION
+    if reserved != 0:
+        return Rejection.BAD_HEADER
+    payload = bytes(buf[HEADER_BYTES:end])
     return LinkFrame(kind, session, seq, ack, product, offset, payload, flags)
 
 

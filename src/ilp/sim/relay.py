@@ -144,9 +144,12 @@ class Relay:
             ),
             rng,
         )
+        # Both ends hold the scenario's pre-shared key: every frame is tagged and checked.
+        self.key = spec.auth_key
         self.receiver = Receiver(
             run_dir / "ground",
             ReceiverConfig(max_payload_bytes=max(4096, spec.frame_payload_bytes)),
+            key=self.key,
         )
         self.payload_bytes = spec.frame_payload_bytes
 
@@ -236,7 +239,9 @@ class Relay:
                 return max(float(rate[min(max(k, 0), rate.size - 1)]), 1.0)
 
             sender = Sender(
-                SenderConfig(payload_bytes=self.payload_bytes), on_confirmed=confirmed_cb
+                SenderConfig(payload_bytes=self.payload_bytes),
+                key=self.key,
+                on_confirmed=confirmed_cb,
             )
             channel: LinkChannel = self.channel
             start = t0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import struct
 from pathlib import Path
 from typing import Any
 
@@ -12,10 +13,14 @@ from scipy.ndimage import gaussian_filter
 from ilp import codec
 from ilp.errors import InputError
 from ilp.ground.receiver import Receiver
+from ilp.link import FrameType, LinkKey, decode_frame, encode_frame
 from ilp.onboard.downlink.manager import Downlink, DownlinkConfig, PassWork, image_id
 from ilp.onboard.downlink.sender import Sender, WorkItem
 from ilp.onboard.store import DigestMismatch, ProductState, ProductStore
+from ilp.scenario import SIMULATOR_TEST_KEY_HEX
 from ilp.sim.link_pass import IdealChannel, PassWindow, run_pass
+
+KEY = LinkKey.from_hex(SIMULATOR_TEST_KEY_HEX)
 
 SIDE = 256
 
@@ -47,7 +52,7 @@ def _fill(dl: Downlink, n: int, t0: float = 0.0) -> None:
 
 def _fly(dl: Downlink, work: PassWork, receiver: Receiver, t_s: float, utc: str) -> int:
     """Run both phases of a pass over an ideal channel; return the goodput bytes."""
-    sender = Sender(on_confirmed=lambda p, n, sha: dl.on_confirmed(p, n, sha, utc))
+    sender = Sender(key=KEY, on_confirmed=lambda p, n, sha: dl.on_confirmed(p, n, sha, utc))
     goodput, sent = 0, {}
     for phase in (work.first, work.then):
         if not phase:
@@ -72,7 +77,7 @@ def test_everything_delivered_byte_for_byte_then_deleted(
     _fill(dl, 4)
     work = dl.plan(_utc(100), 10_000_000)
     planned = {p: d for p, d in (*work.first, *work.then)}
-    receiver = Receiver(tmp_path / "ground")
+    receiver = Receiver(tmp_path / "ground", key=KEY)
     _fly(dl, work, receiver, 0.0, _utc(160))
     for s in store.summaries():
         assert s.state is ProductState.DELETED, s
@@ -99,7 +104,7 @@ def test_a_pass_gives_the_freed_pages_back_to_the_file_system(
     high = on_disk()
     assert high > 12 * SIDE * SIDE * 2
     work = dl.plan(_utc(200), 50_000_000)
-    _fly(dl, work, Receiver(tmp_path / "ground"), 0.0, _utc(260))
+    _fly(dl, work, Receiver(tmp_path / "ground", key=KEY), 0.0, _utc(260))
     assert all(s.state is ProductState.DELETED for s in store.summaries())
     assert on_disk() < 0.25 * high
     assert store.check() == []
@@ -115,7 +120,7 @@ def test_a_short_pass_sends_every_base_then_the_next_refines(
     budget = sum(s.layer_ends[0] if s.kind == "image" else s.size for s in rows)
     work = dl.plan(_utc(100), budget)
     assert work.then == []
-    receiver = Receiver(tmp_path / "ground")
+    receiver = Receiver(tmp_path / "ground", key=KEY)
     first = _fly(dl, work, receiver, 0.0, _utc(150))
     images = [s for s in store.summaries() if s.kind == "image"]
     assert all(s.confirmed_bytes == s.layer_ends[0] for s in images)
@@ -218,3 +223,49 @@ def test_the_science_assessment_sets_priority_and_roi(
     with pytest.raises(InputError, match="richness must be in"):
         dl.set_richness(1, _utc(70), 1.2)
     assert store.check() == []
+
+
+def test_a_forged_confirm_deletes_nothing_from_the_store(
+    store: ProductStore, tmp_path: Path
+) -> None:
+    """A CONFIRM right in every field the air shows (session, sequence, product key, prefix
+    length and digest from the offer, the nonces) but tagged without the link key is rejected:
+    the product stays in the store until the real ground confirms it."""
+    dl = Downlink(store, DownlinkConfig(margin=0.0))
+    _fill(dl, 1)
+    work = dl.plan(_utc(100), 10_000_000)
+    first = [WorkItem.of(p, d, dl.offered_size(p)) for p, d in work.first]
+    receiver = Receiver(tmp_path / "ground", key=KEY)
+    sender = Sender(key=KEY, on_confirmed=lambda p, n, sha: dl.on_confirmed(p, n, sha, _utc(150)))
+    sender.set_work(first)
+    sender.begin_pass()
+    receiver.begin_pass()
+    offers: dict[int, tuple[int, bytes]] = {}
+    for f in sender.burst(100_000):  # the hail
+        receiver.receive(f)
+    for f in receiver.reply():
+        sender.receive(f)
+    for f in sender.burst(100):  # the offers, which an eavesdropper reads
+        frame = decode_frame(f, 65535, key=KEY, context=sender.auth_context)
+        assert not isinstance(frame, str)
+        if frame.type is FrameType.OFFER:
+            n, _, sha, _ = struct.unpack_from(">QQ32sB", frame.payload)
+            offers[frame.product] = (n, sha)
+    attacker = LinkKey(b"the attacker's guess at the key!")
+    for k, (product, (n, sha)) in enumerate(offers.items()):
+        forged = encode_frame(
+            FrameType.CONFIRM,
+            sender.session,
+            900 + k,
+            key=attacker,
+            context=sender.auth_context,
+            product=product,
+            payload=struct.pack(">Q32s", n, sha),
+        )
+        assert sender.receive(forged) == "bad_tag"
+    assert len(offers) == len(first) and sender.rejected == {"bad_tag": len(offers)}
+    assert all(s.confirmed_bytes == 0 for s in store.summaries())
+    assert not any(s.state is ProductState.DELETED for s in store.summaries())
+    # The real ground, holding the key, confirms them; then the store deletes them.
+    run_pass(sender, receiver, IdealChannel(), PassWindow.constant(0.0, 600.0, 2e6))
+    assert all(store.get(it.product_id).confirmed_bytes == len(it.data) for it in first)

@@ -32,9 +32,9 @@ from ilp.link import (
     LinkFrame,
     RangeSet,
     Rejection,
-    decode_frame,
 )
-from ilp.link.endpoint import _Endpoint, _ReplayWindow
+from ilp.link.auth import NONCE_BYTES, LinkKey, ReplayWindow, new_nonce
+from ilp.link.endpoint import _Endpoint
 from ilp.link.frames import (
     _COMMAND,
     _CONFIRM,
@@ -51,7 +51,7 @@ from ilp.link.ranges import _parse_ranges
 __all__ = ["Sender", "SenderConfig", "WorkItem"]
 
 _U32 = 0xFFFFFFFF
-_AIR_OVERHEAD = 36 + 4  # header and CRC, and the attached sync marker of the radio
+_AIR_OVERHEAD = HEADER_BYTES + TRAILER_BYTES + 4  # header, tag, CRC and the radio's sync marker
 _LOSS_DECAY = 0.8
 _MAX_PAYLOAD = 65535
 _MAX_ID_BYTES = 255
@@ -158,6 +158,10 @@ class Sender(_Endpoint):
     ----------
     config : SenderConfig, optional
         Frame size, offers in flight, re-hail rule.
+    key : LinkKey
+        The link's pre-shared key: every frame sent is tagged with it, and a frame received
+        whose tag it does not verify is rejected (``bad_tag``), so nothing but the ground that
+        holds the key can confirm (and so delete) a product.
     on_confirmed : callable (product_id, n_bytes, sha256_hex) -> None, optional
         Called once per product prefix when the receiver confirms it holds the bytes
         ``[0, n_bytes)`` with that digest; the store marks it confirmed and may delete it.
@@ -166,8 +170,8 @@ class Sender(_Endpoint):
     session_ids : callable () -> int, optional
         Source of session ids (1 .. 2**32 - 1), one per hail.
     rng : numpy.random.Generator, optional
-        Draws the session ids when ``session_ids`` is not given (a reproducible run); without
-        either, they come from :mod:`secrets`.
+        Draws the session ids when ``session_ids`` is not given, and the session nonces (a
+        reproducible run); without it, they come from :mod:`secrets`.
 
     Attributes
     ----------
@@ -191,12 +195,15 @@ class Sender(_Endpoint):
         self,
         config: SenderConfig | None = None,
         *,
+        key: LinkKey,
         on_confirmed: ConfirmedCallback | None = None,
         on_command: CommandCallback | None = None,
         session_ids: Callable[[], int] | None = None,
         rng: np.random.Generator | None = None,
     ) -> None:
         self.config = config or SenderConfig()
+        self._key = key
+        self._incoming = _TO_SENDER
         self.on_confirmed = on_confirmed
         self.on_command = on_command
         if session_ids is None:
@@ -206,6 +213,11 @@ class Sender(_Endpoint):
             else:
                 session_ids = lambda: 1 + secrets.randbelow(_U32)  # noqa: E731
         self._session_ids = session_ids
+        if rng is not None:
+            gen_nonce = rng
+            self._new_nonce = lambda: gen_nonce.bytes(NONCE_BYTES)
+        else:
+            self._new_nonce = new_nonce
         self.rejected: Counter[str] = Counter()
         self.stats: Counter[str] = Counter()
         self._work: list[WorkItem] = []
@@ -307,7 +319,15 @@ class Sender(_Endpoint):
         if self._turn_seq and not self._heard:
             self._silent += 1
         self._heard = False
-        if self._state == "hailing" or self._silent >= self.config.max_silent_turns:
+        # A burst never runs out of sequence numbers: near the end of the u32 space (2**32
+        # frames, years of a pass's rate) the session ends and a new hail opens a fresh one.
+        most = len(self._pending_acks) + self.config.max_open + 3
+        most += budget_bytes // (HEADER_BYTES + TRAILER_BYTES + 1)
+        if (
+            self._state == "hailing"
+            or self._silent >= self.config.max_silent_turns
+            or self._seq_left() < most
+        ):
             yield self._count(self._hail())
             return
         used = HEADER_BYTES + TRAILER_BYTES  # the POLL
@@ -368,7 +388,8 @@ class Sender(_Endpoint):
         self._turn_seq = 0
         self._silent = 0
         self._heard = False
-        self._peer = _ReplayWindow()
+        self._peer = ReplayWindow()
+        self._clear_nonces()
         self._cap = self.config.payload_bytes
         self._payload = self._cap
         self._open: dict[int, _Outgoing] = {}
@@ -386,8 +407,11 @@ class Sender(_Endpoint):
         self._reset_session()
         self._state = "hailing"
         self._session = self._session_ids() & _U32 or 1
+        self._sender_nonce = self._new_nonce()
         self.stats["hails"] += 1
-        frame = self._frame(FrameType.HAIL, payload=_HAIL.pack(self.config.payload_bytes))
+        frame = self._frame(
+            FrameType.HAIL, payload=_HAIL.pack(self.config.payload_bytes, self._sender_nonce)
+        )
         self._turn_seq = self._seq
         return frame
 
@@ -430,15 +454,14 @@ class Sender(_Endpoint):
         )
 
     def _receive(self, buf: bytes) -> Rejection | None:
-        frame = decode_frame(buf, _MAX_PAYLOAD)
+        frame = self._decode(buf, _MAX_PAYLOAD)
         if isinstance(frame, Rejection):
             return frame
-        if frame.type not in _TO_SENDER:
-            return Rejection.UNEXPECTED_TYPE
         if self._state not in ("hailing", "open") or frame.session != self._session:
             return Rejection.WRONG_SESSION
-        if not self._peer.fresh(frame.seq):
-            return Rejection.REPLAY
+        verdict = self._window_verdict(frame.seq)
+        if verdict is not None:
+            return verdict
         if frame.type is FrameType.HAIL_ACK:
             reason = self._on_hail_ack(frame)
         elif self._state != "open":
@@ -467,13 +490,15 @@ class Sender(_Endpoint):
             return Rejection.BAD_PAYLOAD
         if frame.ack != self._turn_seq:
             return Rejection.STALE
-        (limit,) = _HAIL.unpack(frame.payload)
+        limit, nonce = _HAIL.unpack(frame.payload)
         if limit < 1:
             return Rejection.BAD_PAYLOAD
         if self._state == "open":
-            return None  # a repeat of the acknowledgement
+            # A repeat of the acknowledgement (the same nonce, or the session would change).
+            return None if nonce == self._receiver_nonce else Rejection.BAD_PAYLOAD
         self._cap = min(self.config.payload_bytes, limit)
         self._payload = self._cap
+        self._receiver_nonce = nonce
         self._state = "open"
         return None
 
