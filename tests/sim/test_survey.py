@@ -43,7 +43,7 @@ def test_lab_ptb_flies_its_survey_to_the_targets(survey: Path) -> None:
     assert route["cross_track_m"]["rms"] <= 0.03 and route["cross_track_m"]["max"] <= 0.08
     assert route["flown_length_m"] == pytest.approx(route["planned_length_m"], rel=0.05)
     # The flight ended on reaching the last waypoint, well before the scenario's cap.
-    assert s["frames"] < load_scenario(LAB).frames  # type: ignore[operator]
+    assert s["frames"] < load_scenario(LAB).frames
 
 
 def test_the_survey_stays_over_the_terrain_under_the_speed_limit(survey: Path) -> None:
@@ -131,3 +131,17 @@ def test_cross_track_of_points_from_a_polyline() -> None:
     pts = np.array([[1.0, 0.5], [3.0, 1.0], [-1.0, 0.0], [2.0, 3.0]])
     assert cross_track_m(line, pts) == pytest.approx([0.5, 1.0, 1.0, 1.0])
     assert cross_track_m(line[:1], pts[:1]) == pytest.approx([math.hypot(1.0, 0.5)])
+
+
+def test_a_balloon_released_outside_the_geofence_is_turned_back_and_says_so(
+    tmp_path: Path,
+) -> None:
+    sc = load_scenario(LAB, [*SMALL, "balloon.start_xy_m=[-4.3, -1.5]", "frames=2"])
+    fly(sc, tmp_path, products="minimal")
+    faults = [m for m in read_record(tmp_path / "flight.mcap") if m.kind == "fault"]
+    fenced = [f for f in faults if getattr(f, "code", "") == "geofence"]
+    assert fenced and all(f.severity == "warning" for f in fenced)
+    with (tmp_path / "trajectory.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    # Turned back east, into the fence, at the speed limit.
+    assert float(rows[1]["true_x_m"]) - float(rows[0]["true_x_m"]) > 0.8
