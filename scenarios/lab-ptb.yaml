@@ -19,7 +19,7 @@ balloon:
   system_mass_kg: 2.0
   float_height_m: 2.5
   # Released over the survey's first corner.
-  start_xy_m: [-3.0, -1.5]
+  start_xy_m: [-3.0, 1.5]
   drag_coefficient: 0.47
   added_mass_coefficient: 0.5
 camera:
