@@ -402,7 +402,7 @@ def create_app(
     app.include_router(library_routes(library))
     app.include_router(flight_routes(flights))
     app.include_router(comms_routes())
-    app.include_router(products_routes(runs_dir))
+    app.include_router(products_routes(runs_dir, records=records))
     app.state.flights = flights
 
     @app.get("/", response_model=None)

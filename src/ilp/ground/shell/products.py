@@ -68,10 +68,12 @@ from ilp.ground.shell.params import strict_query as _query
 from ilp.ground.shell.runs import (
     RECORD_FILE,
     SUMMARY_FILE,
+    FileStamp,
     NotFoundError,
     RecordCache,
     RecordIndex,
     RunDataError,
+    file_stamp,
     find_run,
 )
 
@@ -195,30 +197,6 @@ def _tile_int(name: str, text: str) -> int:
 # ---------------------------------------------------------------------- the rasters
 
 
-@dataclass(frozen=True)
-class _Stamp:
-    size: int
-    mtime_ns: int
-    ino: int
-
-
-def _stamp(path: Path) -> _Stamp:
-    """The file's identity now.
-
-    Raises
-    ------
-    NotFoundError
-        If it is not there.
-    """
-    try:
-        st = path.stat()
-    except FileNotFoundError:
-        raise NotFoundError(f"run {path.parent.name!r} has no {path.name}") from None
-    except OSError as exc:
-        raise RunDataError(f"run {path.parent.name!r}: {path.name}: {exc.strerror}") from None
-    return _Stamp(st.st_size, st.st_mtime_ns, st.st_ino)
-
-
 def _busy(path: Path, why: str) -> ProductBusyError:
     return ProductBusyError(
         f"run {path.parent.name!r}: {path.name} cannot be read now ({why}): it is being "
@@ -275,7 +253,7 @@ class LayerRaster:
     """
 
     path: Path
-    stamp: _Stamp
+    stamp: FileStamp
     transform: Affine
     shape: tuple[int, int]
     value_range: tuple[float, float] | None
@@ -369,7 +347,7 @@ def _scan(path: Path, k: int) -> _Scan:
     )
 
 
-def _load(path: Path, stamp: _Stamp) -> LayerRaster:
+def _load(path: Path, stamp: FileStamp) -> LayerRaster:
     """Read a raster once: its range, display range and pyramid levels >= 2."""
     scan = _scan(path, 2 ** (_FILE_LEVELS + 1))
     display = None
@@ -418,14 +396,14 @@ class LayerCache:
         RunDataError
             If it is not a north-up grid of square cells.
         """
-        stamp = _stamp(path)
+        stamp = file_stamp(path)
         with self._lock:
             cached = self._rasters.get(path)
             if cached is not None and cached.stamp == stamp:
                 self._rasters.move_to_end(path)
                 return cached
             raster = _load(path, stamp)
-            if _stamp(path) != stamp:
+            if file_stamp(path) != stamp:
                 raise _busy(path, "it changed while it was read")
             self._rasters[path] = raster
             self._rasters.move_to_end(path)
@@ -462,7 +440,7 @@ def _features(raster: LayerRaster, block: int) -> tuple[NDArray[np.uint8], int]:
         if raster.features is not None and raster.features[1] == block:
             return raster.features
         scan = _scan(raster.path, block)
-        if _stamp(raster.path) != raster.stamp:
+        if file_stamp(raster.path) != raster.stamp:
             raise _busy(raster.path, "it changed while it was read")
         small = _mean(scan.total, scan.count)
         dem = Dem(small.astype(np.float64), scan.transform @ Affine.scale(block))
@@ -567,7 +545,7 @@ def tile_values(raster: LayerRaster, z: int, x: int, y: int) -> NDArray[np.float
                 nodata = src.nodatavals[0]
     except RasterioError as exc:
         raise _busy(raster.path, str(exc)) from None
-    if _stamp(raster.path) != raster.stamp:
+    if file_stamp(raster.path) != raster.stamp:
         raise _busy(raster.path, "it changed since it was read")
     block = band.astype(np.float32, copy=False)
     if nodata is not None and not math.isnan(nodata):
@@ -648,7 +626,7 @@ def _summary(run_dir: Path) -> dict[str, Any]:
     return value if isinstance(value, dict) else {}
 
 
-def _version(stamp: _Stamp) -> str:
+def _version(stamp: FileStamp) -> str:
     return f"{stamp.mtime_ns:x}-{stamp.size:x}"
 
 
@@ -1319,7 +1297,11 @@ def _error(status: int, message: str) -> JSONResponse:
 
 
 def products_routes(
-    runs_dir: Path, *, python: str = sys.executable, ranking_timeout_s: float = RANKING_TIMEOUT_S
+    runs_dir: Path,
+    *,
+    records: RecordCache | None = None,
+    python: str = sys.executable,
+    ranking_timeout_s: float = RANKING_TIMEOUT_S,
 ) -> APIRouter:
     """The routes of a run's products (docs/shell.md), on the runs folder ``runs_dir``.
 
@@ -1328,11 +1310,13 @@ def products_routes(
     handlers), 503 for a raster being written. ``POST /evaluation/ranking`` runs ``python``
     (this interpreter by default) for at most ``ranking_timeout_s``; 409 while the run's
     ranking is already being computed, 404/422 for a run that cannot be ranked
-    (:func:`rankable`, :func:`compute_ranking`), 500 when it fails.
+    (:func:`rankable`, :func:`compute_ranking`), 500 when it fails. ``records`` is the
+    application's cache of the flight records, so each is indexed once for every route (a
+    cache of its own when not given).
     """
     router = APIRouter()
     layers = LayerCache()
-    records = RecordCache(max_records=2)
+    records = records if records is not None else RecordCache()
     ground = GroundReader()
     ranking_since: dict[Path, float] = {}  # the runs whose ranking runs now: since when
 

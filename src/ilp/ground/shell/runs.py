@@ -40,12 +40,14 @@ __all__ = [
     "RECORD_FILE",
     "SUMMARY_FILE",
     "TRAJECTORY_FILE",
+    "FileStamp",
     "MessagePage",
     "NotFoundError",
     "RecordCache",
     "RecordEntry",
     "RecordIndex",
     "RunDataError",
+    "file_stamp",
     "find_run",
     "list_runs",
     "message_page",
@@ -438,6 +440,35 @@ def read_record_index(path: Path) -> RecordIndex:
     return RecordIndex(tuple(entries), complete)
 
 
+@dataclass(frozen=True)
+class FileStamp:
+    """A file's identity now: it is taken as unchanged while its size, modification time and
+    inode are (a file still being written, or replaced, is another stamp)."""
+
+    size: int
+    mtime_ns: int
+    ino: int
+
+
+def file_stamp(path: Path, missing: str | None = None) -> FileStamp:
+    """A run's file's :class:`FileStamp`.
+
+    Raises
+    ------
+    NotFoundError
+        If it is not there (``missing`` says so, or "run R has no NAME").
+    RunDataError
+        If it cannot be looked at.
+    """
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise NotFoundError(missing or f"run {path.parent.name!r} has no {path.name}") from None
+    except OSError as exc:
+        raise RunDataError(f"run {path.parent.name!r}: {path.name}: {exc.strerror}") from None
+    return FileStamp(st.st_size, st.st_mtime_ns, st.st_ino)
+
+
 class RecordCache:
     """The indexes of the records read last, each kept while its file is unchanged.
 
@@ -455,7 +486,7 @@ class RecordCache:
         if max_records < 1:
             raise InputError(f"max_records must be >= 1, got {max_records}")
         self.max_records = max_records
-        self._indexes: OrderedDict[Path, tuple[tuple[int, int, int], RecordIndex]] = OrderedDict()
+        self._indexes: OrderedDict[Path, tuple[FileStamp, RecordIndex]] = OrderedDict()
         self._lock = threading.Lock()
 
     def get(self, path: Path) -> RecordIndex:
@@ -466,13 +497,7 @@ class RecordCache:
         NotFoundError, RunDataError
             As :func:`read_record_index`.
         """
-        try:
-            st = path.stat()
-        except FileNotFoundError:
-            raise NotFoundError(f"run {path.parent.name!r} has no flight record") from None
-        except OSError as exc:
-            raise RunDataError(f"run {path.parent.name!r}: {RECORD_FILE}: {exc}") from None
-        stamp = (st.st_size, st.st_mtime_ns, st.st_ino)
+        stamp = file_stamp(path, f"run {path.parent.name!r} has no flight record")
         with self._lock:
             cached = self._indexes.get(path)
             if cached is not None and cached[0] == stamp:
